@@ -1,0 +1,38 @@
+# serlfd: the two commands that matter are `make test` and `make reproduce-paper`.
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+PROFILE ?= quick
+export PYTHONHASHSEED := 0
+
+.PHONY: venv test lint bench reproduce-paper demos clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# The CPU wheel of torch 2.13.0 lies on this disk; asking for it first keeps pip off the CUDA build.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check serlfd_cli tests scripts
+	$(BIN)/ruff format --check serlfd_cli tests scripts
+
+bench: $(STAMP)
+	$(BIN)/python scripts/bench_env.py
+
+demos: $(STAMP)
+	$(BIN)/python scripts/record_demos.py
+
+reproduce-paper: $(STAMP)
+	$(BIN)/serlfd train --domain robot-push-simple --agent td3 --variant se --seed 777 --profile $(PROFILE)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache
