@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import typer
 
@@ -18,14 +19,61 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from serlfd_cli.collect import KEYMAP_HELP, collect_demos
+    from serlfd_cli.collect import KEYMAP_HELP, check_demos, collect_demos
 
     collect_help = "Record demonstrations by keyboard.\n\n" + KEYMAP_HELP
     app.command("collect-demos", help=collect_help)(collect_demos)
     app.command("collect", help="Alias of collect-demos.\n\n" + KEYMAP_HELP, hidden=False)(collect_demos)
+    app.command("check-demos")(check_demos)
 
 
 _register()
+
+
+@app.command()
+def train(
+    domain: str = typer.Option(None, help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman."),
+    agent: str = typer.Option("td3", help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman)."),
+    variant: str = typer.Option("se", help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl."),
+    seed: int = typer.Option(777, help="Seed of the run's one generator."),
+    profile: str = typer.Option("paper", help="Recipe profile: smoke (seconds), quick or paper."),
+    episodes: int | None = typer.Option(None, help="Override train.episodes."),
+    recipe: Path | None = typer.Option(None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a recipe field: --set train.batch_size=128 (repeatable)."),
+    device: str = typer.Option("cpu", help="Torch device: cpu, cuda or cuda:N."),
+    threads: int | None = typer.Option(None, help="Torch CPU threads (default: torch's choice)."),
+    results: Path = typer.Option(Path("results"), help="Results folder: mlflow.db, run folders under runs/."),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
+    track: bool = typer.Option(True, help="Log to MLflow (--no-track: only checkpoints and recordings)."),
+    resume: str | None = typer.Option(None, help="Continue a killed run: its MLflow run id (or prefix, or name) or its run folder."),
+) -> None:
+    """Train one seed of one variant (Algorithm 1) with a live progress bar."""
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.runner import run_training
+    from serlfd_cli.variants import get_variant
+
+    common = dict(device=device, threads=threads, tracking_uri=tracking_uri, track=track)
+    if resume is not None:
+        run_training(None, None, seed, profile, results, resume=resume, **common)
+        return
+    if domain is None:
+        raise SerlfdError("give --domain (or --resume RUN)", field="--domain")
+    path = recipe if recipe is not None else recipe_path(domain, agent)
+    overrides = list(set_) + ([f"train.episodes={episodes}"] if episodes is not None else [])
+    loaded = load_recipe(path, profile=profile, overrides=overrides)
+    if recipe is not None and (loaded.domain != domain or loaded.agent != agent):
+        raise SerlfdError(f"recipe is for {loaded.domain}/{loaded.agent}, not {domain}/{agent}", path=path, field="domain")
+    run_training(loaded, get_variant(variant), seed, profile, results, **common)
+
+
+def _register_tracking() -> None:
+    from serlfd_cli.runs import runs_command, view_command
+
+    app.command("runs", help="List tracked runs (domain, agent, variant, seed, episodes, final score, status).")(runs_command)
+    app.command("view", help="Open a run's Rerun recording (or print its path and the command).")(view_command)
+
+
+_register_tracking()
 
 
 def main() -> None:
@@ -43,3 +91,7 @@ def main() -> None:
     except typer.Abort:
         typer.echo("aborted", err=True)
         sys.exit(1)
+    except typer.TyperException as exc:  # usage errors (typer 0.29 vendors click): one line, exit 2
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        typer.echo(f"error: {message}", err=True)
+        sys.exit(getattr(exc, "exit_code", 2))

@@ -1,0 +1,238 @@
+"""SACfD: soft actor-critic (Haarnoja et al. 2018, with automatic entropy tuning) from demonstrations.
+
+The update follows SAC as in the paper and Stable-Baselines3's ``sac.py`` ``train()``: twin Q
+critics with Polyak-averaged targets, a squashed-Gaussian actor, the entropy coefficient alpha
+tuned towards the target entropy -|A|. From the authors' SACfD (SPEC section 6): a 1-step and an
+n-step soft TD loss (weight ``lambda_nstep``), PER importance weights, Adam weight decay, delayed
+actor / target updates; new priorities are the 1-step TD errors.
+
+``log_q`` is the log-density of the *stored* action under the current policy, with the tanh (and
+action-scale) change of variables; the authors' code evaluated a freshly sampled action instead
+(SPEC section 7), which this does not copy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import gymnasium
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from serlfd_cli.agents.base import (
+    AgentBase,
+    AgentBatch,
+    clip_grads,
+    frozen_copy,
+    make_adam,
+    polyak_update,
+)
+from serlfd_cli.agents.networks import SquashedGaussianActor, TwinCritic, init_from_generator
+
+# Stored actions on the Box boundary (e.g. teleoperated +-1) have infinite atanh; clamp inside.
+_ATANH_CLAMP = 1.0 - 1e-6
+
+
+class SACConfig(BaseModel):
+    """SACfD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    lr_actor: float = Field(3e-4, gt=0, description="Adam learning rate of the actor.")
+    lr_critic: float = Field(3e-4, gt=0, description="Adam learning rate of the twin critics.")
+    lr_alpha: float = Field(
+        3e-4, gt=0, description="Adam learning rate of log(alpha) (automatic entropy tuning)."
+    )
+    hidden: tuple[int, ...] = Field(
+        (256, 256), description="Hidden layer sizes of the actor and of each critic (ReLU MLPs)."
+    )
+    gamma: float = Field(
+        0.99,
+        gt=0,
+        le=1,
+        description="Discount of the 1-step TD target (the n-step target uses the batch's gamma_n).",
+    )
+    tau: float = Field(5e-3, gt=0, le=1, description="Polyak averaging rate of the target critics.")
+    policy_delay: int = Field(
+        2,
+        ge=1,
+        description="The actor, alpha and the target critics are updated once every this many critic updates (the authors' DELAYED_UPDATE).",
+    )
+    auto_entropy: bool = Field(
+        True,
+        description="Tune alpha automatically towards target_entropy; if false alpha stays at init_alpha.",
+    )
+    target_entropy: float | None = Field(
+        None,
+        description="Target entropy of the policy; unset means -|A| (minus the action dimension).",
+    )
+    init_alpha: float = Field(1.0, gt=0, description="Initial entropy coefficient alpha.")
+    weight_decay: float = Field(
+        1e-5,
+        ge=0,
+        description="L2 weight decay of the actor and critic Adam optimizers (the authors' lambda2).",
+    )
+    lambda_nstep: float = Field(
+        1.0,
+        ge=0,
+        description="Weight of the n-step TD loss against the 1-step one (the authors' lambda1).",
+    )
+    log_std_min: float = Field(
+        -20.0, description="Lower clamp of the actor's log standard deviation."
+    )
+    log_std_max: float = Field(
+        2.0, description="Upper clamp of the actor's log standard deviation."
+    )
+    grad_clip: float | None = Field(
+        None, gt=0, description="Gradient-norm clip of actor and critic; none if unset."
+    )
+
+
+class _LogAlpha(nn.Module):
+    def __init__(self, init_alpha: float):
+        super().__init__()
+        self.value = nn.Parameter(torch.tensor(math.log(init_alpha), dtype=torch.float32))
+
+
+class SACfD(AgentBase):
+    """SACfD agent; see the module docstring. ``update`` is one critic step."""
+
+    _counters = ("n_updates",)
+
+    def __init__(
+        self,
+        config: SACConfig,
+        x_shape: Sequence[int],
+        z_dim: int,
+        action_space: gymnasium.spaces.Box,
+        device: str | torch.device,
+        generator: torch.Generator,
+    ):
+        self.config = c = config
+        self.x_shape, self.z_dim = tuple(x_shape), int(z_dim)
+        action_dim = int(np.prod(action_space.shape))
+        self.actor = init_from_generator(
+            SquashedGaussianActor(
+                x_shape, z_dim, action_dim, c.hidden, c.log_std_min, c.log_std_max
+            ),
+            generator,
+        )
+        self.critic = init_from_generator(
+            TwinCritic(x_shape, z_dim, action_dim, c.hidden), generator
+        )
+        self.critic_target = frozen_copy(self.critic)
+        self.log_alpha = _LogAlpha(c.init_alpha)
+        self.target_entropy = float(-action_dim if c.target_entropy is None else c.target_entropy)
+        self.actor_opt = make_adam(self.actor.parameters(), c.lr_actor, c.weight_decay)
+        self.critic_opt = make_adam(self.critic.parameters(), c.lr_critic, c.weight_decay)
+        self.alpha_opt = make_adam(self.log_alpha.parameters(), c.lr_alpha)
+        self._nets = {
+            "actor": self.actor,
+            "critic": self.critic,
+            "critic_target": self.critic_target,
+            "log_alpha": self.log_alpha,
+        }
+        self._optims = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+        low, high = (
+            np.asarray(action_space.low, np.float32),
+            np.asarray(action_space.high, np.float32),
+        )
+        self._scale_np, self._bias_np = (high - low) / 2, (high + low) / 2
+        self.n_updates = 0
+        # (actor_loss, entropy) of the latest actor step, reported on the steps between
+        self._last_actor = (torch.zeros(()), torch.zeros(()))
+        self._setup_rng(device, generator)
+        self.to(self.device)
+
+    def _move_extra(self, device: torch.device) -> None:
+        self.scale = torch.as_tensor(self._scale_np, device=device)
+        self.bias = torch.as_tensor(self._bias_np, device=device)
+        self.log_scale_sum = torch.log(self.scale).sum()
+        self._last_actor = tuple(t.to(device) for t in self._last_actor)
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.value.exp().detach()
+
+    def _sample(self, x: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action in the Box, its log-density in Box units)."""
+        a, logp = self.actor.sample(x, z, self.gen)
+        return a * self.scale + self.bias, logp - self.log_scale_sum
+
+    @torch.no_grad()
+    def act(self, x: np.ndarray, z: np.ndarray, explore: bool) -> np.ndarray:
+        xt, zt = self._tensor(x), self._tensor(z)
+        if explore:
+            a, _ = self._sample(xt, zt)
+        else:
+            a = torch.tanh(self.actor(xt, zt)[0]) * self.scale + self.bias
+        return a[0].cpu().numpy()
+
+    @torch.no_grad()
+    def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """log pi(a|s) of the stored action a: invert the squash, Gaussian density, Jacobian."""
+        mean, log_std = self.actor(x, z)
+        a_unit = ((a.float() - self.bias) / self.scale).clamp(-_ATANH_CLAMP, _ATANH_CLAMP)
+        u = torch.atanh(a_unit)
+        return self.actor.log_prob_pre_tanh(mean, log_std, u) - self.log_scale_sum
+
+    @torch.no_grad()
+    def _target(
+        self,
+        r: torch.Tensor,
+        x: torch.Tensor,
+        z: torch.Tensor,
+        done: torch.Tensor,
+        discount: torch.Tensor | float,
+        alpha: torch.Tensor,
+    ) -> torch.Tensor:
+        """r + discount * (1 - done) * (min_i Q_i'(s', a') - alpha log pi(a'|s')), a' ~ pi(s')."""
+        a_next, logp_next = self._sample(x, z)
+        q1, q2 = self.critic_target(x, z, a_next)
+        return r + discount * (1.0 - done) * (torch.min(q1, q2) - alpha * logp_next)
+
+    def update(self, batch: AgentBatch) -> tuple[dict[str, float], np.ndarray]:
+        c, b = self.config, batch
+        self.n_updates += 1
+        alpha = self.alpha
+        # 1-step and n-step targets in one batched forward of the actor and the target critics
+        y1, yn = self._target(
+            torch.cat([b.r1, b.rn]),
+            torch.cat([b.x1, b.xn]),
+            torch.cat([b.z1, b.zn]),
+            torch.cat([b.done1, b.donen]),
+            torch.cat([torch.full_like(b.gamma_n, c.gamma), b.gamma_n]),
+            alpha,
+        ).chunk(2)
+
+        q1, q2 = self.critic(b.x, b.z, b.a)
+        td1 = q1 - y1
+        critic_elem = td1**2 + (q2 - y1) ** 2 + c.lambda_nstep * ((q1 - yn) ** 2 + (q2 - yn) ** 2)
+        critic_loss = (b.weights * critic_elem).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        clip_grads(self.critic, c.grad_clip)
+        self.critic_opt.step()
+
+        metrics: dict[str, torch.Tensor | float] = {"critic_loss": critic_loss, "q1": q1.mean()}
+        if self.n_updates % c.policy_delay == 0:
+            a_pi, logp = self._sample(b.x, b.z)
+            q_pi = torch.min(*self.critic(b.x, b.z, a_pi))
+            actor_loss = (b.weights * (alpha * logp - q_pi)).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            clip_grads(self.actor, c.grad_clip)
+            self.actor_opt.step()
+            if c.auto_entropy:
+                alpha_loss = -(self.log_alpha.value * (logp.detach() + self.target_entropy)).mean()
+                self.alpha_opt.zero_grad(set_to_none=True)
+                alpha_loss.backward()
+                self.alpha_opt.step()
+            polyak_update(self.critic, self.critic_target, c.tau)
+            self._last_actor = (actor_loss.detach(), -logp.detach().mean())
+        metrics["actor_loss"], metrics["entropy"] = self._last_actor
+        metrics["alpha"] = alpha
+        return self._finish(metrics, td1.detach().abs())

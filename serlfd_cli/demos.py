@@ -1,0 +1,479 @@
+"""Demonstration format v1: one episode per ``.npz`` file, validated when built and when loaded.
+
+Layout on disk: ``demos/<domain>/ep_NNN.npz`` (``NNN`` from 000), written by
+``np.savez_compressed`` through a temporary file in the same folder, ``fsync`` and ``os.replace``,
+so an interrupted write never leaves a half-written episode behind.
+
+Arrays of one episode of ``T >= 1`` steps (``N`` predicates)::
+
+    x           (T, *x_shape)    raw state s_t: float32 vector (robots) or uint8 (9, 36, 100) frames (Pacman)
+    p           (T, N) float32   predicate values of s_t, each -1 or +1
+    a           (T, 4) float32   robot action [dx, dy, dz, dyaw] in [-1, 1]  |  (T,) int64 Pacman action 0..4
+    r           (T,) float32     environment reward of step t (no shaping)
+    x2, p2      like x, p        next state s_{t+1} and its predicates (x2[t] == x[t+1], p2[t] == p[t+1])
+    terminated  (T,) bool        only the last step may be True
+    truncated   (T,) bool        only the last step may be True
+    frames      (T+1, H, W, 3) uint8, optional: rendered images of s_0 .. s_T
+    meta        0-d unicode array holding a JSON object (below)
+
+``meta`` keys: ``format_version`` (1), ``domain`` (short name, e.g. ``robot-push``), ``env_id``,
+``env_version``, ``predicate_names`` (must equal the env's vocabulary), ``colour_layout``
+(``blue_on_L1`` | ``yellow_on_L1`` for robots, ``null`` for Pacman), ``seed`` (the reset seed),
+``reset_options`` (the ``options`` passed to ``reset``, or ``null``), ``collected_by``
+(``keyboard-terminal`` | ``keyboard-gui`` | ``scripted-keys``), ``keys`` (one action key per step,
+arrow keys stored as their w/a/s/d equivalents), ``success`` (bool), ``created`` (ISO 8601 time) and
+``serlfd_version``.
+
+Replaying: ``env.reset(seed=meta.seed, options=meta.reset_options)`` then ``env.step(a[t])`` for each
+``t`` reproduces ``x``, ``p`` and ``r`` (the environments are deterministic given the seed).
+
+Every problem is reported as a :class:`~serlfd_cli.errors.SerlfdError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import re
+import tempfile
+import zipfile
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from serlfd_cli import __version__
+from serlfd_cli.envs.predicates import PREDICATE_NAMES
+from serlfd_cli.errors import SerlfdError
+
+FORMAT_VERSION = 1
+DOMAIN_NAMES: tuple[str, ...] = tuple(PREDICATE_NAMES)
+COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-keys")
+COLOUR_LAYOUTS: tuple[str, ...] = ("blue_on_L1", "yellow_on_L1")
+PACMAN_X_SHAPE: tuple[int, ...] = (9, 36, 100)
+ROBOT_ACTION_DIM = 4
+PACMAN_N_ACTIONS = 5
+DEMOS_ROOT = Path(__file__).resolve().parent.parent / "demos"
+EPISODE_GLOB = "ep_*.npz"
+_EPISODE_RE = re.compile(r"^ep_(\d+)\.npz$")
+
+ARRAY_FIELDS: tuple[str, ...] = ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
+OPTIONAL_ARRAY_FIELDS: tuple[str, ...] = ("frames",)
+META_KEYS: tuple[str, ...] = (
+    "format_version",
+    "domain",
+    "env_id",
+    "env_version",
+    "predicate_names",
+    "colour_layout",
+    "seed",
+    "reset_options",
+    "collected_by",
+    "keys",
+    "success",
+    "created",
+    "serlfd_version",
+)
+
+
+def is_robot(domain: str) -> bool:
+    return domain.startswith("robot-")
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
+
+
+def _bad(field_name: str, message: str) -> SerlfdError:
+    return SerlfdError(message, field=field_name)
+
+
+@dataclass(frozen=True)
+class DemoMeta:
+    """The JSON ``meta`` record of one episode (see the module docstring)."""
+
+    domain: str
+    env_id: str
+    env_version: int
+    predicate_names: tuple[str, ...]
+    colour_layout: str | None
+    seed: int
+    collected_by: str
+    keys: tuple[str, ...]
+    success: bool
+    reset_options: dict[str, Any] | None = None
+    created: str = field(default_factory=now_iso)
+    serlfd_version: str = __version__
+    format_version: int = FORMAT_VERSION
+
+    def __post_init__(self) -> None:
+        def want(name: str, ok: bool, message: str) -> None:
+            if not ok:
+                raise _bad(f"meta.{name}", message)
+
+        want(
+            "format_version",
+            self.format_version == FORMAT_VERSION and type(self.format_version) is int,
+            f"unknown format version {self.format_version!r} (this serlfd reads version {FORMAT_VERSION})",
+        )
+        want(
+            "domain",
+            self.domain in PREDICATE_NAMES,
+            f"unknown domain {self.domain!r} (known: {', '.join(DOMAIN_NAMES)})",
+        )
+        want(
+            "env_id",
+            isinstance(self.env_id, str) and bool(self.env_id),
+            "must be a non-empty string",
+        )
+        want(
+            "env_version",
+            isinstance(self.env_version, int) and not isinstance(self.env_version, bool),
+            f"must be an integer, got {self.env_version!r}",
+        )
+        object.__setattr__(self, "predicate_names", tuple(self.predicate_names))
+        expected = PREDICATE_NAMES[self.domain]
+        want(
+            "predicate_names",
+            self.predicate_names == expected,
+            f"{list(self.predicate_names)} do not match the {self.domain} env's {list(expected)}",
+        )
+        if is_robot(self.domain):
+            want(
+                "colour_layout",
+                self.colour_layout in COLOUR_LAYOUTS,
+                f"{self.colour_layout!r} is not one of {', '.join(COLOUR_LAYOUTS)}",
+            )
+        else:
+            want("colour_layout", self.colour_layout is None, f"must be null for {self.domain}")
+        want(
+            "seed",
+            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+            f"must be a non-negative integer, got {self.seed!r}",
+        )
+        want(
+            "reset_options",
+            self.reset_options is None or isinstance(self.reset_options, dict),
+            "must be an object or null",
+        )
+        want(
+            "collected_by",
+            self.collected_by in COLLECTED_BY,
+            f"{self.collected_by!r} is not one of {', '.join(COLLECTED_BY)}",
+        )
+        object.__setattr__(self, "keys", tuple(self.keys))
+        want("keys", all(isinstance(k, str) and k for k in self.keys), "must be non-empty strings")
+        want(
+            "success",
+            isinstance(self.success, bool),
+            f"must be true or false, got {self.success!r}",
+        )
+        want("created", isinstance(self.created, str), "must be an ISO time string")
+        want("serlfd_version", isinstance(self.serlfd_version, str), "must be a string")
+
+    def to_json(self) -> str:
+        record = {f.name: getattr(self, f.name) for f in fields(self)}
+        record["predicate_names"] = list(self.predicate_names)
+        record["keys"] = list(self.keys)
+        return json.dumps(record, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> DemoMeta:
+        try:
+            record = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise _bad("meta", f"not valid JSON ({err.msg} at char {err.pos})") from None
+        if not isinstance(record, dict):
+            raise _bad("meta", "must be a JSON object")
+        # The version decides how to read the rest, so it is checked first.
+        if "format_version" not in record:
+            raise _bad("meta.format_version", "missing")
+        if record["format_version"] != FORMAT_VERSION:
+            raise _bad(
+                "meta.format_version",
+                f"unknown format version {record['format_version']!r} "
+                f"(this serlfd reads version {FORMAT_VERSION})",
+            )
+        missing = [k for k in META_KEYS if k not in record]
+        if missing:
+            raise _bad(f"meta.{missing[0]}", "missing")
+        unknown = sorted(set(record) - set(META_KEYS))
+        if unknown:
+            raise _bad(f"meta.{unknown[0]}", "unknown key")
+        return cls(**record)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One demonstration episode; shapes, dtypes and values are checked when it is built."""
+
+    x: np.ndarray
+    p: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    x2: np.ndarray
+    p2: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    meta: DemoMeta
+    frames: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.meta, DemoMeta):
+            raise _bad("meta", f"must be a DemoMeta, got {type(self.meta).__name__}")
+        for name in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS:
+            value = getattr(self, name)
+            if value is None and name in OPTIONAL_ARRAY_FIELDS:
+                continue
+            if not isinstance(value, np.ndarray):
+                raise _bad(name, f"must be a numpy array, got {type(value).__name__}")
+        domain = self.meta.domain
+        if self.x.ndim < 2:
+            raise _bad("x", f"shape {self.x.shape}: expected (T, *state_shape)")
+        T = self.x.shape[0]
+        if T < 1:
+            raise _bad("x", "empty episode: T must be >= 1")
+
+        def shape(name: str, expected: tuple[int, ...]) -> None:
+            got = getattr(self, name).shape
+            if got != expected:
+                raise _bad(name, f"shape {got} != expected {expected}")
+
+        def dtype(name: str, expected: type) -> None:
+            got = getattr(self, name).dtype
+            if got != np.dtype(expected):
+                raise _bad(name, f"dtype {got} != expected {np.dtype(expected)}")
+
+        n_pred = len(self.meta.predicate_names)
+        if is_robot(domain):
+            if self.x.ndim != 2:
+                raise _bad("x", f"shape {self.x.shape}: a robot state is a vector, expected (T, D)")
+            dtype("x", np.float32)
+            shape("a", (T, ROBOT_ACTION_DIM))
+            dtype("a", np.float32)
+        else:
+            shape("x", (T, *PACMAN_X_SHAPE))
+            dtype("x", np.uint8)
+            shape("a", (T,))
+            dtype("a", np.int64)
+        shape("x2", self.x.shape)
+        dtype("x2", self.x.dtype)
+        for name in ("p", "p2"):
+            shape(name, (T, n_pred))
+            dtype(name, np.float32)
+        shape("r", (T,))
+        dtype("r", np.float32)
+        for name in ("terminated", "truncated"):
+            shape(name, (T,))
+            dtype(name, np.bool_)
+            if getattr(self, name)[:-1].any():
+                step = int(np.flatnonzero(getattr(self, name)[:-1])[0])
+                raise _bad(
+                    name, f"step {step} of {T} is {name}: only the last step may end the episode"
+                )
+        if self.frames is not None:
+            if self.frames.ndim != 4 or self.frames.shape[0] != T + 1 or self.frames.shape[3] != 3:
+                raise _bad("frames", f"shape {self.frames.shape} != expected ({T + 1}, H, W, 3)")
+            dtype("frames", np.uint8)
+
+        for name in ("x", "x2", "a", "r", "p", "p2"):
+            arr = getattr(self, name)
+            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+                raise _bad(name, f"non-finite value {arr[idx]} at index {idx}")
+        for name in ("p", "p2"):
+            arr = getattr(self, name)
+            bad = ~np.isin(arr, (-1.0, 1.0))
+            if bad.any():
+                idx = tuple(int(i) for i in np.argwhere(bad)[0])
+                raise _bad(name, f"predicate value {arr[idx]} at index {idx} is not -1 or +1")
+        if is_robot(domain):
+            if np.abs(self.a).max() > 1.0:
+                raise _bad("a", "robot actions must lie in [-1, 1]")
+        elif ((self.a < 0) | (self.a >= PACMAN_N_ACTIONS)).any():
+            raise _bad("a", f"Pacman actions must be integers in 0..{PACMAN_N_ACTIONS - 1}")
+        # One contiguous episode: each next state is the following step's state.
+        if T > 1:
+            for now, nxt in (("x", "x2"), ("p", "p2")):
+                jump = np.flatnonzero(
+                    (getattr(self, nxt)[:-1] != getattr(self, now)[1:])
+                    .reshape(T - 1, -1)
+                    .any(axis=1)
+                )
+                if jump.size:
+                    raise _bad(
+                        nxt, f"{nxt}[{jump[0]}] != {now}[{jump[0] + 1}]: not one contiguous episode"
+                    )
+        if len(self.meta.keys) != T:
+            raise _bad("meta.keys", f"{len(self.meta.keys)} keys for {T} steps")
+        if self.meta.success and not self.terminated[-1]:
+            raise _bad("meta.success", "a successful episode must end with terminated=True")
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def domain(self) -> str:
+        return self.meta.domain
+
+    @property
+    def success(self) -> bool:
+        return self.meta.success
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.r.sum())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {name: getattr(self, name) for name in ARRAY_FIELDS}
+        if self.frames is not None:
+            out["frames"] = self.frames
+        return out
+
+
+def save_trajectory(traj: Trajectory, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write ``traj`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``."""
+    if not isinstance(traj, Trajectory):
+        raise SerlfdError(f"expected a Trajectory, got {type(traj).__name__}", path=path)
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise SerlfdError("a demonstration file must end in .npz", path=path)
+    if path.exists() and not overwrite:
+        raise SerlfdError("already exists (refusing to overwrite a saved episode)", path=path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(traj.meta.to_json()), **traj.arrays())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        # Ctrl-C, a full disk or a crash before the rename: the target is untouched, the temp removed.
+        tmp.unlink(missing_ok=True)
+        raise
+    try:
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError:
+        pass  # some file systems cannot fsync a folder; the rename itself is still atomic
+    return path
+
+
+def load_trajectory(path: str | Path, expected_domain: str | None = None) -> Trajectory:
+    """Read and validate one episode file; any problem is a SerlfdError naming the file and field."""
+    path = Path(path)
+    if not path.is_file():
+        raise SerlfdError("no such demonstration file", path=path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            names = set(data.files)
+            loaded = {
+                name: data[name] for name in names
+            }  # reads every member: truncation shows here
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as err:
+        raise SerlfdError(
+            f"not a readable .npz file (truncated or corrupt: {type(err).__name__}: {err})",
+            path=path,
+        ) from None
+    except Exception as err:  # zlib.error and friends from a damaged member
+        raise SerlfdError(
+            f"not a readable .npz file (truncated or corrupt: {type(err).__name__}: {err})",
+            path=path,
+        ) from None
+    try:
+        if "meta" not in loaded:
+            raise _bad("meta", "missing array")
+        meta_arr = loaded.pop("meta")
+        if meta_arr.shape != () or meta_arr.dtype.kind != "U":
+            raise _bad(
+                "meta",
+                f"must be a JSON string, got {meta_arr.dtype} array of shape {meta_arr.shape}",
+            )
+        meta = DemoMeta.from_json(str(meta_arr[()]))
+        if expected_domain is not None and meta.domain != expected_domain:
+            raise _bad("meta.domain", f"domain {meta.domain!r} != expected {expected_domain!r}")
+        for name in ARRAY_FIELDS:
+            if name not in loaded:
+                raise _bad(name, "missing array")
+        unknown = sorted(set(loaded) - set(ARRAY_FIELDS) - set(OPTIONAL_ARRAY_FIELDS))
+        if unknown:
+            raise _bad(unknown[0], "unknown array")
+        return Trajectory(meta=meta, **loaded)
+    except SerlfdError as err:
+        raise SerlfdError(err.message, path=path, field=err.field) from None
+    except TypeError as err:
+        raise SerlfdError(f"bad meta record: {err}", path=path, field="meta") from None
+
+
+def episode_paths(folder: str | Path) -> list[Path]:
+    """The episode files of a folder in episode order (temp files and other names ignored)."""
+    folder = Path(folder)
+    found = [p for p in folder.glob(EPISODE_GLOB) if _EPISODE_RE.match(p.name)]
+    return sorted(found, key=lambda p: int(_EPISODE_RE.match(p.name).group(1)))
+
+
+def next_episode_path(folder: str | Path) -> Path:
+    """``folder/ep_NNN.npz`` with NNN one past the highest existing episode (000 for an empty folder)."""
+    folder = Path(folder)
+    existing = episode_paths(folder) if folder.is_dir() else []
+    n = 1 + max((int(_EPISODE_RE.match(p.name).group(1)) for p in existing), default=-1)
+    return folder / f"ep_{n:03d}.npz"
+
+
+def demo_folder(folder_or_domain: str | Path) -> tuple[Path, str | None]:
+    """Resolve a folder path or a domain short name to (folder, expected domain or None)."""
+    candidate = Path(folder_or_domain)
+    if str(folder_or_domain) in PREDICATE_NAMES and not candidate.is_dir():
+        return DEMOS_ROOT / str(folder_or_domain), str(folder_or_domain)
+    expected = candidate.name if candidate.name in PREDICATE_NAMES else None
+    return candidate, expected
+
+
+def load_demos(
+    folder_or_domain: str | Path, expected_domain: str | None = None
+) -> list[Trajectory]:
+    """Every episode of a folder (or of ``demos/<domain>``), in file order, all of one domain."""
+    folder, inferred = demo_folder(folder_or_domain)
+    expected = expected_domain or inferred
+    if not folder.is_dir():
+        raise SerlfdError("no such demonstration folder", path=folder)
+    paths = episode_paths(folder)
+    if not paths:
+        raise SerlfdError(f"no demonstrations ({EPISODE_GLOB}) found", path=folder)
+    trajs = []
+    for path in paths:
+        traj = load_trajectory(path, expected_domain=expected)
+        expected = expected or traj.domain
+        trajs.append(traj)
+    return trajs
+
+
+def check_against_env(traj: Trajectory, env: Any, *, path: str | Path | None = None) -> None:
+    """Check that ``traj`` was recorded in ``env``'s version, vocabulary and spaces."""
+    unwrapped = getattr(env, "unwrapped", env)
+
+    def fail(field_name: str, message: str) -> None:
+        raise SerlfdError(message, path=path, field=field_name)
+
+    env_id = getattr(getattr(env, "spec", None), "id", None)
+    if env_id is not None and env_id != traj.meta.env_id:
+        fail("meta.env_id", f"{traj.meta.env_id!r} != env {env_id!r}")
+    version = getattr(unwrapped, "ENV_VERSION", None)
+    if version is not None and version != traj.meta.env_version:
+        fail(
+            "meta.env_version",
+            f"{traj.meta.env_version} != env version {version}: re-record the demos",
+        )
+    names = tuple(getattr(unwrapped, "predicate_names", traj.meta.predicate_names))
+    if names != traj.meta.predicate_names:
+        fail("meta.predicate_names", f"{list(traj.meta.predicate_names)} != env's {list(names)}")
+    space = env.action_space
+    if getattr(space, "shape", None) and tuple(space.shape) != traj.a.shape[1:]:
+        fail("a", f"action shape {traj.a.shape[1:]} != env {tuple(space.shape)}")

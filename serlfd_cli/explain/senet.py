@@ -1,0 +1,147 @@
+"""The Self-Explanation Network: predicate utility weights from a raw state.
+
+.. math::
+
+    u = \\langle u_1, \\dots, u_N \\rangle = \\text{SE-Net}(x)
+
+``x`` is the raw state only; the predicate values ``p`` are *not* an input (SPEC section 6): the net
+says how much each predicate matters in this state, and ``p`` says whether it holds. The output is
+linear (no squashing), one utility per predicate.
+
+* vector states (robot domains): an MLP over ``x``, ReLU hidden layers ``config.hidden``;
+* frames (Pacman, ``uint8`` of shape ``(9, 36, 100)``): ``x / 255`` through a CNN (32/64/64 channels,
+  kernels 8/4/3, strides 4/2/1, ReLU; the Nature-DQN stack the authors use), then the same MLP head.
+
+Every parameter is drawn from the ``torch.Generator`` passed in (PyTorch's default initialisation
+scheme, but from that stream instead of the global one), so the same generator state gives the
+same net.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt
+from torch import nn
+
+# (out_channels, kernel, stride) of the frame encoder.
+CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
+
+
+class SENetConfig(BaseModel):
+    """The SE-Net and how it is trained (SPEC section 6, from the authors' code)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    hidden: tuple[PositiveInt, ...] = Field(
+        (400, 300),
+        description="Hidden layer widths of the MLP (over x for vectors, after the CNN for frames).",
+    )
+    lr: float = Field(1e-3, gt=0, description="Adam learning rate of the SE-Net.")
+    weight_decay: float = Field(1e-5, ge=0, description="Adam (L2) weight decay of the SE-Net.")
+    grad_clip: float = Field(
+        10.0, gt=0, description="Maximum global L2 norm of the SE-Net gradient per update."
+    )
+    batch_size: int = Field(
+        64,
+        ge=1,
+        description="Transitions per class per update: this many success and as many failure.",
+    )
+    updates_per_episode: int = Field(
+        2, ge=0, description="SE-Net gradient steps at the start of every episode."
+    )
+    success_capacity: int = Field(
+        200_000, ge=1, description="Capacity of the success buffer D_success (transitions)."
+    )
+    failure_capacity: int = Field(
+        200_000, ge=1, description="Capacity of the failure buffer D_failure (transitions)."
+    )
+
+
+def conv_output_hw(height: int, width: int) -> tuple[int, int]:
+    """Spatial size after the frame encoder (no padding): ``(n - kernel) // stride + 1`` per layer."""
+    for _, kernel, stride in CONV_LAYERS:
+        height, width = (height - kernel) // stride + 1, (width - kernel) // stride + 1
+    if height < 1 or width < 1:
+        raise ValueError("frames too small for the SE-Net's CNN")
+    return height, width
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
+    """ReLU MLP with a linear output layer."""
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width, device="meta"), nn.ReLU()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim, device="meta"))
+    return nn.Sequential(*layers)
+
+
+def frame_encoder(in_channels: int) -> nn.Sequential:
+    """The 32/64/64 CNN, flattened."""
+    layers: list[nn.Module] = []
+    for out_channels, kernel, stride in CONV_LAYERS:
+        layers += [nn.Conv2d(in_channels, out_channels, kernel, stride, device="meta"), nn.ReLU()]
+        in_channels = out_channels
+    layers.append(nn.Flatten())
+    return nn.Sequential(*layers)
+
+
+def init_from_generator_(module: nn.Module, generator: torch.Generator) -> nn.Module:
+    """Materialise ``module`` on the CPU and draw its parameters from ``generator``.
+
+    Same scheme as ``nn.Linear`` / ``nn.Conv2d``'s own ``reset_parameters`` (weight Kaiming-uniform
+    with ``a = sqrt(5)``, bias ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``), in module order.
+    """
+    module.to_empty(device="cpu")
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear | nn.Conv2d):
+            nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+            fan_in = layer.weight[0].numel()
+            bound = 1.0 / math.sqrt(fan_in)
+            nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
+    return module
+
+
+class SENet(nn.Module):
+    """``u = SE-Net(x)``: raw state ``x`` (batch first) to ``n_predicates`` linear utilities.
+
+    Args:
+        x_shape: shape of one raw state: ``(d,)`` for vectors, ``(C, H, W)`` for ``uint8`` frames.
+        n_predicates: N, the number of utilities.
+        config: widths (``config.hidden``); the training fields are read by ``SelfExplainer``.
+        generator: the run's torch generator; all initial weights come from it.
+    """
+
+    def __init__(
+        self,
+        x_shape: Sequence[int],
+        n_predicates: int,
+        config: SENetConfig,
+        generator: torch.Generator,
+    ):
+        super().__init__()
+        self.x_shape = tuple(int(n) for n in x_shape)
+        self.n_predicates = int(n_predicates)
+        if self.n_predicates < 1:
+            raise ValueError("the SE-Net needs at least one predicate")
+        if len(self.x_shape) == 1:
+            self.is_frames = False
+            self.encoder: nn.Module = nn.Identity()
+            features = self.x_shape[0]
+        elif len(self.x_shape) == 3:
+            self.is_frames = True
+            self.encoder = frame_encoder(self.x_shape[0])
+            height, width = conv_output_hw(*self.x_shape[1:])
+            features = CONV_LAYERS[-1][0] * height * width
+        else:
+            raise ValueError(f"x_shape must be (d,) or (C, H, W), got {self.x_shape}")
+        self.head = mlp(features, config.hidden, self.n_predicates)
+        init_from_generator_(self, generator)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, *x_shape) -> (B, N)``. Frames are scaled by 1/255 here."""
+        x = x.float() / 255.0 if self.is_frames else x.float()
+        return self.head(self.encoder(x))

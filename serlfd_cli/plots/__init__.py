@@ -1,0 +1,40 @@
+"""Figures and tables from tracked runs: learning curves, the results table, self-explanations.
+
+Plain functions for ``serlfd plot curves|table|explain``; imported lazily so that importing the
+package (and the CLI) does not pull in matplotlib or MLflow.
+
+- ``load_histories(tracking_uri, experiments=None, profile=None, include_running=False)``
+  (``plots.data``): per-episode metrics of every tracked seed as one DataFrame.
+- ``plot_curves(df, minmax=False, smooth=1)``, ``save_figure(fig, out_stem)`` (``plots.curves``).
+- ``results_table(df)``, ``write_table(table, out_stem)``, ``PAPER_FINAL_SCORES`` (``plots.table``).
+- ``load_explanation(path)``, ``save_explanation(path, ...)``, ``plot_explanation(record, max_steps=8)``
+  (``plots.explain``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "load_histories": "data",
+    "HISTORY_COLUMNS": "data",
+    "plot_curves": "curves",
+    "save_figure": "curves",
+    "results_table": "table",
+    "write_table": "table",
+    "PAPER_FINAL_SCORES": "table",
+    "ExplanationRecord": "explain",
+    "load_explanation": "explain",
+    "save_explanation": "explain",
+    "plot_explanation": "explain",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)

@@ -1,0 +1,166 @@
+"""Recipes: one YAML per (domain, agent) holding the paper's settings, validated on load.
+
+A recipe file has the sections of :class:`Recipe` plus ``profiles``: named sets of dotted
+overrides (``train.episodes: 3``) applied before validation. Command-line ``--set key=value``
+overrides are applied after the profile. Every error names the file and the dotted field.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from serlfd_cli.agents.sac import SACConfig
+from serlfd_cli.agents.sql import SQLConfig
+from serlfd_cli.agents.td3 import TD3Config
+from serlfd_cli.envs import DOMAINS
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.senet import SENetConfig
+from serlfd_cli.explain.shaping import ShapingConfig
+from serlfd_cli.replay import ReplayConfig
+
+PROFILES = ("smoke", "quick", "paper")
+AGENTS = ("td3", "sac", "sql")
+RECIPES_DIR = Path(os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes"))
+
+
+class TrainConfig(BaseModel):
+    """The outer loop of Algorithm 1."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    episodes: int = Field(3000, ge=1, description="Training episodes after pretraining and the random rollouts (x axis of the curves).")
+    batch_size: int = Field(64, ge=1, description="Agent minibatch size.")
+    updates_per_step: int = Field(2, ge=0, description="Agent gradient steps per environment step.")
+    pretrain_steps: int = Field(200, ge=0, description="Agent updates on the demonstrations alone before any rollout (shaping off).")
+    initial_random_steps: int = Field(5000, ge=0, description="Environment steps of uniformly random actions rolled out before training (the K random episodes of Algorithm 1).")
+    score_window: int = Field(100, ge=1, description="Episodes averaged for the reported score (the curves' y value).")
+    max_episode_steps: int | None = Field(None, ge=1, description="Override the domain's step limit (50 robot, 2000 Pacman).")
+
+
+class TrackingConfig(BaseModel):
+    """What the run writes besides its metrics."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    rerun_every: int = Field(100, ge=0, description="Record every K-th episode to Rerun and as an explanation artifact (0 = never).")
+    checkpoint_every: int = Field(100, ge=0, description="Checkpoint every N episodes for resume (0 = only at the start and the end).")
+    log_every: int = Field(10, ge=1, description="Flush metrics to the tracking store every N episodes.")
+
+
+class Recipe(BaseModel):
+    """A fully resolved experiment: the domain, the agent and every hyperparameter."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    domain: Literal["robot-push-simple", "robot-push", "robot-remove-and-push", "pacman"] = Field(description="Domain short name.")
+    agent: Literal["td3", "sac", "sql"] = Field(description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD).")
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    replay: ReplayConfig = Field(default_factory=ReplayConfig)
+    senet: SENetConfig = Field(default_factory=SENetConfig)
+    shaping: ShapingConfig = Field(default_factory=ShapingConfig)
+    tracking: TrackingConfig = Field(default_factory=TrackingConfig)
+    td3: TD3Config | None = None
+    sac: SACConfig | None = None
+    sql: SQLConfig | None = None
+
+    @model_validator(mode="after")
+    def _agent_section(self) -> Recipe:
+        if (self.agent == "sql") != (self.domain == "pacman"):
+            raise ValueError(f"agent {self.agent!r} does not fit domain {self.domain!r} (sql is for pacman, td3/sac for the robot)")
+        if getattr(self, self.agent) is None:
+            setattr(self, self.agent, {"td3": TD3Config, "sac": SACConfig, "sql": SQLConfig}[self.agent]())
+        return self
+
+    @property
+    def agent_config(self) -> TD3Config | SACConfig | SQLConfig:
+        return getattr(self, self.agent)
+
+    def flat_params(self) -> dict[str, Any]:
+        """Dotted key -> value for every setting that matters to this run (MLflow params)."""
+        data = self.model_dump(mode="json", exclude={a for a in AGENTS if a != self.agent})
+        return _flatten(data)
+
+
+def _flatten(data: dict, prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _set_dotted(data: dict, dotted: str, value: Any, source: str) -> None:
+    node = data
+    *parents, leaf = dotted.split(".")
+    for part in parents:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise SerlfdError(f"cannot set {dotted!r}: {part!r} is not a section", path=source, field=dotted)
+        node = child
+    node[leaf] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"train.episodes=10"`` -> ``("train.episodes", 10)``; the value is parsed as YAML."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise SerlfdError(f"override {text!r} is not key=value", field="--set")
+    try:
+        return key.strip(), yaml.safe_load(raw)
+    except yaml.YAMLError:
+        return key.strip(), raw
+
+
+def recipe_path(domain: str, agent: str) -> Path:
+    if domain not in DOMAINS:
+        raise SerlfdError(f"unknown domain {domain!r}; choose from {', '.join(DOMAINS)}", field="domain")
+    if agent not in AGENTS:
+        raise SerlfdError(f"unknown agent {agent!r}; choose from {', '.join(AGENTS)}", field="agent")
+    path = RECIPES_DIR / f"{domain}_{agent}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in RECIPES_DIR.glob("*.yaml"))
+        raise SerlfdError(f"no recipe for {domain} with {agent}; recipes: {', '.join(known)}", path=path)
+    return path
+
+
+def load_recipe(path: str | Path, profile: str = "paper", overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
+    """Read, apply the profile and the overrides, validate. Raises SerlfdError naming file and field."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise SerlfdError("recipe file not found", path=path) from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SerlfdError(f"not a readable YAML recipe ({first})", path=path) from None
+    if not isinstance(data, dict):
+        raise SerlfdError("a recipe must be a YAML mapping of sections", path=path)
+
+    profiles = data.pop("profiles", {}) or {}
+    if not isinstance(profiles, dict):
+        raise SerlfdError("must map profile names to overrides", path=path, field="profiles")
+    if profile not in PROFILES:
+        raise SerlfdError(f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}", field="profile")
+    profile_overrides = profiles.get(profile, {}) or {}
+    if not isinstance(profile_overrides, dict):
+        raise SerlfdError("must be a mapping of dotted keys to values", path=path, field=f"profiles.{profile}")
+    for key, value in profile_overrides.items():
+        _set_dotted(data, str(key), value, str(path))
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value, "--set")
+
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = ".".join(str(p) for p in err["loc"]) or None
+        raise SerlfdError(err["msg"], path=path, field=field) from None

@@ -1,0 +1,125 @@
+"""Runs one training from the command line: device and threads, tracking, resume, the progress bar."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.recipes import Recipe
+from serlfd_cli.variants import Variant, get_variant
+
+os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+
+def resolve_device(device: str) -> str:
+    if device != "cpu" and not device.startswith("cuda"):
+        raise SerlfdError(f"unknown device {device!r}; use cpu, cuda or cuda:N", field="--device")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise SerlfdError(f"device {device!r} requested but CUDA is not available here", field="--device")
+    return device
+
+
+def new_run_dir(results: Path, recipe: Recipe, variant: Variant, seed: int, profile: str) -> Path:
+    name = f"{recipe.domain}_{recipe.agent}_{variant.name}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
+    return Path(results) / "runs" / name
+
+
+def resolve_resume(ref: str, results: Path, tracker) -> Path:
+    """``--resume RUN``: a run folder, or a tracked run (id, id prefix or name) whose folder is tagged."""
+    from serlfd_cli.tracking import RUN_DIR_TAG
+
+    if Path(ref).is_dir():
+        return Path(ref)
+    if tracker is None:
+        raise SerlfdError(f"no run folder {ref!r} (without tracking, --resume takes a folder)", field="--resume")
+    from serlfd_cli.runs import find_tracked_run
+
+    run = find_tracked_run(tracker.client, ref)
+    folder = run.data.tags.get(RUN_DIR_TAG)
+    if not folder or not Path(folder).is_dir():
+        raise SerlfdError(f"run {run.info.run_id} has no run folder on this machine ({folder})", field="--resume")
+    return Path(folder)
+
+
+def make_tracker(results: Path, tracking_uri: str | None, track: bool):
+    if not track:
+        return None
+    from serlfd_cli.tracking.mlflow import MlflowTracker
+
+    return MlflowTracker(results=results, tracking_uri=tracking_uri)
+
+
+def run_training(
+    recipe: Recipe | None,
+    variant: Variant | None,
+    seed: int,
+    profile: str,
+    results: Path,
+    *,
+    device: str = "cpu",
+    threads: int | None = None,
+    tracking_uri: str | None = None,
+    track: bool = True,
+    resume: str | None = None,
+    parent_run_id: str | None = None,
+    quiet: bool = False,
+) -> dict[str, float]:
+    """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
+    from serlfd_cli.train import RUN_INFO, check_writable, train
+
+    device = resolve_device(device)
+    # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (SPEC section 10).
+    torch.set_flush_denormal(True)
+    if threads:
+        torch.set_num_threads(threads)
+    check_writable(Path(results))
+    tracker = make_tracker(results, tracking_uri, track)
+    if resume is not None:
+        run_dir = resolve_resume(resume, results, tracker)
+        try:
+            info = json.loads((run_dir / RUN_INFO).read_text())
+            recipe = Recipe.model_validate(info["recipe"])
+        except (OSError, ValueError, KeyError) as exc:
+            raise SerlfdError(f"not a resumable run folder ({type(exc).__name__})", path=run_dir / RUN_INFO) from None
+        variant, seed, profile = get_variant(info["variant"]), int(info["seed"]), info["profile"]
+    else:
+        run_dir = new_run_dir(results, recipe, variant, seed, profile)
+
+    console = Console(stderr=True, quiet=quiet)
+    console.print(
+        f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/] seed {seed} profile {profile}: "
+        f"{recipe.train.episodes} episodes{' (resumed)' if resume else ''} -> {run_dir}"
+    )
+    columns = (
+        TextColumn("ep {task.completed:>5.0f}/{task.total:.0f}"),
+        BarColumn(),
+        TextColumn("score100 {task.fields[score]:7.2f}  success {task.fields[success]:5.1%}  {task.fields[sps]:6.1f} steps/s"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+    )
+    t0 = time.perf_counter()
+    with Progress(*columns, console=console, transient=False, disable=quiet) as bar:
+        task = bar.add_task("train", total=recipe.train.episodes, score=0.0, success=0.0, sps=0.0)
+
+        def progress(episode: int, metrics: dict[str, float]) -> None:
+            bar.update(task, completed=episode, score=metrics["score_100"],
+                       success=metrics["success_rate_100"], sps=metrics["steps_per_second"])
+
+        summary = train(recipe, variant, seed, run_dir, profile=profile, device=device, tracker=tracker,
+                        parent_run_id=parent_run_id, resume=resume is not None, progress=progress)
+    where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
+    console.print(
+        f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "
+        f"final 100-episode score {summary['score_100']:.2f}, success rate {summary['success_rate_100']:.1%}; "
+        f"{where}; run folder {run_dir}"
+    )
+    return summary

@@ -1,0 +1,292 @@
+"""`serlfd runs` and `serlfd view RUN`: the tracked runs as a table, a run's Rerun recording.
+
+Both read the MLflow store the trainer writes (see ``serlfd_cli.tracking.mlflow``): the
+embedded ``sqlite:///<results>/mlflow.db`` by default, ``$MLFLOW_TRACKING_URI`` or
+``--tracking-uri`` otherwise. The command functions use ``Annotated`` typer options, so they
+can be registered as they are (``app.command("runs")(runs_command)``) and called directly.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.tracking import (
+    AGENT_TAG,
+    DOMAIN_TAG,
+    KIND_SEED,
+    KIND_TAG,
+    MLFLOW_PARENT_TAG,
+    PROFILE_TAG,
+    RERUN_PATH_TAG,
+    SEED_TAG,
+    VARIANT_TAG,
+)
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from mlflow import MlflowClient
+    from mlflow.entities import Run
+
+COLUMNS = [
+    "domain",
+    "agent",
+    "variant",
+    "seed",
+    "profile",
+    "episodes",
+    "score_100",
+    "success_rate_100",
+    "status",
+    "run_id",
+    "start_time",
+    "run_name",
+    "kind",
+    "parent_run_id",
+    "experiment",
+]
+
+TrackingUriOption = Annotated[
+    str | None,
+    typer.Option("--tracking-uri", help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
+]
+ResultsOption = Annotated[Path, typer.Option("--results", help="Results folder holding mlflow.db and the runs.")]
+
+
+def _latest(run: Run, key: str) -> tuple[float, int | None]:
+    """(value, step) of the run's latest ``key`` (MLflow keeps the value at the largest step)."""
+    for metric in run.data.to_proto().metrics:
+        if metric.key == key:
+            return float(metric.value), int(metric.step)
+    return math.nan, None
+
+
+def _seed(text: str | None) -> Any:
+    try:
+        return int(text) if text is not None else None
+    except ValueError:
+        return text
+
+
+def _all_experiments(client: MlflowClient) -> list:
+    from mlflow.entities import ViewType
+
+    from serlfd_cli.tracking.mlflow import with_retry
+
+    experiments, token = [], None
+    while True:
+        page = with_retry(client.search_experiments, view_type=ViewType.ACTIVE_ONLY, page_token=token)
+        experiments.extend(page)
+        token = page.token
+        if not token:
+            return experiments
+
+
+def tracked_runs(client: MlflowClient, include_parents: bool = False) -> list[tuple[Run, str]]:
+    """Every serlfd run in the store (seed runs; parents too when asked), with its experiment name."""
+    from mlflow.entities import ViewType
+
+    from serlfd_cli.tracking.mlflow import with_retry
+
+    experiments = _all_experiments(client)
+    names = {e.experiment_id: e.name for e in experiments}
+    ids = list(names)
+    filter_string = "" if include_parents else f"tags.`{KIND_TAG}` = '{KIND_SEED}'"
+    found: list[tuple[Run, str]] = []
+    for start in range(0, len(ids), 100):
+        token = None
+        while True:
+            page = with_retry(
+                client.search_runs,
+                ids[start : start + 100],
+                filter_string=filter_string,
+                run_view_type=ViewType.ACTIVE_ONLY,
+                max_results=1000,
+                page_token=token,
+            )
+            found.extend((r, names.get(r.info.experiment_id, "")) for r in page if KIND_TAG in r.data.tags)
+            token = page.token
+            if not token:
+                break
+    return found
+
+
+def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame:
+    """One row per tracked run: domain, agent, variant, seed, profile, episodes (last step of
+    ``score``), score_100, success_rate_100 (latest values), status, run_id, start_time (UTC),
+    run_name, kind, parent_run_id, experiment. Sorted by domain, agent, variant, seed, start."""
+    import pandas as pd
+
+    from serlfd_cli.tracking.mlflow import open_client
+
+    client = open_client(tracking_uri)
+    rows = []
+    for run, experiment in tracked_runs(client, include_parents=include_parents):
+        tags = run.data.tags
+        _, episodes = _latest(run, "score")
+        rows.append({
+            "domain": tags.get(DOMAIN_TAG),
+            "agent": tags.get(AGENT_TAG),
+            "variant": tags.get(VARIANT_TAG),
+            "seed": _seed(tags.get(SEED_TAG)),
+            "profile": tags.get(PROFILE_TAG),
+            "episodes": episodes or 0,
+            "score_100": _latest(run, "score_100")[0],
+            "success_rate_100": _latest(run, "success_rate_100")[0],
+            "status": run.info.status,
+            "run_id": run.info.run_id,
+            "start_time": pd.to_datetime(run.info.start_time, unit="ms", utc=True),
+            "run_name": run.info.run_name,
+            "kind": tags.get(KIND_TAG),
+            "parent_run_id": tags.get(MLFLOW_PARENT_TAG),
+            "experiment": experiment,
+        })
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    if not df.empty:
+        df = df.sort_values(["domain", "agent", "variant", "seed", "start_time"], na_position="last", key=_sort_key)
+        df = df.reset_index(drop=True)
+    return df
+
+
+def _sort_key(col: pd.Series) -> pd.Series:
+    return col.astype(str) if col.name in ("domain", "agent", "variant") else col
+
+
+def _store_missing(tracking_uri: str) -> bool:
+    from serlfd_cli.tracking.mlflow import sqlite_path
+
+    db = sqlite_path(tracking_uri)
+    return db is not None and not db.exists()
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def runs_command(
+    tracking_uri: TrackingUriOption = None,
+    results: ResultsOption = Path("results"),
+    domain: Annotated[str | None, typer.Option(help="Only this domain.")] = None,
+    agent: Annotated[str | None, typer.Option(help="Only this agent.")] = None,
+    variant: Annotated[str | None, typer.Option(help="Only this variant.")] = None,
+    parents: Annotated[bool, typer.Option("--parents", help="Also list parent (group) runs.")] = False,
+) -> None:
+    """List the tracked runs: one row per seed with its episodes, score and status."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from serlfd_cli.tracking.mlflow import resolve_tracking_uri
+
+    console = Console()
+    uri = resolve_tracking_uri(results, tracking_uri)
+    if _store_missing(uri):
+        console.print(f"no runs tracked yet ({uri} does not exist)")
+        return
+    df = runs_table(uri, include_parents=parents)
+    for column, wanted in (("domain", domain), ("agent", agent), ("variant", variant)):
+        if wanted is not None:
+            df = df[df[column] == wanted]
+    if df.empty:
+        console.print(f"no tracked runs match in {uri}")
+        return
+    table = Table(title=f"serlfd runs ({uri})", show_lines=False)
+    shown = ["domain", "agent", "variant", "seed", "profile", "episodes", "score_100", "success_rate_100", "status", "run_id", "start_time"]
+    for column in shown:
+        justify = "right" if column in ("seed", "episodes", "score_100", "success_rate_100") else "left"
+        table.add_column(column, justify=justify, no_wrap=column == "run_id")
+    colours = {"FINISHED": "green", "RUNNING": "cyan", "FAILED": "red", "KILLED": "yellow"}
+    for row in df.itertuples(index=False):
+        values = []
+        for column in shown:
+            value = getattr(row, column)
+            if column == "start_time":
+                values.append(value.strftime("%Y-%m-%d %H:%M"))
+            elif column == "status":
+                values.append(f"[{colours.get(value, 'white')}]{value}[/]")
+            else:
+                values.append(_fmt(value))
+        table.add_row(*values)
+    console.print(table)
+
+
+def find_tracked_run(client: MlflowClient, ref: str) -> Run:
+    """A run by id, unique id prefix or run name; SerlfdError when none or several match."""
+    from mlflow.exceptions import MlflowException
+
+    from serlfd_cli.tracking.mlflow import with_retry
+
+    ref = ref.strip()
+    if not ref:
+        raise SerlfdError("give a run id, id prefix or run name", field="RUN")
+    try:
+        return with_retry(client.get_run, ref)
+    except MlflowException:
+        pass
+    matches = [r for r, _ in tracked_runs(client, include_parents=True)
+               if r.info.run_id.startswith(ref) or r.info.run_name == ref]
+    if not matches:
+        raise SerlfdError(f"no tracked run matches {ref!r} (see `serlfd runs`)", field="RUN")
+    if len(matches) > 1:
+        listed = ", ".join(f"{r.info.run_id[:12]} ({r.info.run_name})" for r in matches[:5])
+        more = f" and {len(matches) - 5} more" if len(matches) > 5 else ""
+        raise SerlfdError(f"{ref!r} matches {len(matches)} runs: {listed}{more}; give more of the id", field="RUN")
+    return matches[0]
+
+
+def recording_path(client: MlflowClient, run: Run, results: Path) -> Path:
+    """The run's ``.rrd``: the file named by its ``serlfd.rerun_path`` tag (relative paths are
+    relative to ``results``), else a ``.rrd`` artifact of the run, downloaded to
+    ``<results>/rerun_downloads/<run_id>/``."""
+    from serlfd_cli.tracking.mlflow import with_retry
+
+    tagged = run.data.tags.get(RERUN_PATH_TAG)
+    if tagged:
+        path = Path(tagged).expanduser()
+        if not path.is_absolute():
+            path = Path(results) / path
+        if path.is_file():
+            return path.resolve()
+    try:
+        listing = with_retry(client.list_artifacts, run.info.run_id)
+        candidates = [f.path for f in listing if not f.is_dir and f.path.endswith(".rrd")]
+        for folder in (f.path for f in listing if f.is_dir and f.path in ("rerun", "recordings")):
+            candidates += [f.path for f in with_retry(client.list_artifacts, run.info.run_id, folder)
+                           if not f.is_dir and f.path.endswith(".rrd")]
+    except Exception:
+        candidates = []
+    if candidates:
+        dst = Path(results).resolve() / "rerun_downloads" / run.info.run_id
+        dst.mkdir(parents=True, exist_ok=True)
+        return Path(with_retry(client.download_artifacts, run.info.run_id, sorted(candidates)[0], str(dst)))
+    if tagged:
+        raise SerlfdError(f"the Rerun recording of run {run.info.run_id} is missing", path=tagged, field="RUN")
+    raise SerlfdError(
+        f"run {run.info.run_id} has no Rerun recording (train with tracking.rerun_every > 0)", field="RUN"
+    )
+
+
+def view_command(
+    run: Annotated[str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")],
+    tracking_uri: TrackingUriOption = None,
+    results: ResultsOption = Path("results"),
+) -> None:
+    """Open a run's Rerun recording (camera, predicates, utilities, rewards) in the viewer."""
+    from rich.console import Console
+
+    from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri
+    from serlfd_cli.tracking.rerun import open_viewer
+
+    uri = resolve_tracking_uri(results, tracking_uri)
+    if _store_missing(uri):
+        raise SerlfdError(f"no runs tracked yet ({uri} does not exist)", field="--tracking-uri")
+    client = open_client(uri)
+    found = find_tracked_run(client, run)
+    Console().print(open_viewer(recording_path(client, found, results)), highlight=False, soft_wrap=True)

@@ -1,0 +1,574 @@
+"""MLflow tracking: one experiment per (domain, agent), one run per seed, metrics in batches.
+
+Store. Embedded by default: ``sqlite:///<results>/mlflow.db`` (absolute path), artifacts under
+``<results>/mlartifacts/<domain>_<agent>/``. An explicit ``tracking_uri`` argument wins, then the
+``MLFLOW_TRACKING_URI`` environment variable; a remote ``mlflow server`` URI (``http://...``)
+works unchanged because only :class:`mlflow.MlflowClient` calls that exist in the REST API are
+used (create/get experiment, create/update run, log_batch, set_tag, search_runs,
+get_metric_history, artifacts), never the fluent ``mlflow.start_run`` global state.
+
+Metrics. ``log_episode`` only appends to a buffer; ``flush`` sends it with ``log_batch`` in
+chunks of 1,000 metrics (the MLflow per-request limit). ``mlflow.log_metric`` costs ~3.8 ms
+a call on SQLite, 1,000 metrics in one batch ~0.2 s (SPEC section 10).
+
+Non-finite values, checked against MLflow 3.18: NaN is accepted by ``log_batch`` and stored
+as NaN (SQL stores keep an ``is_nan`` flag; ``get_metric_history`` gives ``nan`` back);
++/-inf are accepted but stored as +/-1.7976931348623157e308 (SQL cannot hold infinities).
+They are logged as they come: the trainer stops on NaN losses itself.
+
+SQLite and several worker processes. MLflow already sets ``PRAGMA busy_timeout = 20000`` on
+its sessions, but SQLite still answers "database is locked" at once when a reader's
+transaction has to be upgraded to a writer while another process writes, and the first
+processes to open a fresh file race to create the schema (two of them running the
+migrations at once fails). So every store call goes through :func:`with_retry` (exponential
+backoff with jitter on "database is locked"), and the first open of a SQLite file is done
+under an exclusive ``flock`` on ``<db>.lock``. Retrying ``log_batch`` is idempotent: a metric
+with the same key, step, timestamp and value is de-duplicated by the store.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import re
+import subprocess
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+from urllib.parse import unquote
+
+import yaml
+from mlflow import MlflowClient
+from mlflow.entities import Experiment, Metric, Param, Run, RunTag, ViewType
+from mlflow.exceptions import MlflowException
+
+import serlfd_cli
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.tracking import (
+    AGENT_TAG,
+    DOMAIN_TAG,
+    GIT_COMMIT_TAG,
+    GIT_DIRTY_TAG,
+    KIND_PARENT,
+    KIND_SEED,
+    KIND_TAG,
+    MLFLOW_GIT_COMMIT_TAG,
+    MLFLOW_PARENT_TAG,
+    PROFILE_TAG,
+    RESUMED_TAG,
+    SEED_TAG,
+    VARIANT_TAG,
+    VERSION_TAG,
+)
+
+# MLflow REST limits (mlflow/utils/validation.py, the same on a remote server of the pinned range).
+MAX_METRICS_PER_BATCH = 1000
+MAX_PARAMS_TAGS_PER_BATCH = 100
+MAX_PARAM_VAL_LENGTH = 6000
+MAX_TAG_VAL_LENGTH = 8000
+MAX_KEY_LENGTH = 250
+TRUNCATED_MARKER = "...[truncated]"
+
+DB_FILENAME = "mlflow.db"
+ARTIFACTS_DIRNAME = "mlartifacts"
+SCORE_METRIC = "score"
+TERMINAL_STATUSES = ("FINISHED", "FAILED", "KILLED")
+
+# Valid metric/param names: MLflow's rule on POSIX (alphanumerics, _ - . space : /).
+_KEY_RE = re.compile(r"^[/\w.\- :]*$")
+_QUOTE_RE = re.compile(r"['\"\\]")
+
+T = TypeVar("T")
+
+
+class RecipeLike(Protocol):
+    domain: str
+    agent: str
+
+    def flat_params(self) -> dict[str, Any]: ...
+
+    def model_dump(self, *args: Any, **kwargs: Any) -> dict[str, Any]: ...
+
+
+# --------------------------------------------------------------------------------------------
+# URIs, the client, retries
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_tracking_uri(results: Path | str, explicit: str | None = None) -> str:
+    """The tracking URI to use: ``explicit``, else ``$MLFLOW_TRACKING_URI``, else the embedded
+    SQLite file ``sqlite:///<absolute results>/mlflow.db``. Explicit and environment URIs are
+    returned unchanged (a remote server URI must keep working)."""
+    if explicit is not None and explicit.strip():
+        return explicit.strip()
+    env = os.environ.get("MLFLOW_TRACKING_URI", "").strip()
+    if env:
+        return env
+    return f"sqlite:///{Path(results).expanduser().resolve() / DB_FILENAME}"
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (``None`` for other stores and ``:memory:``)."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    raw = unquote(uri[len("sqlite:///"):].split("?", 1)[0])
+    if not raw or raw == ":memory:":
+        return None
+    return Path(raw)
+
+
+def _is_locked_error(exc: BaseException) -> bool:
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        text = str(cur).lower()
+        if "database is locked" in text or "database table is locked" in text:
+            return True
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
+_jitter = random.Random()  # its own generator: never touch the global random state of a run
+
+
+def with_retry(fn: Callable[..., T], *args: Any, attempts: int = 8, base_delay: float = 0.05, **kwargs: Any) -> T:
+    """Call ``fn``; on SQLite "database is locked" wait (0.05 s doubling, jittered) and retry.
+
+    Other errors are raised at once; the last locked error is raised after ``attempts`` tries
+    (about 6 s of waiting in all, on top of SQLite's own 20 s busy timeout per try)."""
+    for attempt in range(attempts):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:
+            if attempt == attempts - 1 or not _is_locked_error(exc):
+                raise
+            time.sleep(base_delay * (2**attempt) * (0.5 + _jitter.random()))
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: rely on the retries alone
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def open_client(tracking_uri: str) -> MlflowClient:
+    """An ``MlflowClient`` for the URI. For SQLite the first open (which creates the schema)
+    is serialized across processes with a file lock next to the database."""
+    db = sqlite_path(tracking_uri)
+    if db is None:
+        return MlflowClient(tracking_uri=tracking_uri)
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with _file_lock(db.with_name(db.name + ".lock")):
+        return with_retry(MlflowClient, tracking_uri=tracking_uri)
+
+
+# --------------------------------------------------------------------------------------------
+# Small helpers
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=1)
+def git_state() -> tuple[str, str]:
+    """(commit, dirty) of the repository holding this package: ``("unknown", "unknown")`` when
+    git or the repository is missing."""
+    root = Path(serlfd_cli.__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown", "unknown"
+    if not commit:
+        return "unknown", "unknown"
+    try:
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root, capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()
+        dirty = "true" if status else "false"
+    except (OSError, subprocess.SubprocessError):
+        dirty = "unknown"
+    return commit, dirty
+
+
+def experiment_name(domain: str, agent: str) -> str:
+    return f"{domain}/{agent}"
+
+
+def default_run_name(variant: str, seed: int, profile: str) -> str:
+    return f"{variant}-seed{seed}-{profile}"
+
+
+def _param_value(value: Any) -> str:
+    text = json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
+    if len(text) > MAX_PARAM_VAL_LENGTH:  # the full value is in the recipe.yaml artifact
+        text = text[: MAX_PARAM_VAL_LENGTH - len(TRUNCATED_MARKER)] + TRUNCATED_MARKER
+    return text
+
+
+def _tag_value(value: Any) -> str:
+    text = str(value)
+    if len(text) > MAX_TAG_VAL_LENGTH:
+        text = text[: MAX_TAG_VAL_LENGTH - len(TRUNCATED_MARKER)] + TRUNCATED_MARKER
+    return text
+
+
+def _check_key(key: str, what: str) -> None:
+    if not isinstance(key, str) or not key or len(key) > MAX_KEY_LENGTH or not _KEY_RE.match(key):
+        raise SerlfdError(
+            f"{what} name {key!r} is not a valid MLflow key (1-{MAX_KEY_LENGTH} characters: "
+            "letters, digits, _ - . : / and spaces)",
+            field=str(key),
+        )
+
+
+def _chunks(items: Sequence[T], size: int) -> Iterator[Sequence[T]]:
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def recipe_yaml(recipe: RecipeLike, variant: str, seed: int, profile: str) -> str:
+    """The fully resolved recipe as YAML; ``load_recipe`` reads it back to the same Recipe."""
+    data = recipe.model_dump(mode="json")
+    # Validation fills the active agent's section; the other agents' sections are None.
+    data = {k: v for k, v in data.items() if not (k in ("td3", "sac", "sql") and v is None)}
+    header = (
+        f"# serlfd {serlfd_cli.__version__}: fully resolved recipe of one run\n"
+        f"# variant: {variant}  seed: {seed}  profile: {profile}  git: {git_state()[0]}\n"
+    )
+    return header + yaml.safe_dump(data, sort_keys=False)
+
+
+def _quote(value: Any, field: str) -> str:
+    text = str(value)
+    if _QUOTE_RE.search(text):
+        raise SerlfdError(f"value {text!r} may not contain quotes or backslashes", field=field)
+    return f"'{text}'"
+
+
+def last_step(client: MlflowClient, run_id: str, key: str = SCORE_METRIC) -> int:
+    """Largest step logged for metric ``key`` of the run (0 when nothing was logged).
+    Episodes are counted from 1 (``Trainer.episode`` after its increment), so this is the
+    number of episodes done."""
+    history = with_retry(client.get_metric_history, run_id, key)
+    return max((int(m.step) for m in history), default=0)
+
+
+def _get_experiment(client: MlflowClient, experiment: str | Experiment) -> Experiment | None:
+    if isinstance(experiment, Experiment):
+        return experiment
+    exp = with_retry(client.get_experiment_by_name, str(experiment))
+    if exp is None and str(experiment).isdigit():
+        try:
+            exp = with_retry(client.get_experiment, str(experiment))
+        except MlflowException:
+            exp = None
+    return exp
+
+
+def find_run(
+    client: MlflowClient,
+    experiment: str | Experiment,
+    domain: str,
+    agent: str,
+    variant: str,
+    seed: int,
+    profile: str,
+) -> Run | None:
+    """The newest (by start time) non-deleted seed run with these tags in ``experiment`` (a
+    name such as ``"robot-push/td3"``, an id or an Experiment), or ``None``. The caller decides
+    what its status means (FINISHED: skip it; RUNNING/FAILED/KILLED: resume or redo)."""
+    exp = _get_experiment(client, experiment)
+    if exp is None:
+        return None
+    filter_string = " and ".join(
+        f"tags.`{key}` = {_quote(value, key)}"
+        for key, value in (
+            (KIND_TAG, KIND_SEED),
+            (DOMAIN_TAG, domain),
+            (AGENT_TAG, agent),
+            (VARIANT_TAG, variant),
+            (SEED_TAG, int(seed)),
+            (PROFILE_TAG, profile),
+        )
+    )
+    runs = with_retry(
+        client.search_runs,
+        [exp.experiment_id],
+        filter_string=filter_string,
+        run_view_type=ViewType.ACTIVE_ONLY,
+        max_results=1,
+        order_by=["attributes.start_time DESC"],
+    )
+    return runs[0] if runs else None
+
+
+# --------------------------------------------------------------------------------------------
+# The tracker
+# --------------------------------------------------------------------------------------------
+
+
+class MlflowTracker:
+    """One tracked run at a time (per tracker); several trackers may share one store.
+
+    Typical use by the trainer::
+
+        tracker = MlflowTracker(results, tracking_uri)      # None -> env var -> sqlite default
+        run_id = tracker.start(recipe, variant.name, seed, profile)   # or tracker.resume(run_id)
+        for ...:
+            tracker.log_episode(episode, metrics)           # buffered
+            if episode % recipe.tracking.log_every == 0:
+                tracker.flush()
+        tracker.set_tag(RERUN_PATH_TAG, str(rrd_path))
+        tracker.log_artifact(run_dir / "metrics.csv")
+        tracker.set_terminated("FINISHED")                  # flushes first
+
+    As a context manager it ends the current run FINISHED, or FAILED on an exception
+    (KILLED on KeyboardInterrupt).
+    """
+
+    def __init__(self, results: Path | str = "results", tracking_uri: str | None = None):
+        self.results = Path(results).expanduser().resolve()
+        self.tracking_uri = resolve_tracking_uri(self.results, tracking_uri)
+        self.client = open_client(self.tracking_uri)
+        self.run_id: str | None = None
+        self._buffer: list[Metric] = []
+        self._known_keys: set[str] = set()
+        self._experiments: dict[str, str] = {}
+
+    # -- experiments ---------------------------------------------------------------------
+
+    def _artifact_location(self, domain: str, agent: str) -> str | None:
+        db = sqlite_path(self.tracking_uri)
+        if db is None:  # remote server or other store: the server decides
+            return None
+        return (db.expanduser().resolve().parent / ARTIFACTS_DIRNAME / f"{domain}_{agent}").as_uri()
+
+    def experiment_id(self, domain: str, agent: str) -> str:
+        """Id of the experiment ``"<domain>/<agent>"``, created (or restored) when missing."""
+        name = experiment_name(domain, agent)
+        if name in self._experiments:
+            return self._experiments[name]
+        exp = with_retry(self.client.get_experiment_by_name, name)
+        if exp is None:
+            try:
+                exp_id = with_retry(
+                    self.client.create_experiment,
+                    name,
+                    artifact_location=self._artifact_location(domain, agent),
+                    tags={DOMAIN_TAG: domain, AGENT_TAG: agent},
+                )
+            except MlflowException as exc:
+                # Another worker created it between our lookup and our create.
+                exp = with_retry(self.client.get_experiment_by_name, name)
+                if exp is None:
+                    raise SerlfdError(f"cannot create MLflow experiment {name!r}: {exc.message}",
+                                      path=self.tracking_uri) from None
+                exp_id = exp.experiment_id
+        else:
+            exp_id = exp.experiment_id
+            if exp.lifecycle_stage == "deleted":
+                with_retry(self.client.restore_experiment, exp_id)
+        self._experiments[name] = exp_id
+        return exp_id
+
+    # -- runs ----------------------------------------------------------------------------
+
+    def _base_tags(self, domain: str, agent: str, profile: str, kind: str) -> dict[str, str]:
+        commit, dirty = git_state()
+        return {
+            KIND_TAG: kind,
+            DOMAIN_TAG: domain,
+            AGENT_TAG: agent,
+            PROFILE_TAG: profile,
+            VERSION_TAG: serlfd_cli.__version__,
+            GIT_COMMIT_TAG: commit,
+            GIT_DIRTY_TAG: dirty,
+            MLFLOW_GIT_COMMIT_TAG: commit,
+        }
+
+    def _switch(self) -> None:
+        """Before another run becomes current: send what the current one still buffers."""
+        if self._buffer:
+            self.flush()
+
+    def _require_run(self, run_id: str, field: str = "run") -> Run:
+        try:
+            run = with_retry(self.client.get_run, run_id)
+        except MlflowException:
+            raise SerlfdError(f"no MLflow run {run_id!r} in {self.tracking_uri}", field=field) from None
+        if run.info.lifecycle_stage == "deleted":
+            raise SerlfdError(f"MLflow run {run_id!r} is deleted", field=field)
+        return run
+
+    def start(
+        self,
+        recipe: RecipeLike,
+        variant_name: str,
+        seed: int,
+        profile: str,
+        parent_run_id: str | None = None,
+        run_name: str | None = None,
+    ) -> str:
+        """Create the run of one seed (nested under ``parent_run_id`` when given), log the
+        resolved recipe as params and as ``recipe.yaml``, tag it; it becomes the current run."""
+        self._switch()
+        params = recipe.flat_params()
+        for key in params:
+            _check_key(key, "param")
+        exp_id = self.experiment_id(recipe.domain, recipe.agent)
+        tags = self._base_tags(recipe.domain, recipe.agent, profile, KIND_SEED)
+        tags[VARIANT_TAG] = variant_name
+        tags[SEED_TAG] = str(int(seed))
+        if parent_run_id:
+            self._require_run(parent_run_id, field="parent_run_id")
+            tags[MLFLOW_PARENT_TAG] = parent_run_id
+        name = run_name or default_run_name(variant_name, seed, profile)
+        run = with_retry(self.client.create_run, exp_id, tags=tags, run_name=name)
+        run_id = run.info.run_id
+        try:
+            entities = [Param(k, _param_value(v)) for k, v in params.items()]
+            for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
+                with_retry(self.client.log_batch, run_id, params=chunk, synchronous=True)
+            with_retry(self.client.log_text, run_id, recipe_yaml(recipe, variant_name, seed, profile), "recipe.yaml")
+        except BaseException:
+            with contextlib.suppress(Exception):
+                self.client.set_terminated(run_id, "FAILED")
+            raise
+        self.run_id = run_id
+        return run_id
+
+    def start_parent(self, domain: str, agent: str, profile: str, name: str) -> str:
+        """Create a parent run (an ablation or a group of seeds); the current run is unchanged.
+        End it with ``set_terminated(status, run_id=parent_id)``."""
+        exp_id = self.experiment_id(domain, agent)
+        tags = self._base_tags(domain, agent, profile, KIND_PARENT)
+        run = with_retry(self.client.create_run, exp_id, tags=tags, run_name=name)
+        return run.info.run_id
+
+    def resume(self, run_id: str) -> int:
+        """Re-open an existing run (status back to RUNNING), make it current and return the last
+        logged episode of metric ``score`` (0 when none), so the trainer can check continuity
+        with its checkpoint and skip episodes already logged. (MLflow keeps the old end time
+        until the run is terminated again.)"""
+        self._require_run(run_id)
+        self._switch()
+        with_retry(self.client.update_run, run_id, status="RUNNING")
+        last = last_step(self.client, run_id, SCORE_METRIC)
+        with_retry(self.client.set_tag, run_id, RESUMED_TAG, str(last), synchronous=True)
+        self.run_id = run_id
+        return last
+
+    # -- metrics -------------------------------------------------------------------------
+
+    def _current(self) -> str:
+        if self.run_id is None:
+            raise SerlfdError("no current MLflow run: call start() or resume() first")
+        return self.run_id
+
+    def log_episode(self, episode: int, metrics: Mapping[str, float]) -> None:
+        """Buffer one episode's metrics at step ``episode`` (timestamp now, in ms). Nothing is
+        sent until :meth:`flush`. NaN is kept as NaN, +/-inf becomes +/-max float in the store."""
+        self._current()
+        step = int(episode)
+        timestamp = int(time.time() * 1000)
+        append = self._buffer.append
+        for key, value in metrics.items():
+            if key not in self._known_keys:
+                _check_key(key, "metric")
+                self._known_keys.add(key)
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                raise SerlfdError(f"metric value {value!r} at episode {step} is not a number", field=key) from None
+            append(Metric(key, number, timestamp, step))
+
+    @property
+    def pending(self) -> int:
+        """Metrics buffered and not yet sent."""
+        return len(self._buffer)
+
+    def flush(self) -> int:
+        """Send the buffered metrics with ``log_batch`` (1,000 per request); returns how many.
+        On an error the metrics not yet sent stay buffered."""
+        if not self._buffer:
+            return 0
+        run_id = self._current()
+        sent = 0
+        while self._buffer:
+            chunk = self._buffer[:MAX_METRICS_PER_BATCH]
+            with_retry(self.client.log_batch, run_id, metrics=chunk, synchronous=True)
+            del self._buffer[: len(chunk)]
+            sent += len(chunk)
+        return sent
+
+    # -- tags, artifacts, end ------------------------------------------------------------
+
+    def set_tag(self, key: str, value: Any, run_id: str | None = None) -> None:
+        with_retry(self.client.set_tag, run_id or self._current(), key, _tag_value(value), synchronous=True)
+
+    def set_tags(self, tags: Mapping[str, Any], run_id: str | None = None) -> None:
+        entities = [RunTag(k, _tag_value(v)) for k, v in tags.items()]
+        target = run_id or self._current()
+        for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
+            with_retry(self.client.log_batch, target, tags=chunk, synchronous=True)
+
+    def log_artifact(self, path: Path | str, artifact_path: str | None = None, run_id: str | None = None) -> None:
+        """Upload a file (or a folder) to the run's artifacts, under ``artifact_path``."""
+        path = Path(path)
+        if not path.exists():
+            raise SerlfdError("artifact to log does not exist", path=path)
+        target = run_id or self._current()
+        if path.is_dir():
+            with_retry(self.client.log_artifacts, target, str(path), artifact_path)
+        else:
+            with_retry(self.client.log_artifact, target, str(path), artifact_path)
+
+    def set_terminated(self, status: str = "FINISHED", run_id: str | None = None) -> None:
+        """End a run: ``"FINISHED" | "FAILED" | "KILLED"``. Ending the current run flushes it
+        first (a failing flush still ends the run, then raises)."""
+        if status not in TERMINAL_STATUSES:
+            raise SerlfdError(f"unknown run status {status!r}; use {', '.join(TERMINAL_STATUSES)}", field="status")
+        target = run_id or self._current()
+        error: BaseException | None = None
+        if target == self.run_id:
+            try:
+                self.flush()
+            except Exception as exc:  # still end the run, then report
+                error, status = exc, "FAILED"
+                self._buffer.clear()
+        with_retry(self.client.set_terminated, target, status)
+        if target == self.run_id:
+            self.run_id = None
+        if error is not None:
+            raise error
+
+    def __enter__(self) -> MlflowTracker:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self.run_id is None:
+            return
+        if exc_type is None:
+            self.set_terminated("FINISHED")
+        else:
+            status = "KILLED" if issubclass(exc_type, KeyboardInterrupt) else "FAILED"
+            with contextlib.suppress(Exception):
+                self.set_terminated(status)
+

@@ -1,0 +1,581 @@
+"""Algorithm 1 of the paper (SERLfD), top to bottom.
+
+1. Initialise the agent, the SE-Net and the buffers D_success, D_failure (SE-Net) and D_RL (agent).
+2. Put the demonstrations into D_success and D_RL; pretrain the agent on D_RL (shaping off).
+3. Roll out random-policy episodes into D_RL and into D_success / D_failure by outcome.
+4. Every episode: update the SE-Net on success vs failure samples; roll out one episode with the
+   agent, updating it ``updates_per_step`` times per environment step on batches whose states are
+   augmented with p (and u) and whose rewards are shaped with the *current* SE-Net; file the episode
+   into D_RL and into D_success or D_failure by its outcome.
+
+The variant (``serlfd_cli.variants``) decides what the agent sees and which reward it gets.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from serlfd_cli.agents.base import AgentBatch
+from serlfd_cli.agents.sac import SACfD
+from serlfd_cli.agents.sql import SQLfD
+from serlfd_cli.agents.td3 import TD3fD
+from serlfd_cli.demos import Trajectory, load_demos
+from serlfd_cli.envs import make_env, split_observation
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.discriminator import SelfExplainer, airl_reward
+from serlfd_cli.explain.shaping import potential, shaping_term
+from serlfd_cli.recipes import Recipe
+from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
+from serlfd_cli.seeding import RunRNG
+from serlfd_cli.tracking import RERUN_PATH_TAG, RUN_DIR_TAG
+from serlfd_cli.variants import Variant
+
+
+@dataclass
+class Episode:
+    """One rollout, as arrays ready for the buffers."""
+
+    x: list = field(default_factory=list)
+    p: list = field(default_factory=list)
+    a: list = field(default_factory=list)
+    r: list = field(default_factory=list)
+    x2: list = field(default_factory=list)
+    p2: list = field(default_factory=list)
+    terminated: list = field(default_factory=list)
+    truncated: list = field(default_factory=list)
+    success: bool = False
+    frames: list = field(default_factory=list)
+    utilities: list = field(default_factory=list)
+    shaped: list = field(default_factory=list)
+
+    @property
+    def score(self) -> float:
+        return float(np.sum(self.r))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "x": np.asarray(self.x),
+            "p": np.asarray(self.p, dtype=np.float32),
+            "a": np.asarray(self.a),
+            "r": np.asarray(self.r, dtype=np.float32),
+            "x2": np.asarray(self.x2),
+            "p2": np.asarray(self.p2, dtype=np.float32),
+            "terminated": np.asarray(self.terminated, dtype=bool),
+            "truncated": np.asarray(self.truncated, dtype=bool),
+        }
+
+
+def _demo_arrays(traj: Trajectory) -> dict[str, np.ndarray]:
+    return {k: getattr(traj, k) for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")}
+
+
+def build_agent(recipe: Recipe, x_shape: tuple[int, ...], z_dim: int, env, device: str, generator: torch.Generator):
+    cfg = recipe.agent_config
+    if recipe.agent == "td3":
+        return TD3fD(cfg, x_shape, z_dim, env.action_space, device, generator)
+    if recipe.agent == "sac":
+        return SACfD(cfg, x_shape, z_dim, env.action_space, device, generator)
+    return SQLfD(cfg, x_shape, z_dim, int(env.action_space.n), device, generator)
+
+
+class Trainer:
+    """Holds everything one seed's run owns; ``run()`` is Algorithm 1."""
+
+    def __init__(
+        self,
+        recipe: Recipe,
+        variant: Variant,
+        seed: int,
+        run_dir: Path,
+        device: str = "cpu",
+        demos: list[Trajectory] | None = None,
+    ):
+        self.recipe, self.variant, self.seed, self.run_dir = recipe, variant, seed, Path(run_dir)
+        self.device = torch.device(device)
+        self.rng = RunRNG(seed)
+        tc = recipe.train
+
+        env_kwargs: dict[str, Any] = {}
+        if tc.max_episode_steps:
+            env_kwargs["max_episode_steps"] = tc.max_episode_steps
+        if recipe.tracking.rerun_every:
+            env_kwargs["render_mode"] = "rgb_array"
+        self.env = make_env(recipe.domain, **env_kwargs)
+        self.predicate_names = tuple(self.env.unwrapped.predicate_names)
+        n_pred = len(self.predicate_names)
+        probe_obs, _ = self.env.reset(seed=self.rng.env_seed())
+        x0, _ = split_observation(probe_obs, n_pred)
+        self.x_shape, self.x_dtype = tuple(x0.shape), x0.dtype
+        self.discrete = recipe.agent == "sql"
+        a_shape = () if self.discrete else tuple(self.env.action_space.shape)
+        a_dtype = np.int64 if self.discrete else np.float32
+
+        z_dim = n_pred * (2 if variant.utilities_in_state else 1)
+        self.agent = build_agent(recipe, self.x_shape, z_dim, self.env, device, self.rng.torch)
+        self.explainer = None
+        if variant.uses_se:
+            mode = "imitation" if variant.reward == "discriminator" else "outcome"
+            self.explainer = SelfExplainer(self.x_shape, n_pred, recipe.senet, self.rng.torch, mode=mode, device=device)
+
+        buf = (self.x_shape, self.x_dtype, n_pred, a_shape, a_dtype)
+        self.replay = PrioritizedReplay(recipe.replay, *buf, rng=self.rng.np)
+        self.success_buf = OutcomeBuffer(recipe.senet.success_capacity, *buf, rng=self.rng.np)
+        self.failure_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
+
+        self.demos = list(demos) if demos is not None else load_demos(recipe.domain)
+        # SA-GAN-GCL: demonstrations (positive) against the agent's own samples (negative).
+        self.agent_buf = self.demo_buf = None
+        if variant.reward == "discriminator":
+            self.agent_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
+            self.demo_buf = OutcomeBuffer(sum(len(d.r) for d in self.demos), *buf, rng=self.rng.np)
+        self.scores: deque[float] = deque(maxlen=tc.score_window)
+        self.successes: deque[float] = deque(maxlen=tc.score_window)
+        self.episode = 0
+        self.env_steps = 0
+        self.shaping_on = False
+
+    # ---- state for the agent -------------------------------------------------------------
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(a, device=self.device)
+
+    def _utilities(self, x: torch.Tensor) -> torch.Tensor | None:
+        if self.explainer is None:
+            return None
+        return self.explainer.utilities(x)
+
+    def _z(self, p: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
+        if self.variant.utilities_in_state:
+            return torch.cat([p, u], dim=-1)
+        return p
+
+    def act(self, x: np.ndarray, p: np.ndarray, explore: bool) -> tuple[np.ndarray | int, np.ndarray | None]:
+        u = None
+        if self.explainer is not None:
+            u = self._utilities(self._tensor(x[None]))[0]
+        z = self._z(self._tensor(p[None]), None if u is None else u[None])[0]
+        action = self.agent.act(x, z.cpu().numpy(), explore)
+        return action, None if u is None else u.cpu().numpy()
+
+    # ---- the agent's batch: augmented states, rewards recomputed with the current SE-Net ---------
+    def agent_batch(self, batch_size: int) -> tuple[AgentBatch, np.ndarray]:
+        rb = self.replay.sample(batch_size)
+        gamma = self.recipe.replay.gamma
+        B, n = rb.nidx.shape
+        t = self._tensor
+        x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
+        p_win = t(self.replay.gather("p", rb.nidx.reshape(-1))).reshape(B, n, -1)
+        a_win = t(self.replay.gather("a", rb.nidx.reshape(-1)))
+        r_win = t(self.replay.gather("r", rb.nidx.reshape(-1))).reshape(B, n)
+        x_last = t(self.replay.gather("x2", rb.nlast))
+        p_last = t(self.replay.gather("p2", rb.nlast))
+        mask = t(rb.nmask)
+        nsteps = t(rb.nsteps).long()
+        rows = torch.arange(B, device=self.device)
+
+        # u of every state of the window and of the state after it: window step k goes from
+        # state k to state k+1 (or to the state after the window at its last valid step).
+        if self.explainer is not None:
+            u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
+            u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]
+            u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1).clone()
+            u_next[rows, nsteps - 1] = u_last
+        else:
+            u_win = u_next = u_last = None
+
+        p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
+        p_next[rows, nsteps - 1] = p_last
+        r_step = r_win
+        if self.variant.reward == "shaped" and self.shaping_on:
+            h_s, h_next = potential(u_win, p_win), potential(u_next, p_next)
+            r_step = r_win + shaping_term(h_s, h_next, self.recipe.shaping)
+        elif self.variant.reward == "discriminator":
+            h_s, h_next = potential(u_win, p_win), potential(u_next, p_next)
+            z_win = self._z(p_win, u_win).reshape(B * n, -1)
+            log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(B, n)
+            r_step = airl_reward(h_next - h_s, log_q)
+
+        discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
+        rn = (r_step * mask * discounts).sum(dim=1)
+        x1 = t(rb.x2)
+        z1 = self._z(t(rb.p2), None if u_next is None else u_next[:, 0])
+        batch = AgentBatch(
+            x=x_win[:, 0],
+            z=self._z(p_win[:, 0], None if u_win is None else u_win[:, 0]),
+            a=t(rb.a),
+            r1=r_step[:, 0],
+            x1=x1,
+            z1=z1,
+            done1=t(rb.terminated).float(),
+            rn=rn,
+            xn=x_last,
+            zn=self._z(p_last, u_last),
+            donen=t(self.replay.gather("terminated", rb.nlast)).float(),
+            gamma_n=gamma ** nsteps.float(),
+            weights=t(rb.weights).float(),
+            is_demo=t(rb.is_demo),
+        )
+        return batch, rb.idx
+
+    def update_agent(self) -> dict[str, float]:
+        batch, idx = self.agent_batch(self.recipe.train.batch_size)
+        metrics, priorities = self.agent.update(batch)
+        self.replay.update_priorities(idx, priorities)
+        return metrics
+
+    def update_explainer(self) -> dict[str, float]:
+        if self.explainer is None:
+            return {}
+        positive, negative = (
+            (self.demo_buf, self.agent_buf) if self.variant.reward == "discriminator" else (self.success_buf, self.failure_buf)
+        )
+        metrics: dict[str, float] = {}
+        cfg = self.recipe.senet
+        for _ in range(cfg.updates_per_episode):
+            if len(positive) == 0 or len(negative) == 0:
+                return {"se_skipped": 1.0}
+            pos = self._outcome_batch(positive.sample(cfg.batch_size))
+            neg = self._outcome_batch(negative.sample(cfg.batch_size))
+            metrics = self.explainer.update(pos, neg, self._log_q)
+        return metrics
+
+    def _outcome_batch(self, sample) -> dict[str, torch.Tensor]:
+        return {k: self._tensor(getattr(sample, k)) for k in ("x", "p", "a", "r", "x2", "p2")}
+
+    def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        u = self._utilities(x) if self.variant.utilities_in_state else None
+        return self.agent.log_q(x, self._z(p, u), a)
+
+    # ---- rollouts -------------------------------------------------------------------------
+    def rollout(self, policy: str, record: bool = False) -> tuple[Episode, dict[str, float]]:
+        """One episode. policy: "random" or "agent" (with exploration and interleaved updates).
+
+        ``record`` keeps the frames, predicates, utilities and shaped rewards of every state for
+        the Rerun recording and the explanation figure.
+        """
+        n_pred = len(self.predicate_names)
+        obs, info = self.env.reset(seed=self.rng.env_seed())
+        x, p = split_observation(obs, n_pred)
+        ep = Episode()
+        sums: dict[str, float] = {}
+        n_updates = 0
+        while True:
+            if policy == "random":
+                if self.discrete:
+                    action = int(self.rng.np.integers(self.env.action_space.n))
+                else:
+                    action = self.rng.np.uniform(-1.0, 1.0, self.env.action_space.shape).astype(np.float32)
+                u = None
+            else:
+                action, u = self.act(x, p, explore=True)
+            if record:
+                ep.frames.append(self.env.render())
+                ep.utilities.append(u)
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            x2, p2 = split_observation(obs, n_pred)
+            for key, value in (("x", x), ("p", p), ("a", action), ("r", float(reward)), ("x2", x2), ("p2", p2)):
+                getattr(ep, key).append(value)
+            ep.terminated.append(bool(terminated))
+            ep.truncated.append(bool(truncated))
+            self.env_steps += 1
+            if policy == "agent":
+                for _ in range(self.recipe.train.updates_per_step):
+                    for key, value in self.update_agent().items():
+                        sums[key] = sums.get(key, 0.0) + value
+                    n_updates += 1
+            x, p = x2, p2
+            if terminated or truncated:
+                ep.success = bool(info.get("is_success", False))
+                break
+        if record:
+            ep.frames.append(self.env.render())
+            ep.utilities.append(None if self.explainer is None else self.act(x, p, explore=False)[1])
+        return ep, {k: v / n_updates for k, v in sums.items()} if n_updates else {}
+
+    def shaped_rewards(self, ep: Episode) -> np.ndarray | None:
+        """The shaping the agent would get for this episode's steps under the current SE-Net."""
+        if self.explainer is None or self.variant.reward != "shaped":
+            return None
+        u = torch.as_tensor(np.stack(ep.utilities))
+        p = torch.as_tensor(np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])]))
+        h = potential(u, p)
+        return (torch.as_tensor(ep.r) + shaping_term(h[:-1], h[1:], self.recipe.shaping)).numpy()
+
+    def file_episode(self, ep: Episode) -> None:
+        arrays = ep.arrays()
+        self.replay.add_episode(**arrays)
+        outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
+        (self.success_buf if ep.success else self.failure_buf).add_episode(**outcome)
+        if self.agent_buf is not None:
+            self.agent_buf.add_episode(**outcome)
+
+    # ---- checkpoints ------------------------------------------------------------------------
+    def buffers(self) -> dict[str, PrioritizedReplay | OutcomeBuffer | None]:
+        return {"replay": self.replay, "success": self.success_buf, "failure": self.failure_buf,
+                "agent_samples": self.agent_buf, "demo_samples": self.demo_buf}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs to continue exactly as an uninterrupted one."""
+        return {
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "scores": list(self.scores),
+            "successes": list(self.successes),
+            "shaping_on": self.shaping_on,
+            "rng": self.rng.state(),
+            "agent": self.agent.state_dict(),
+            "explainer": None if self.explainer is None else self.explainer.state_dict(),
+            "buffers": {k: None if b is None else b.state_dict() for k, b in self.buffers().items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.episode, self.env_steps = int(state["episode"]), int(state["env_steps"])
+        self.scores.extend(state["scores"])
+        self.successes.extend(state["successes"])
+        self.shaping_on = bool(state["shaping_on"])
+        self.rng.load_state(state["rng"])
+        self.agent.load_state_dict(state["agent"])
+        if self.explainer is not None:
+            self.explainer.load_state_dict(state["explainer"])
+        for key, buf in self.buffers().items():
+            if buf is not None:
+                buf.load_state_dict(state["buffers"][key])
+
+    # ---- Algorithm 1 ----------------------------------------------------------------------
+    def setup(self) -> None:
+        """Steps 2 and 3: demonstrations in, pretraining, random rollouts."""
+        tc = self.recipe.train
+        for demo in self.demos:
+            arrays = _demo_arrays(demo)
+            self.replay.add_demos(**arrays)
+            outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
+            self.success_buf.add_episode(**outcome)
+            if self.demo_buf is not None:
+                self.demo_buf.add_episode(**outcome)
+
+        self.shaping_on = False
+        for _ in range(tc.pretrain_steps):
+            self.update_agent()
+        self.shaping_on = True
+
+        steps = 0
+        while steps < tc.initial_random_steps:
+            ep, _ = self.rollout("random")
+            self.file_episode(ep)
+            steps += len(ep.r)
+
+    def train_episode(self, record: bool = False) -> tuple[dict[str, float], Episode]:
+        """Step 4 for one episode; returns its metrics and the episode."""
+        t0 = time.perf_counter()
+        steps0 = self.env_steps
+        se_metrics = self.update_explainer()
+        ep, agent_metrics = self.rollout("agent", record=record)
+        self.file_episode(ep)
+        self.agent.end_episode()
+        self.episode += 1
+        self.scores.append(ep.score)
+        self.successes.append(float(ep.success))
+        dt = time.perf_counter() - t0
+        return {
+            "score": ep.score,
+            "score_100": float(np.mean(self.scores)),
+            "success": float(ep.success),
+            "success_rate_100": float(np.mean(self.successes)),
+            "length": float(len(ep.r)),
+            "env_steps": float(self.env_steps),
+            "steps_per_second": (self.env_steps - steps0) / dt if dt > 0 else 0.0,
+            **agent_metrics,
+            **se_metrics,
+        }, ep
+
+
+CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt", "run.json"
+
+
+def save_checkpoint(trainer: Trainer, run_dir: Path) -> Path:
+    """Write the trainer's state atomically; the previous checkpoint is kept as a fallback."""
+    path, previous, tmp = run_dir / CHECKPOINT, run_dir / PREVIOUS_CHECKPOINT, run_dir / (CHECKPOINT + ".tmp")
+    with tmp.open("wb") as fh:
+        torch.save(trainer.state_dict(), fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    if path.exists():
+        os.replace(path, previous)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
+    """The newest readable checkpoint of a run folder; a corrupt one falls back to the previous.
+
+    Raises SerlfdError naming every file tried when none is usable: a run never silently
+    restarts from scratch.
+    """
+    problems = []
+    for name in (CHECKPOINT, PREVIOUS_CHECKPOINT):
+        path = run_dir / name
+        if not path.exists():
+            problems.append(f"{name}: missing")
+            continue
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+            if not isinstance(state, dict) or "episode" not in state:
+                raise ValueError("not a serlfd checkpoint")
+            if problems:
+                warnings.warn(f"{run_dir / CHECKPOINT} unusable ({problems[-1]}); resuming from {path}", stacklevel=2)
+            return state, path
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, not raised
+            problems.append(f"{name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    raise SerlfdError(f"no usable checkpoint to resume from ({'; '.join(problems)})", path=run_dir)
+
+
+def check_finite(metrics: dict[str, float], episode: int, run_dir: Path) -> None:
+    """A NaN or inf loss stops the run, naming the loss and the episode."""
+    for key, value in metrics.items():
+        if not np.isfinite(value):
+            raise SerlfdError(
+                f"{key} became {value} at episode {episode}; stopped, last good checkpoint kept in {run_dir}",
+                field=key,
+            )
+
+
+def check_writable(folder: Path) -> None:
+    """Fail before training when the results folder cannot be written."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".write-probe"
+        probe.write_bytes(b"0" * 4096)
+        probe.unlink()
+    except OSError as exc:
+        raise SerlfdError(f"cannot write the results folder ({exc.strerror or exc})", path=folder) from None
+
+
+def train(
+    recipe: Recipe,
+    variant: Variant,
+    seed: int,
+    run_dir: Path,
+    *,
+    profile: str = "custom",
+    device: str = "cpu",
+    tracker=None,
+    parent_run_id: str | None = None,
+    resume: bool = False,
+    progress=None,
+) -> dict[str, float]:
+    """Algorithm 1 for one seed, tracked. Returns the summary of the run.
+
+    ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``resume``: continue from the
+    run folder's checkpoint; episodes already in the tracker are rerun but not logged again, so
+    the history has neither gaps nor duplicates and equals an uninterrupted run.
+    """
+    run_dir = Path(run_dir)
+    check_writable(run_dir)
+    tc, trk = recipe.train, recipe.tracking
+    trainer = Trainer(recipe, variant, seed, run_dir, device=device)
+    logged_upto = 0
+    if resume:
+        state, _ = load_checkpoint(run_dir)
+        trainer.load_state_dict(state)
+        info = json.loads((run_dir / RUN_INFO).read_text())
+        if tracker is not None:
+            logged_upto = tracker.resume(info["run_id"])
+    else:
+        run_id = None
+        if tracker is not None:
+            run_id = tracker.start(recipe, variant.name, seed, profile, parent_run_id=parent_run_id)
+            tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve())})
+        (run_dir / RUN_INFO).write_text(json.dumps(
+            {"run_id": run_id, "variant": variant.name, "seed": seed, "profile": profile,
+             "recipe": recipe.model_dump(mode="json")}, indent=2))
+        trainer.setup()
+        save_checkpoint(trainer, run_dir)
+
+    recorder = None
+    if trk.rerun_every:
+        from serlfd_cli.tracking.rerun import RerunRecorder
+
+        segment = f"recording.from{trainer.episode:06d}.rrd"
+        recorder = RerunRecorder(run_dir / segment, f"serlfd-{recipe.domain}", trainer.predicate_names,
+                                 recording_id=tracker.run_id if tracker is not None else None)
+        if tracker is not None:
+            tracker.set_tags({RERUN_PATH_TAG: str((run_dir / segment).resolve())})
+
+    t0 = time.perf_counter()
+    metrics: dict[str, float] = {}
+    status = "FAILED"
+    try:
+        while trainer.episode < tc.episodes:
+            episode = trainer.episode + 1
+            fresh = episode > logged_upto
+            record = bool(recorder is not None and fresh and episode % trk.rerun_every == 0)
+            metrics, ep = trainer.train_episode(record=record)
+            check_finite(metrics, episode, run_dir)
+            if tracker is not None and fresh:
+                tracker.log_episode(episode, metrics)
+            if record:
+                log_recorded_episode(trainer, ep, episode, recorder, tracker, run_dir)
+            if tracker is not None and episode % trk.log_every == 0:
+                tracker.flush()
+            if trk.checkpoint_every and episode % trk.checkpoint_every == 0:
+                if tracker is not None:
+                    tracker.flush()  # metrics first: a resumed run never has a gap
+                save_checkpoint(trainer, run_dir)
+            if progress is not None:
+                progress(episode, metrics)
+        if tracker is not None:
+            tracker.flush()
+        save_checkpoint(trainer, run_dir)
+        if tracker is not None:
+            weights = run_dir / "weights.pt"
+            torch.save({"agent": trainer.agent.state_dict(),
+                        "explainer": None if trainer.explainer is None else trainer.explainer.state_dict()}, weights)
+            tracker.log_artifact(weights, "checkpoints")
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if tracker is not None and tracker.run_id is not None:
+            tracker.set_terminated(status)
+    return {
+        "episodes": trainer.episode,
+        "score_100": metrics.get("score_100", float(np.mean(trainer.scores)) if trainer.scores else float("nan")),
+        "success_rate_100": metrics.get("success_rate_100", float("nan")),
+        "env_steps": trainer.env_steps,
+        "wall_seconds": time.perf_counter() - t0,
+        "run_dir": str(run_dir),
+    }
+
+
+def log_recorded_episode(trainer: Trainer, ep: Episode, episode: int, recorder, tracker, run_dir: Path) -> None:
+    """Every K-th episode: the Rerun recording and the explanation record (an MLflow artifact)."""
+    from serlfd_cli.plots.explain import artifact_path, save_explanation
+
+    p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
+    rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
+    shaped = trainer.shaped_rewards(ep)
+    shaped_at = None if shaped is None else np.concatenate([[0.0], shaped])
+    for t, frame in enumerate(ep.frames):
+        u = ep.utilities[t]
+        recorder.log_step(episode, t, frame, p_states[t], u, float(rewards[t]),
+                          None if shaped_at is None else float(shaped_at[t]))
+    if trainer.explainer is None or tracker is None:
+        return
+    path = run_dir / artifact_path(episode)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_explanation(path, np.stack(ep.frames), p_states, np.stack(ep.utilities), trainer.predicate_names,
+                     rewards=rewards, domain=trainer.recipe.domain, agent=trainer.recipe.agent,
+                     variant=trainer.variant.name, seed=trainer.seed, episode=episode)
+    tracker.log_artifact(path, str(Path(artifact_path(episode)).parent))

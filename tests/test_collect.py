@@ -1,0 +1,335 @@
+"""Keyboard collection, driven as a person would: the real `serlfd collect` process on a
+pseudo-terminal, keys typed one at a time, then the files on disk checked."""
+
+from __future__ import annotations
+
+import io
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import termios
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from serlfd_cli.collect import (
+    KEYMAP_HELP,
+    QUIT,
+    Collector,
+    GuiKeys,
+    ScriptedKeys,
+    TerminalKeys,
+    action_keymap,
+)
+from serlfd_cli.demos import episode_paths, load_demos, load_trajectory
+from serlfd_cli.errors import SerlfdError
+
+CLI = [
+    sys.executable,
+    "-c",
+    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
+]
+SESSION_KEYS = {"n", "x", "z", "Q", "h", "?"}
+
+
+class PtySession:
+    """A child process on a pseudo-terminal (its controlling tty), read and typed into."""
+
+    def __init__(self, args: list[str], cwd: Path):
+        env = dict(os.environ, PYTHONUNBUFFERED="1", TERM="xterm", COLUMNS="120")
+        pid, fd = pty.fork()
+        if pid == 0:  # the child: its stdin/stdout/stderr are the pty slave
+            try:
+                os.chdir(cwd)
+                os.execve(args[0], args, env)
+            finally:
+                os._exit(127)
+        self.pid, self.fd = pid, fd
+        self.buf = b""
+        self.pos = 0
+        self.rc: int | None = None
+
+    def _read(self, timeout: float) -> bool:
+        ready, _, _ = select.select([self.fd], [], [], timeout)
+        if not ready:
+            return True
+        try:
+            chunk = os.read(self.fd, 4096)
+        except OSError:  # EIO: the child closed the terminal
+            return False
+        self.buf += chunk
+        return bool(chunk)
+
+    def expect(self, text: str, timeout: float = 60.0) -> str:
+        """Wait until ``text`` appears after the last match; return the output up to it."""
+        want = text.encode()
+        deadline = time.monotonic() + timeout
+        while want not in self.buf[self.pos :]:
+            if time.monotonic() > deadline or not self._read(0.1):
+                raise AssertionError(
+                    f"did not see {text!r}; output so far:\n{self.buf.decode(errors='replace')[-3000:]}"
+                )
+        end = self.buf.index(want, self.pos) + len(want)
+        seen = self.buf[self.pos : end].decode(errors="replace")
+        self.pos = end
+        return seen
+
+    def send(self, keys: str | bytes, delay: float = 0.03) -> None:
+        data = keys.encode() if isinstance(keys, str) else keys
+        os.write(self.fd, data)
+        time.sleep(delay)
+
+    def wait(self, timeout: float = 30.0) -> int:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self._read(0.05)  # keep draining so the child never blocks on a full pty
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.rc = os.waitstatus_to_exitcode(status)
+                return self.rc
+        self.kill()
+        raise AssertionError(
+            f"child did not exit; output:\n{self.buf.decode(errors='replace')[-3000:]}"
+        )
+
+    def terminal_lflag(self) -> int:
+        return termios.tcgetattr(self.fd)[3]
+
+    def kill(self) -> None:
+        if self.rc is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+        os.close(self.fd)
+
+
+def step_line(t: int) -> str:
+    return f"step {t:3d} | key"
+
+
+# --- key maps -------------------------------------------------------------------------------------
+
+
+def test_keymaps_match_the_help_and_spare_the_session_keys():
+    robot = action_keymap("robot-push")
+    assert set(robot) == set("wsadrfqe")
+    for axis, (plus, minus) in enumerate(("ws", "ad", "rf", "qe")):
+        unit = np.zeros(4, np.float32)
+        unit[axis] = 1.0
+        np.testing.assert_array_equal(robot[plus], unit)
+        np.testing.assert_array_equal(robot[minus], -unit)
+    pacman = action_keymap("pacman")
+    assert pacman == {"w": 0, "s": 1, "a": 2, "d": 3, " ": 4}
+    assert not SESSION_KEYS & (set(robot) | set(pacman))
+    for key in ("w / s", "a / d", "r / f", "q / e", "space", "Q", " n ", " x ", " z "):
+        assert key in KEYMAP_HELP
+
+
+def test_terminal_keys_read_raw_keys_and_restore_the_terminal():
+    master, slave = os.openpty()
+    try:
+        before = termios.tcgetattr(slave)
+        with TerminalKeys(slave) as keys:
+            assert not termios.tcgetattr(slave)[3] & termios.ICANON  # cbreak while in use
+            os.write(master, b"w\x1b[A\x1bOD \x1b[Bq\x1bQ")
+            assert [keys.read_key() for _ in range(7)] == ["w", "w", "a", " ", "s", "q", "Q"]
+            os.write(master, b"\x03")
+            with pytest.raises(KeyboardInterrupt):
+                keys.read_key()
+        assert termios.tcgetattr(slave) == before
+        with pytest.raises(RuntimeError), TerminalKeys(slave):  # restored on an exception too
+            raise RuntimeError
+        assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
+    r, w = os.pipe()
+    try:
+        with pytest.raises(SerlfdError, match="not a terminal"), TerminalKeys(r):
+            pass
+    finally:
+        os.close(r)
+        os.close(w)
+
+
+def test_gui_keys_translate_pybullet_events(monkeypatch):
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    try:
+        events = iter(
+            [
+                {},
+                {ord("w"): p.KEY_WAS_TRIGGERED},
+                {p.B3G_LEFT_ARROW: p.KEY_WAS_TRIGGERED | p.KEY_IS_DOWN},
+                {ord("q"): p.KEY_WAS_TRIGGERED, p.B3G_SHIFT: p.KEY_IS_DOWN},
+                {ord("q"): p.KEY_IS_DOWN},  # held, not newly pressed: nothing
+                {ord("e"): p.KEY_WAS_TRIGGERED},
+            ]
+        )
+        monkeypatch.setattr(p, "getKeyboardEvents", lambda physicsClientId: next(events))
+        keys = GuiKeys(cid, poll_s=0.0)
+        assert [keys.read_key() for _ in range(4)] == ["w", "a", "Q", "e"]
+    finally:
+        p.disconnect(cid)
+
+
+# --- the collector in-process (Pacman: fast and deterministic) ------------------------------------
+
+
+def test_collector_undo_replays_and_session_keys(tmp_path):
+    from serlfd_cli.envs import make_env
+
+    env = make_env("pacman")
+    out = io.StringIO()
+    script = ["n", "a", "a", "d", "z", "z", "w", "?", "k", "n", "a", "x", "d"]
+    summary = Collector(env, "pacman", ScriptedKeys(script), tmp_path, seed=3, stream=out).run()
+    text = out.getvalue()
+    assert "nothing to save yet" in text and "does nothing here" in text and "Session keys" in text
+    assert "undone: back at step 2" in text and "undone: back at step 1" in text
+    assert summary.discarded == 1 and summary.dropped_steps == 1 and summary.attempts == 3
+    assert "dropped the unsaved current episode (1 steps)" in text
+    (traj,) = load_demos(tmp_path)
+    assert traj.meta.keys == ("a", "w") and traj.meta.seed == 3
+    np.testing.assert_array_equal(traj.a, [2, 0])
+    # the undone episode equals one played straight from its seed
+    obs, _ = env.reset(seed=3)
+    env.step(2)
+    obs, *_ = env.step(0)
+    np.testing.assert_array_equal(obs["frames"], traj.x2[-1])
+
+
+# --- the real CLI on a pseudo-terminal ------------------------------------------------------------
+
+
+def test_terminal_session_save_discard_undo_quit(tmp_path):
+    out = tmp_path / "demos"
+    s = PtySession(
+        [
+            *CLI,
+            "collect",
+            "--domain",
+            "robot-push-simple",
+            "--frontend",
+            "terminal",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
+    try:
+        s.expect("Session keys")
+        s.expect("episode 1 (seed 0): ready")
+        s.send("w")
+        s.expect(step_line(1))
+        s.send("\x1b[A")  # the up arrow is w
+        s.expect(step_line(2))
+        s.send("a")
+        s.expect(step_line(3))
+        s.send("z")
+        s.expect("undone: back at step 2")
+        s.send("d")
+        s.expect(step_line(3))
+        s.send("n")
+        s.expect("saved ")
+        s.expect("episode 2 (seed 1): ready")
+        s.send("r")
+        s.expect(step_line(1))
+        s.send("f")
+        s.expect(step_line(2))
+        s.send("x")
+        s.expect("discarded the episode (2 steps)")
+        s.expect("episode 3 (seed 2): ready")
+        s.send("q")  # small q is a yaw move, not quit
+        s.expect(step_line(1))
+        s.send("Q")
+        s.expect("dropped the unsaved current episode (1 steps)")
+        s.expect("1 episode saved")
+        assert s.wait() == 0
+    finally:
+        s.kill()
+    files = episode_paths(out)
+    assert [f.name for f in files] == ["ep_000.npz"]
+    assert not [f for f in out.iterdir() if f not in files]  # no temp files left
+    traj = load_trajectory(files[0], expected_domain="robot-push-simple")
+    keymap = action_keymap("robot-push-simple")
+    assert traj.meta.keys == ("w", "w", "d") and len(traj) == 3
+    np.testing.assert_array_equal(traj.a, np.stack([keymap[k] for k in "wwd"]))
+    m = traj.meta
+    assert (m.seed, m.collected_by, m.colour_layout) == (0, "keyboard-terminal", "blue_on_L1")
+    assert m.reset_options == {"colour_layout": "blue_on_L1"} and not m.success
+
+
+def test_terminal_session_pacman_ctrl_c_keeps_saved_episodes(tmp_path):
+    out = tmp_path / "pac"
+    s = PtySession(
+        [*CLI, "collect", "--domain", "pacman", "--out", str(out), "--seed", "5"], tmp_path
+    )
+    try:
+        s.expect("episode 1 (seed 5): ready")
+        for t, key in enumerate(["a", "\x1b[D", " "], start=1):  # left arrow = a, space = no-op
+            s.send(key)
+            s.expect(step_line(t))
+        s.send("n")
+        s.expect("saved ")
+        s.expect("episode 2 (seed 6): ready")
+        s.send("d")
+        s.expect(step_line(1))
+        s.send("\x03")  # Ctrl-C
+        s.expect("dropped the unsaved current episode (1 steps)")
+        assert s.wait() == 0
+        assert s.terminal_lflag() & termios.ICANON and s.terminal_lflag() & termios.ECHO  # restored
+    finally:
+        s.kill()
+    (traj,) = load_demos(out)
+    assert (
+        traj.meta.keys == ("a", "a", " ")
+        and traj.meta.seed == 5
+        and traj.meta.colour_layout is None
+    )
+    np.testing.assert_array_equal(traj.a, [2, 2, 4])
+    assert traj.x.shape == (3, 9, 36, 100) and traj.x.dtype == np.uint8
+
+
+@pytest.mark.parametrize(
+    "args,pattern",
+    [
+        (["--domain", "robot-pull"], "unknown domain 'robot-pull'"),
+        (["--domain", "pacman"], "standard input is not a terminal"),
+        (["--domain", "pacman", "--frontend", "gui"], "Pacman is terminal only"),
+        (["--domain", "robot-push", "--layout", "red_on_L1"], "field '--layout': unknown layout"),
+        ([], "Missing option '--domain'"),
+    ],
+)
+def test_collect_errors_are_one_line_exit_2(args, pattern, tmp_path):
+    proc = subprocess.run(
+        [*CLI, "collect", *args],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and pattern in lines[0], proc.stderr
+    assert not (tmp_path / "demos").exists()
+
+
+def test_scripted_keys_quit_after_max_attempts(tmp_path):
+    from serlfd_cli.envs import make_env
+
+    env = make_env("pacman")
+    always_wait = ScriptedKeys(
+        lambda env: " " if env.unwrapped.game.steps < 3 else "x", max_attempts=2
+    )
+    # "x" from the expert discards; after two attempts the script sends Q
+    summary = Collector(env, "pacman", always_wait, tmp_path, verbose=False).run()
+    assert summary.attempts == 3 and not summary.saved and summary.discarded == 2
+    assert QUIT == "Q"

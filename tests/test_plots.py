@@ -1,0 +1,430 @@
+"""Plots from real tracked runs: MLflow (SQLite) -> histories -> curves, table; explanation records.
+
+Runs are created with MlflowClient in a temporary SQLite store, with synthetic but known score
+histories, and every check compares matplotlib objects / table numbers with values computed here
+directly from those histories.
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.colors import to_rgba
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.plots.curves import plot_curves, save_figure
+from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
+from serlfd_cli.plots.explain import (
+    TRUE_COLOUR,
+    U_CMAP,
+    chosen_steps,
+    load_explanation,
+    normalised_utilities,
+    plot_explanation,
+    save_explanation,
+)
+from serlfd_cli.plots.table import (
+    PAPER_FINAL_SCORES,
+    bootstrap_ci,
+    interquartile_mean,
+    results_table,
+    write_table,
+)
+from serlfd_cli.variants import VARIANTS
+
+# (domain, agent) -> variant -> seeds; one seed of ("robot-push", "td3", "se") stops early.
+LAYOUT = {
+    ("robot-push", "td3"): {"rlfd": [777, 92, 450], "se": [777, 92, 450], "se-nrs": [777, 92]},
+    ("robot-push-simple", "sac"): {"rlfd": [777, 92], "gan-gcl": [777, 92, 450]},
+}
+EPISODES = 30
+SHORT = ("robot-push", "td3", "se", 450, 24)  # this seed stops after 24 episodes
+PREVIEW = Path(os.environ.get("SERLFD_PLOTS_PREVIEW", "/tmp/plots_preview"))
+
+
+def _scores(domain: str, agent: str, variant: str, seed: int, n: int) -> np.ndarray:
+    """A deterministic, distinct score history per run."""
+    rng = np.random.default_rng(zlib.crc32(f"{domain}/{agent}/{variant}/{seed}".encode()))
+    base = {"rlfd": 1.0, "se": 30.0, "se-nrs": 25.0, "gan-gcl": 4.0}[variant]
+    return np.round(rng.normal(0.0, 3.0, n) + np.linspace(0, base, n), 3)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric, RunTag
+
+    root = tmp_path_factory.mktemp("mlflow")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    truth: dict[tuple, dict[str, np.ndarray]] = {}
+    for (domain, agent), variants in LAYOUT.items():
+        exp = client.create_experiment(f"{domain}/{agent}", artifact_location=str(root / "art"))
+        parent = client.create_run(exp, tags={"serlfd.kind": "ablation", "domain": domain})
+        client.set_terminated(parent.info.run_id)
+        for variant, seeds in variants.items():
+            for seed in seeds:
+                n = SHORT[4] if (domain, agent, variant, seed) == SHORT[:4] else EPISODES
+                score = _scores(domain, agent, variant, seed, n)
+                success = (score > 10).astype(float)
+                hist = {
+                    "score": score,
+                    "score_100": np.cumsum(score) / np.arange(1, n + 1),
+                    "success": success,
+                    "success_rate_100": np.cumsum(success) / np.arange(1, n + 1),
+                }
+                tags = {"domain": domain, "agent": agent, "variant": variant, "seed": str(seed)}
+                tags["profile"] = "smoke"
+                run = client.create_run(exp, tags=tags)
+                metrics = [
+                    Metric(key, float(v), 1000 + i, i + 1)
+                    for key, values in hist.items()
+                    for i, v in enumerate(values)
+                ]
+                client.log_batch(
+                    run.info.run_id,
+                    metrics=metrics,
+                    tags=[RunTag("mlflow.parentRunId", parent.info.run_id)],
+                )
+                client.set_terminated(run.info.run_id)
+                truth[(domain, agent, variant, seed)] = hist
+        # Noise that must be skipped: a running run, another profile, a run without a seed tag.
+        running = client.create_run(
+            exp,
+            tags={
+                "domain": domain,
+                "agent": agent,
+                "variant": "se-nu",
+                "seed": "1",
+                "profile": "smoke",
+            },
+        )
+        client.log_metric(running.info.run_id, "score_100", 99.0, step=1)
+        other = client.create_run(
+            exp,
+            tags={
+                "domain": domain,
+                "agent": agent,
+                "variant": "rlfd",
+                "seed": "5",
+                "profile": "paper",
+            },
+        )
+        client.log_metric(other.info.run_id, "score_100", 55.0, step=1)
+        client.set_terminated(other.info.run_id)
+        seedless = client.create_run(
+            exp, tags={"domain": domain, "agent": agent, "variant": "rlfd"}
+        )
+        client.log_metric(seedless.info.run_id, "score_100", 77.0, step=1)
+        client.set_terminated(seedless.info.run_id)
+    client.create_experiment("Default-ish")  # not "<domain>/<agent>": ignored
+    return uri, truth
+
+
+@pytest.fixture(scope="module")
+def histories(store):
+    uri, _ = store
+    return load_histories(uri, profile="smoke")
+
+
+def _common_mean(truth, domain, agent, variant):
+    runs = [
+        h["score_100"]
+        for (d, a, v, _s), h in truth.items()
+        if (d, a, v) == (domain, agent, variant)
+    ]
+    n = min(len(r) for r in runs)
+    stack = np.stack([r[:n] for r in runs])
+    return np.arange(1, n + 1), stack
+
+
+# --- load_histories --------------------------------------------------------------------------
+
+
+def test_load_histories_returns_the_tracked_seeds(store, histories):
+    uri, truth = store
+    df = histories
+    assert list(df.columns) == HISTORY_COLUMNS
+    got = {
+        tuple(k)
+        for k in df[["domain", "agent", "variant", "seed"]]
+        .drop_duplicates()
+        .itertuples(index=False)
+    }
+    assert got == set(truth)  # no parent, running, other-profile or seedless run
+    assert df["profile"].eq("smoke").all()
+    for key, hist in truth.items():
+        run = df[
+            (
+                df[["domain", "agent", "variant", "seed"]]
+                == pd.Series(key, index=["domain", "agent", "variant", "seed"])
+            ).all(axis=1)
+        ]
+        assert run["run_id"].nunique() == 1
+        assert run["episode"].tolist() == list(range(1, len(hist["score"]) + 1))
+        for metric, values in hist.items():
+            np.testing.assert_allclose(run[metric].to_numpy(), values)
+    everything = load_histories(uri)  # all profiles: the "paper" run appears
+    assert set(everything["profile"]) == {"smoke", "paper"}
+    running = load_histories(uri, profile="smoke", include_running=True)
+    assert set(running["variant"]) > set(df["variant"]) and "se-nu" in set(running["variant"])
+    one = load_histories(uri, experiments=["robot-push/td3"], profile="smoke")
+    assert set(one["domain"]) == {"robot-push"}
+
+
+def test_load_histories_errors(store, tmp_path):
+    uri, _ = store
+    with pytest.raises(SerlfdError, match="no experiment named 'pacman/sql'"):
+        load_histories(uri, experiments=["pacman/sql"])
+    with pytest.raises(SerlfdError, match="tracking store not found"):
+        load_histories(tmp_path / "missing.db")
+    assert load_histories(uri, profile="nope").empty
+
+
+# --- curves ----------------------------------------------------------------------------------
+
+
+def test_plot_curves_panels_lines_and_legends(store, histories):
+    _, truth = store
+    fig = plot_curves(histories)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in axes] == ["Robot-Push (TD3fD)", "Robot-Push-Simple (SACfD)"]
+    for ax, ((domain, agent), variants) in zip(axes, LAYOUT.items(), strict=True):
+        assert ax.get_xlabel() == "Episode"
+        assert ax.get_ylabel() == "Score (100-episode mean)"
+        order = [v for v in VARIANTS if v in variants]
+        lines = ax.get_lines()
+        assert [ln.get_gid() for ln in lines] == order
+        assert [ln.get_label() for ln in lines] == [VARIANTS[v].label_for(agent) for v in order]
+        legend = ax.get_legend()
+        assert [t.get_text() for t in legend.get_texts()] == [ln.get_label() for ln in lines]
+        for ln, variant in zip(lines, order, strict=True):
+            assert to_rgba(ln.get_color()) == to_rgba(VARIANTS[variant].colour)
+            x, stack = _common_mean(truth, domain, agent, variant)
+            np.testing.assert_array_equal(ln.get_xdata(), x)
+            np.testing.assert_allclose(ln.get_ydata(), stack.mean(axis=0))
+            band = next(c for c in ax.collections if c.get_gid() == f"{variant}:band")
+            assert 0.1 <= band.get_alpha() <= 0.3
+            assert np.allclose(band.get_facecolor()[0][:3], to_rgba(VARIANTS[variant].colour)[:3])
+    # the short seed cuts the Robot-Push TD3fD+SE curve to its 24 episodes
+    se = next(ln for ln in axes[0].get_lines() if ln.get_gid() == "se")
+    assert len(se.get_xdata()) == SHORT[4]
+
+
+def _band_bounds(band, x):
+    """(lower, upper) y of a fill_between band at each x."""
+    verts = band.get_paths()[0].vertices
+    lower, upper = np.full(len(x), np.nan), np.full(len(x), np.nan)
+    for vx, vy in verts:
+        i = np.searchsorted(x, vx)
+        if i < len(x) and x[i] == vx:
+            lower[i] = vy if np.isnan(lower[i]) else min(lower[i], vy)
+            upper[i] = vy if np.isnan(upper[i]) else max(upper[i], vy)
+    return lower, upper
+
+
+def test_bands_are_std_or_minmax(store, histories):
+    _, truth = store
+    for minmax in (False, True):
+        fig = plot_curves(histories, minmax=minmax)
+        for ax, ((domain, agent), variants) in zip(fig.axes, LAYOUT.items(), strict=False):
+            for variant in variants:
+                x, stack = _common_mean(truth, domain, agent, variant)
+                band = next(c for c in ax.collections if c.get_gid() == f"{variant}:band")
+                lower, upper = _band_bounds(band, x.astype(float))
+                if minmax:
+                    np.testing.assert_allclose(lower, stack.min(axis=0))
+                    np.testing.assert_allclose(upper, stack.max(axis=0))
+                else:
+                    std = stack.std(axis=0, ddof=1)
+                    np.testing.assert_allclose(lower, stack.mean(0) - std)
+                    np.testing.assert_allclose(upper, stack.mean(0) + std)
+
+
+def test_smoothing_and_save(histories, tmp_path):
+    fig = plot_curves(histories, smooth=5)
+    raw = plot_curves(histories)
+    a = fig.axes[0].get_lines()[0].get_ydata()
+    b = raw.axes[0].get_lines()[0].get_ydata()
+    np.testing.assert_allclose(a, pd.Series(b).rolling(5, min_periods=1).mean())  # mean commutes
+    paths = save_figure(raw, tmp_path / "figs" / "curves.smoke")
+    assert [p.name for p in paths] == ["curves.smoke.png", "curves.smoke.pdf"]
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and paths[0].stat().st_size > 10_000
+    assert paths[1].read_bytes()[:5] == b"%PDF-" and paths[1].stat().st_size > 5_000
+    PREVIEW.mkdir(parents=True, exist_ok=True)
+    save_figure(raw, PREVIEW / "curves_test")
+    with pytest.raises(SerlfdError):
+        plot_curves(histories.iloc[0:0])
+
+
+# --- table -----------------------------------------------------------------------------------
+
+
+def test_results_table_numbers(store, histories, tmp_path):
+    _, truth = store
+    table = results_table(histories)
+    expected_keys = [(d, a, v) for (d, a), vs in LAYOUT.items() for v in VARIANTS if v in vs]
+    assert (
+        list(zip(table["domain"], table["agent"], table["variant"], strict=True)) == expected_keys
+    )
+    for row in table.itertuples(index=False):
+        x, stack = _common_mean(truth, row.domain, row.agent, row.variant)
+        final = stack[:, -1]
+        assert row.final_episode == x[-1]
+        assert row.n_seeds == len(final)
+        assert row.label == VARIANTS[row.variant].label_for(row.agent)
+        assert row.mean == pytest.approx(final.mean())
+        assert row.std == pytest.approx(final.std(ddof=1))
+        s = np.sort(final)
+        iqm = (0.25 * s[0] + s[1] + 0.25 * s[2]) / 1.5 if len(s) == 3 else s.mean()
+        assert row.iqm == pytest.approx(iqm)
+        assert s[0] - 1e-12 <= row.ci_low <= row.mean <= row.ci_high <= s[-1] + 1e-12
+        assert row.ci_low < row.mean < row.ci_high  # seeds differ: a real interval
+        paper = PAPER_FINAL_SCORES.get((row.domain, row.agent, row.variant), np.nan)
+        assert row.paper == pytest.approx(paper, nan_ok=True)
+    assert table.loc[table["variant"] == "se", "final_episode"].item() == SHORT[4]
+    assert PAPER_FINAL_SCORES[("robot-push", "td3", "se")] == 29.0
+    again = results_table(histories)  # a fixed bootstrap seed: reproducible
+    pd.testing.assert_frame_equal(table, again)
+    md, csv = write_table(table, tmp_path / "results")
+    text = md.read_text()
+    assert "TD3fD+SE" in text and "~29" in text and "Paper" in text
+    back = pd.read_csv(csv)
+    np.testing.assert_allclose(back["mean"], table["mean"])
+
+
+def test_interquartile_mean_definition():
+    assert interquartile_mean([1, 2, 3, 4]) == pytest.approx(2.5)
+    assert interquartile_mean([0, 10, 100, 1000, 5, 7, 8, 9]) == pytest.approx(
+        np.mean([7, 8, 9, 10])
+    )
+    assert interquartile_mean([5]) == 5
+    assert interquartile_mean([0, 3, 100]) == pytest.approx((0 + 4 * 3 + 100) / 6)
+    assert bootstrap_ci([0.1, 0.1, 0.1]) == (pytest.approx(0.1), pytest.approx(0.1))
+    low, high = bootstrap_ci([0.0, 10.0])  # resampled means: 0, 5, 10 with p = 1/4, 1/2, 1/4
+    assert (low, high) == (0.0, 10.0)
+
+
+# --- explanations ----------------------------------------------------------------------------
+
+
+def _record(tmp_path, t=12, n=20, h=32, w=32):
+    rng = np.random.default_rng(3)
+    frames = rng.integers(0, 256, size=(t, h, w, 3), dtype=np.uint8)
+    p = np.where(rng.random((t, n)) < 0.4, 1.0, -1.0)
+    u = rng.normal(0, 1, (t, n))
+    names = [f"is_pred_{i}_pushedTo_yellow" for i in range(n)]
+    path = save_explanation(
+        tmp_path / "explain" / "episode_7.npz",
+        frames,
+        p,
+        u,
+        names,
+        rewards=rng.random(t),
+        domain="robot-remove-and-push",
+        agent="td3",
+        variant="se",
+        seed=777,
+        episode=7,
+    )
+    return path, p, u.astype(np.float32)
+
+
+def test_plot_explanation_cells_and_images(tmp_path):
+    path, p, u = _record(tmp_path)
+    record = load_explanation(path)
+    assert record.n_predicates == 20 and record.meta["episode"] == 7
+    fig = plot_explanation(record, max_steps=8)
+    rows = chosen_steps(12, 8)
+    assert len(rows) == 8 and rows[0] == 0 and rows[-1] == 11
+    image_axes = [ax for ax in fig.axes if ax.get_images()]
+    assert [ax.get_gid() for ax in image_axes] == [f"frame:{r}" for r in rows]
+    assert [ax.get_title() for ax in image_axes] == [f"step {r}" for r in rows]
+    weights = normalised_utilities(u)
+    assert weights.sum() == pytest.approx(1.0)
+    for r in rows:
+        ax = next(a for a in fig.axes if a.get_gid() == f"table:{r}")
+        cells = ax.tables[0].get_celld()
+        assert len(cells) == 2 * (20 + 1)
+        assert cells[(0, 0)].get_text().get_text() == "p"
+        for i in range(20):
+            want = TRUE_COLOUR if p[r, i] > 0 else "white"
+            assert to_rgba(cells[(i + 1, 0)].get_facecolor()) == to_rgba(want)
+            np.testing.assert_allclose(
+                cells[(i + 1, 1)].get_facecolor(), U_CMAP(weights[r, i] / weights.max()), atol=1e-6
+            )
+            assert (cells[(i + 1, 1)].get_text().get_text() == "−") == (u[r, i] < 0)
+    labels = next(a for a in fig.axes if a.get_gid() == "labels").tables[0].get_celld()
+    assert [labels[(i + 1, 0)].get_text().get_text() for i in range(20)] == list(
+        record.predicate_names
+    )
+    PREVIEW.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, PREVIEW / "explain_test_20")
+
+
+def test_plot_explanation_short_record_two_predicates(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(3, 36, 100, 3), dtype=np.uint8)
+    path = save_explanation(
+        tmp_path / "pac.npz",
+        frames,
+        np.array([[1, -1], [1, 1], [-1, -1]]),
+        np.zeros((3, 2)),
+        ["is_ghost_nearby", "is_eat_capsule"],
+    )
+    fig = plot_explanation(load_explanation(path), max_steps=8)
+    assert sum(1 for ax in fig.axes if ax.get_images()) == 3  # fewer steps than max_steps
+    cells = next(a for a in fig.axes if a.get_gid() == "table:1").tables[0].get_celld()
+    assert to_rgba(cells[(2, 0)].get_facecolor()) == to_rgba(TRUE_COLOUR)
+    assert to_rgba(cells[(1, 1)].get_facecolor()) == to_rgba("white")  # u == 0 everywhere
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda a: a.pop("u"), "u"),
+        (lambda a: a.update(p=np.zeros((4, 3))), "p"),
+        (lambda a: a.update(u=np.ones((4, 2))), "u"),
+        (lambda a: a.update(frames=np.zeros((4, 8, 8, 3), dtype=np.float32)), "frames"),
+        (lambda a: a.update(frames=np.zeros((4, 8, 8), dtype=np.uint8)), "frames"),
+        (lambda a: a.update(predicate_names=np.array(["a", "b"])), "p"),
+        (lambda a: a.update(rewards=np.zeros(3)), "rewards"),
+        (lambda a: a.update(u=np.full((4, 3), np.nan)), "u"),
+        (
+            lambda a: a.update(predicate_names=np.array(["a", None, "c"], dtype=object)),
+            "predicate_names",
+        ),
+    ],
+)
+def test_load_explanation_rejects_bad_records(tmp_path, change, field):
+    arrays = {
+        "frames": np.zeros((4, 8, 8, 3), dtype=np.uint8),
+        "p": np.ones((4, 3)),
+        "u": np.zeros((4, 3)),
+        "predicate_names": np.array(["a", "b", "c"]),
+    }
+    change(arrays)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(SerlfdError) as err:
+        load_explanation(path)
+    assert err.value.field == field and err.value.path == str(path)
+    assert str(path) in str(err.value)
+
+
+def test_load_explanation_missing_or_corrupt(tmp_path):
+    with pytest.raises(SerlfdError, match="not found"):
+        load_explanation(tmp_path / "nope.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(SerlfdError, match="not a readable"):
+        load_explanation(junk)

@@ -1,0 +1,92 @@
+"""Recipes load with their profiles, and every kind of bad field is one error naming file and field."""
+
+from pathlib import Path
+
+import pytest
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.recipes import PROFILES, RECIPES_DIR, load_recipe, recipe_path
+
+RECIPES = sorted(RECIPES_DIR.glob("*.yaml"))
+
+
+def test_one_recipe_per_paper_panel():
+    names = {p.stem for p in RECIPES}
+    assert names == {
+        "robot-push-simple_td3", "robot-push_td3", "robot-remove-and-push_td3",
+        "robot-push-simple_sac", "robot-push_sac", "pacman_sql",
+    }
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_recipes_validate(path, profile):
+    recipe = load_recipe(path, profile=profile)
+    domain, agent = path.stem.split("_")
+    assert (recipe.domain, recipe.agent) == (domain, agent)
+    assert recipe.agent_config is not None
+    if profile == "paper":
+        assert recipe.train.batch_size == 64
+        if agent == "td3":
+            assert recipe.replay.alpha == 0.3 and recipe.replay.n_step == 5
+            assert recipe.td3.hidden in ([400, 300], (400, 300))
+
+
+def test_paper_values_for_td3_push():
+    r = load_recipe(recipe_path("robot-push", "td3"), profile="paper")
+    assert r.train.episodes == 3000
+    assert r.replay.capacity == 200_000
+    assert r.senet.lr == 1e-3
+    assert r.td3.lr_actor == 3e-4 and r.td3.tau == 1e-3
+    assert r.shaping.scale == 0.05
+
+
+def test_overrides_apply_after_profile():
+    r = load_recipe(recipe_path("robot-push", "td3"), profile="smoke", overrides=["train.episodes=7", "shaping.scale=0.5"])
+    assert r.train.episodes == 7
+    assert r.shaping.scale == 0.5
+    assert r.train.batch_size == 16  # from the smoke profile
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    return path
+
+
+GOOD = (RECIPES_DIR / "robot-push_td3.yaml").read_text()
+
+
+@pytest.mark.parametrize(
+    "mutate, field",
+    [
+        (lambda s: s.replace("  batch_size: 64", "  batch_sise: 64"), "train.batch_sise"),
+        (lambda s: s.replace("  batch_size: 64", "  batch_size: many"), "train.batch_size"),
+        (lambda s: s.replace("  episodes: 3000", "  episodes: -5"), "train.episodes"),
+        (lambda s: s.replace("agent: td3", "agent: ppo"), "agent"),
+        (lambda s: s.replace("domain: robot-push", "domain: atari"), "domain"),
+        (lambda s: s.replace("  lr: 1.0e-3", "  lr: fast"), "senet.lr"),
+        (lambda s: s + "\nbogus_section: 1\n", "bogus_section"),
+    ],
+)
+def test_bad_field_is_named(tmp_path, mutate, field):
+    path = _write(tmp_path, mutate(GOOD))
+    with pytest.raises(SerlfdError) as info:
+        load_recipe(path, profile="paper")
+    assert info.value.field == field
+    line = info.value.line()
+    assert str(path) in line and field in line and "\n" not in line
+
+
+def test_bad_override_and_profile_and_yaml(tmp_path):
+    path = recipe_path("robot-push", "td3")
+    with pytest.raises(SerlfdError, match="train.episods"):
+        load_recipe(path, profile="paper", overrides=["train.episods=3"])
+    with pytest.raises(SerlfdError, match="profile"):
+        load_recipe(path, profile="huge")
+    with pytest.raises(SerlfdError, match="not a readable YAML"):
+        load_recipe(_write(tmp_path, "train: [unclosed"), profile="paper")
+    with pytest.raises(SerlfdError, match="not found"):
+        load_recipe(tmp_path / "missing.yaml")
+    with pytest.raises(SerlfdError, match="unknown domain"):
+        recipe_path("atari", "td3")
