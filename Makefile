@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	# The CPU wheel of torch 2.13.0 lies on this disk; asking for it first keeps pip off the CUDA build.
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e '.[test,ray]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -26,7 +26,9 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check serlfd_cli tests scripts
 
 bench: $(STAMP)
-	$(BIN)/python scripts/bench_env.py
+	# Stable-Baselines3 is the baseline of the throughput comparison: a benchmark-only extra.
+	$(BIN)/pip install -q -e '.[bench]'
+	$(BIN)/python scripts/bench.py $(BENCH_ARGS)
 
 demos: $(STAMP)
 	$(BIN)/python scripts/record_demos.py

@@ -1,77 +1,88 @@
 """Headless env steps per second with random actions, for every registered domain.
 
-    python scripts/bench_env.py [--steps 2000] [--seed 0]
+    python scripts/bench_env.py [--steps 2000] [--rounds 3] [--seed 0]
 
-For the robot domains it also times the bare work of one step, the IK + motor command and the
-physics substeps (no observation, predicates or reward), and prints how much of a step that is.
+Each domain runs ``--rounds`` rounds of ``--steps`` random-action steps (resetting when an episode
+ends) through ``make_env``, as training uses it; the table shows the best round (the machine is
+shared, so the best round is the least disturbed one). For the robot domains the IK + motor command
+(``PandaRobot.set_action``) and the physics substeps (``RobotEnv._run_physics``) are timed inside
+those same steps, and their share of a step is printed: the rest is observation, predicates, reward
+and the wrappers.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import numpy as np
 
 
-def bench_env(env_id: str, steps: int, seed: int) -> dict:
+class _Timer:
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def wrap(self, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t0
+
+        return timed
+
+
+def bench_env(env_id: str, steps: int, rounds: int, seed: int) -> dict:
     from serlfd_cli.envs import make_env
 
     env = make_env(env_id)
     try:
+        u = env.unwrapped
+        robot = hasattr(u, "robot") and hasattr(u, "_run_physics")
+        ik, phys = _Timer(), _Timer()
+        if robot:
+            u.robot.set_action = ik.wrap(u.robot.set_action)
+            u._run_physics = phys.wrap(u._run_physics)
         rng = np.random.default_rng(seed)
         env.action_space.seed(seed)
-        env.reset(seed=seed)
-        episodes = 1
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            if terminated or truncated:
-                env.reset(seed=int(rng.integers(2**31 - 1)))
-                episodes += 1
-        elapsed = time.perf_counter() - t0
-        row = {"id": env_id, "steps_per_s": steps / elapsed, "episodes": episodes, "core": None}
-        u = env.unwrapped
-        if hasattr(u, "robot") and hasattr(u, "sim"):
-            row.update(bench_core(u, steps, seed))
-        return row
+        best = None
+        for _ in range(rounds):
+            ik.seconds = phys.seconds = 0.0
+            env.reset(seed=int(rng.integers(2**31 - 1)))
+            episodes = 1
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+                if terminated or truncated:
+                    env.reset(seed=int(rng.integers(2**31 - 1)))
+                    episodes += 1
+            elapsed = time.perf_counter() - t0
+            row = {
+                "id": env_id,
+                "steps_per_s": steps / elapsed,
+                "episodes": episodes,
+                "robot": robot,
+                "ik_us": 1e6 * ik.seconds / steps,
+                "phys_us": 1e6 * phys.seconds / steps,
+                "step_us": 1e6 * elapsed / steps,
+                "substeps": getattr(getattr(u, "sim", None), "substeps", 0),
+            }
+            if best is None or row["steps_per_s"] > best["steps_per_s"]:
+                best = row
+        return best
     finally:
         env.close()
-
-
-def bench_core(u, steps: int, seed: int) -> dict:
-    """IK + motor command + physics substeps alone, from the same kind of random actions."""
-    import pybullet as pb
-
-    rng = np.random.default_rng(seed)
-    u.reset(seed=seed)
-    cid, n_sub = u.sim.cid, u.sim.substeps
-    t_ik = t_phys = 0.0
-    for i in range(steps):
-        if i % u.max_episode_steps == 0:
-            u.reset(seed=int(rng.integers(2**31 - 1)))
-        a = rng.uniform(-1.0, 1.0, 4)
-        t0 = time.perf_counter()
-        u.robot.set_action(a)
-        t1 = time.perf_counter()
-        for _ in range(n_sub):
-            pb.stepSimulation(physicsClientId=cid)
-        t2 = time.perf_counter()
-        t_ik += t1 - t0
-        t_phys += t2 - t1
-    return {
-        "core": steps / (t_ik + t_phys),
-        "ik_us": 1e6 * t_ik / steps,
-        "phys_us": 1e6 * t_phys / steps,
-        "substeps": n_sub,
-    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--steps", type=int, default=2000, help="env steps per domain")
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per round")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds per domain (best is shown)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
@@ -80,31 +91,30 @@ def main() -> None:
     rows, skipped = [], []
     for env_id in ENV_IDS:
         try:
-            rows.append(bench_env(env_id, args.steps, args.seed))
-        except (
-            ImportError,
-            ModuleNotFoundError,
-            AttributeError,
-        ) as exc:  # a domain not written yet
+            rows.append(bench_env(env_id, args.steps, args.rounds, args.seed))
+        except (ImportError, AttributeError) as exc:  # a domain whose module is not written yet
             skipped.append((env_id, f"{type(exc).__name__}: {exc}"))
 
-    head = f"{'env id':<32} {'steps/s':>9} {'episodes':>9} {'substeps':>9} {'IK us':>8} {'physics us':>11} {'core steps/s':>13} {'core share':>11}"
+    head = (
+        f"{'env id':<30} {'steps/s':>8} {'us/step':>8} {'substeps':>8} {'IK us':>7} "
+        f"{'physics us':>10} {'IK+phys share':>13}"
+    )
     print(head)
     print("-" * len(head))
     for r in rows:
-        if r["core"] is None:
-            print(f"{r['id']:<32} {r['steps_per_s']:>9.0f} {r['episodes']:>9d}")
+        if not r["robot"]:
+            print(f"{r['id']:<30} {r['steps_per_s']:>8.0f} {r['step_us']:>8.0f}")
             continue
-        share = r["steps_per_s"] / r["core"]  # core time / env step time
+        share = (r["ik_us"] + r["phys_us"]) / r["step_us"]
         print(
-            f"{r['id']:<32} {r['steps_per_s']:>9.0f} {r['episodes']:>9d} {r['substeps']:>9d} "
-            f"{r['ik_us']:>8.0f} {r['phys_us']:>11.0f} {r['core']:>13.0f} {share:>10.0%}"
+            f"{r['id']:<30} {r['steps_per_s']:>8.0f} {r['step_us']:>8.0f} {r['substeps']:>8d} "
+            f"{r['ik_us']:>7.0f} {r['phys_us']:>10.0f} {share:>12.0%}"
         )
     for env_id, why in skipped:
-        print(f"{env_id:<32} skipped ({why})")
+        print(f"{env_id:<30} skipped ({why})")
     print(
-        "\ncore = IK + motor command + physics substeps of one step; core share = the part of an env "
-        "step's time they take (the rest: observation, predicates, reward, wrappers)."
+        f"\n{args.rounds} rounds x {args.steps} random-action steps per domain, best round shown; "
+        "IK+phys share = (IK + motor command + physics substeps) / whole env step."
     )
 
 

@@ -76,6 +76,55 @@ def _register_tracking() -> None:
 _register_tracking()
 
 
+def _register_plots() -> None:
+    from serlfd_cli.plots.cli import curves_command, explain_command, table_command
+
+    plot = typer.Typer(help="Regenerate the paper's figures and table from tracked runs.", no_args_is_help=True)
+    plot.command("curves", help="Learning curves: one panel per (domain, agent), one curve per variant, mean and std (or --minmax) over seeds.")(curves_command)
+    plot.command("table", help="Final scores per (domain, agent, variant): mean, std, IQM, 95% bootstrap CI, beside the paper's.")(table_command)
+    plot.command("explain", help="The self-explanation figure of one recorded episode: frames, p column, u column.")(explain_command)
+    app.add_typer(plot, name="plot")
+
+
+_register_plots()
+
+
+@app.command()
+def ablate(
+    domain: str = typer.Option(..., help="Domain short name."),
+    agent: str = typer.Option("td3", help="Agent: td3, sac or sql."),
+    variants: str = typer.Option("all", help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl)."),
+    seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),
+    profile: str = typer.Option("quick", help="Recipe profile: smoke, quick or paper."),
+    workers: int | None = typer.Option(None, help="Parallel runs (default: one per core; torch threads = cores / workers)."),
+    executor: str = typer.Option("process", help="process (a local pool) or ray."),
+    ray_address: str | None = typer.Option(None, help="Ray cluster address (default: start a local Ray instance)."),
+    results: Path = typer.Option(Path("results"), help="Results folder."),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a recipe field for every run of the grid (repeatable)."),
+    device: str = typer.Option("cpu", help="Torch device for every run."),
+) -> None:
+    """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent."""
+    from rich.console import Console
+
+    from serlfd_cli.ablate import ablate as run_grid
+
+    console = Console(stderr=True)
+
+    def on_done(job, result, error) -> None:
+        if error is not None:
+            console.print(f"[red]failed[/] {job.variant} seed {job.seed}: {error}")
+        else:
+            console.print(f"done {job.variant} seed {job.seed}: score100 {result['score_100']:.2f}, "
+                          f"success {result['success_rate_100']:.1%}, {result['wall_seconds']:.0f} s")
+
+    out = run_grid(domain, agent, variants, seeds, profile, results, workers, executor, ray_address,
+                   tracking_uri, tuple(set_), device, on_done=on_done)
+    for variant, seed, run_id in out["skipped"]:
+        console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")
+    console.print(f"ablation {domain}/{agent}: {len(out['ran'])} ran, {len(out['skipped'])} skipped; parent run {out['parent_run_id']}")
+
+
 def main() -> None:
     """Entry point: bad input becomes one line on stderr and exit code 2, never a traceback."""
     try:

@@ -258,8 +258,9 @@ class ScriptedKeys:
     """Keys from a script: a fixed key list, or an expert callback ``expert(env) -> key``.
 
     With a list, the keys are sent as they are (session keys included) and Q follows the last one.
-    With a callback, the expert plays each episode; when it ends, the script sends n if the episode
-    succeeded and x if not, and Q once ``max_attempts`` episodes have been started.
+    With a callback, the expert plays each episode; when it ends, the script sends n if
+    ``accept(collector)`` holds (default: the episode succeeded) and x if not, and Q instead of
+    playing once ``max_attempts`` episodes have been started.
     """
 
     collected_by = "scripted-keys"
@@ -269,18 +270,18 @@ class ScriptedKeys:
         script: Callable[[Any], str] | Sequence[str],
         *,
         max_attempts: int | None = None,
-        save_failures: bool = False,
+        accept: Callable[[Collector], bool] | None = None,
     ):
         self._expert = script if callable(script) else None
         self._keys: Iterator[str] | None = None if callable(script) else iter(list(script))
         self.max_attempts = max_attempts
-        self.save_failures = save_failures
+        self.accept = accept if accept is not None else (lambda collector: collector.success)
 
     def read_key(self, collector: Collector) -> str:
         if self._keys is not None:
             return next(self._keys, QUIT)
         if collector.episode_over:
-            return SAVE if (collector.success or self.save_failures) else DISCARD
+            return SAVE if self.accept(collector) else DISCARD
         if (
             collector.steps == 0
             and self.max_attempts is not None
@@ -386,7 +387,9 @@ class Collector:
         self.ps.append(np.asarray(p, dtype=np.float32).copy())
         if self.frames:
             image = self.env.render()
-            if image is None and hasattr(self.env.unwrapped, "sim"):  # GUI robot env: render off-screen
+            if image is None and hasattr(
+                self.env.unwrapped, "sim"
+            ):  # GUI robot env: render off-screen
                 image = self.env.unwrapped.sim.render()
             if image is None:
                 raise SerlfdError("--frames needs an env that renders RGB images", field="--frames")

@@ -37,7 +37,6 @@ import json
 import os
 import re
 import tempfile
-import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -377,12 +376,7 @@ def load_trajectory(path: str | Path, expected_domain: str | None = None) -> Tra
             loaded = {
                 name: data[name] for name in names
             }  # reads every member: truncation shows here
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as err:
-        raise SerlfdError(
-            f"not a readable .npz file (truncated or corrupt: {type(err).__name__}: {err})",
-            path=path,
-        ) from None
-    except Exception as err:  # zlib.error and friends from a damaged member
+    except Exception as err:  # BadZipFile, EOFError, zlib.error, ValueError...: a damaged file
         raise SerlfdError(
             f"not a readable .npz file (truncated or corrupt: {type(err).__name__}: {err})",
             path=path,

@@ -7,6 +7,8 @@ overrides are applied after the profile. Every error names the file and the dott
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -79,6 +81,11 @@ class Recipe(BaseModel):
     @property
     def agent_config(self) -> TD3Config | SACConfig | SQLConfig:
         return getattr(self, self.agent)
+
+    def digest(self) -> str:
+        """A short hash of every resolved setting: tracked runs are reused only when it matches."""
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def flat_params(self) -> dict[str, Any]:
         """Dotted key -> value for every setting that matters to this run (MLflow params)."""

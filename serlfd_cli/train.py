@@ -37,7 +37,7 @@ from serlfd_cli.explain.shaping import potential, shaping_term
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
-from serlfd_cli.tracking import RERUN_PATH_TAG, RUN_DIR_TAG
+from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RERUN_PATH_TAG, RUN_DIR_TAG
 from serlfd_cli.variants import Variant
 
 
@@ -98,7 +98,7 @@ class Trainer:
         seed: int,
         run_dir: Path,
         device: str = "cpu",
-        demos: list[Trajectory] | None = None,
+        demos: str | Path | None = None,
     ):
         self.recipe, self.variant, self.seed, self.run_dir = recipe, variant, seed, Path(run_dir)
         self.device = torch.device(device)
@@ -132,7 +132,7 @@ class Trainer:
         self.success_buf = OutcomeBuffer(recipe.senet.success_capacity, *buf, rng=self.rng.np)
         self.failure_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
 
-        self.demos = list(demos) if demos is not None else load_demos(recipe.domain)
+        self.demos = load_demos(demos if demos is not None else recipe.domain, expected_domain=recipe.domain)
         # SA-GAN-GCL: demonstrations (positive) against the agent's own samples (negative).
         self.agent_buf = self.demo_buf = None
         if variant.reward == "discriminator":
@@ -470,32 +470,36 @@ def train(
     tracker=None,
     parent_run_id: str | None = None,
     resume: bool = False,
+    demos: str | Path | None = None,
     progress=None,
 ) -> dict[str, float]:
     """Algorithm 1 for one seed, tracked. Returns the summary of the run.
 
-    ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``resume``: continue from the
+    ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``demos``: a folder of
+    demonstrations (default ``demos/<domain>``). ``resume``: continue from the
     run folder's checkpoint; episodes already in the tracker are rerun but not logged again, so
     the history has neither gaps nor duplicates and equals an uninterrupted run.
     """
     run_dir = Path(run_dir)
     check_writable(run_dir)
     tc, trk = recipe.train, recipe.tracking
-    trainer = Trainer(recipe, variant, seed, run_dir, device=device)
     logged_upto = 0
     if resume:
+        info = json.loads((run_dir / RUN_INFO).read_text())
+        trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=info.get("demos"))
         state, _ = load_checkpoint(run_dir)
         trainer.load_state_dict(state)
-        info = json.loads((run_dir / RUN_INFO).read_text())
         if tracker is not None:
             logged_upto = tracker.resume(info["run_id"])
     else:
+        trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=demos)
         run_id = None
         if tracker is not None:
             run_id = tracker.start(recipe, variant.name, seed, profile, parent_run_id=parent_run_id)
-            tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve())})
+            tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()})
         (run_dir / RUN_INFO).write_text(json.dumps(
             {"run_id": run_id, "variant": variant.name, "seed": seed, "profile": profile,
+             "demos": None if demos is None else str(Path(demos).resolve()),
              "recipe": recipe.model_dump(mode="json")}, indent=2))
         trainer.setup()
         save_checkpoint(trainer, run_dir)

@@ -134,12 +134,23 @@ def test_keymaps_match_the_help_and_spare_the_session_keys():
 
 def test_terminal_keys_read_raw_keys_and_restore_the_terminal():
     master, slave = os.openpty()
+
+    def hung(signum, frame):
+        raise TimeoutError("read_key did not return")
+
+    old_handler = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)  # a read that never returns fails the test instead of hanging it
     try:
         before = termios.tcgetattr(slave)
         with TerminalKeys(slave) as keys:
             assert not termios.tcgetattr(slave)[3] & termios.ICANON  # cbreak while in use
             os.write(master, b"w\x1b[A\x1bOD \x1b[Bq\x1bQ")
             assert [keys.read_key() for _ in range(7)] == ["w", "w", "a", " ", "s", "q", "Q"]
+            # Ctrl-C: on a controlling tty the terminal sends SIGINT (the pty sessions below); this
+            # pty controls no process, so let the byte itself through and check it quits too
+            attrs = termios.tcgetattr(slave)
+            attrs[3] &= ~termios.ISIG
+            termios.tcsetattr(slave, termios.TCSANOW, attrs)
             os.write(master, b"\x03")
             with pytest.raises(KeyboardInterrupt):
                 keys.read_key()
@@ -148,6 +159,8 @@ def test_terminal_keys_read_raw_keys_and_restore_the_terminal():
             raise RuntimeError
         assert termios.tcgetattr(slave) == before
     finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old_handler)
         os.close(master)
         os.close(slave)
     r, w = os.pipe()

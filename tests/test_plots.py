@@ -1,8 +1,10 @@
-"""Plots from real tracked runs: MLflow (SQLite) -> histories -> curves, table; explanation records.
+"""Plots from real tracked runs: MLflow (SQLite) -> histories -> curves, table; explanation records;
+the `serlfd plot curves|table|explain` commands.
 
-Runs are created with MlflowClient in a temporary SQLite store, with synthetic but known score
-histories, and every check compares matplotlib objects / table numbers with values computed here
-directly from those histories.
+Runs are tracked the way the trainer tracks them (``MlflowTracker.start`` with a smoke recipe, one
+parent run per experiment, ``log_episode`` / ``flush`` / ``set_terminated``) in a temporary SQLite
+store, with synthetic but known score histories, and every check compares matplotlib objects /
+table numbers with values computed here directly from those histories.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import os
 import zlib
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -18,14 +21,18 @@ matplotlib.use("Agg")
 import numpy as np
 import pandas as pd
 import pytest
+import typer
 from matplotlib.colors import to_rgba
+from typer.testing import CliRunner
 
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.plots.cli import curves_command, explain_command, table_command
 from serlfd_cli.plots.curves import plot_curves, save_figure
 from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
 from serlfd_cli.plots.explain import (
     TRUE_COLOUR,
     U_CMAP,
+    artifact_path,
     chosen_steps,
     load_explanation,
     normalised_utilities,
@@ -39,6 +46,16 @@ from serlfd_cli.plots.table import (
     results_table,
     write_table,
 )
+from serlfd_cli.recipes import load_recipe, recipe_path
+from serlfd_cli.tracking import (
+    KIND_PARENT,
+    KIND_SEED,
+    KIND_TAG,
+    MLFLOW_PARENT_TAG,
+    PROFILE_TAG,
+    SEED_TAG,
+)
+from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.variants import VARIANTS
 
 # (domain, agent) -> variant -> seeds; one seed of ("robot-push", "td3", "se") stops early.
@@ -58,19 +75,49 @@ def _scores(domain: str, agent: str, variant: str, seed: int, n: int) -> np.ndar
     return np.round(rng.normal(0.0, 3.0, n) + np.linspace(0, base, n), 3)
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    from mlflow import MlflowClient
-    from mlflow.entities import Metric, RunTag
+@pytest.fixture(autouse=True)
+def _no_env_uri(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
 
-    root = tmp_path_factory.mktemp("mlflow")
-    uri = f"sqlite:///{root / 'mlflow.db'}"
-    client = MlflowClient(tracking_uri=uri)
+
+def _track(tracker: MlflowTracker, recipe, variant, seed, profile, hist, parent=None, finish=True):
+    """One seed run as the trainer makes it: start, an episode at a time, flush every log_every."""
+    run_id = tracker.start(recipe, variant, seed, profile, parent_run_id=parent)
+    n = len(next(iter(hist.values())))
+    for i in range(n):
+        tracker.log_episode(i + 1, {key: float(values[i]) for key, values in hist.items()})
+        if (i + 1) % recipe.tracking.log_every == 0:
+            tracker.flush()
+    if finish:
+        tracker.set_terminated("FINISHED")
+    else:
+        tracker.flush()  # left RUNNING
+    return run_id
+
+
+class Store(NamedTuple):
+    uri: str  # sqlite:///<results>/mlflow.db
+    truth: dict[tuple, dict[str, np.ndarray]]  # (domain, agent, variant, seed) -> metric -> values
+    results: Path
+    run_ids: dict[tuple, str]  # (domain, agent, variant, seed) -> run id
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Store:
+    """A results folder with its embedded store, tracked as the trainer tracks."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv("MLFLOW_TRACKING_URI", raising=False)
+        results = tmp_path_factory.mktemp("results")
+        tracker = MlflowTracker(results)
+    uri, client = tracker.tracking_uri, tracker.client
     truth: dict[tuple, dict[str, np.ndarray]] = {}
+    run_ids: dict[tuple, str] = {}
     for (domain, agent), variants in LAYOUT.items():
-        exp = client.create_experiment(f"{domain}/{agent}", artifact_location=str(root / "art"))
-        parent = client.create_run(exp, tags={"serlfd.kind": "ablation", "domain": domain})
-        client.set_terminated(parent.info.run_id)
+        recipe = load_recipe(recipe_path(domain, agent), profile="smoke")
+        # The parent of the seeds, with a score of its own: it must be skipped.
+        parent = tracker.start_parent(domain, agent, "smoke", "ablation")
+        client.log_metric(parent, "score_100", 123.0, step=1)
+        tracker.set_terminated("FINISHED", run_id=parent)
         for variant, seeds in variants.items():
             for seed in seeds:
                 n = SHORT[4] if (domain, agent, variant, seed) == SHORT[:4] else EPISODES
@@ -82,57 +129,28 @@ def store(tmp_path_factory):
                     "success": success,
                     "success_rate_100": np.cumsum(success) / np.arange(1, n + 1),
                 }
-                tags = {"domain": domain, "agent": agent, "variant": variant, "seed": str(seed)}
-                tags["profile"] = "smoke"
-                run = client.create_run(exp, tags=tags)
-                metrics = [
-                    Metric(key, float(v), 1000 + i, i + 1)
-                    for key, values in hist.items()
-                    for i, v in enumerate(values)
-                ]
-                client.log_batch(
-                    run.info.run_id,
-                    metrics=metrics,
-                    tags=[RunTag("mlflow.parentRunId", parent.info.run_id)],
-                )
-                client.set_terminated(run.info.run_id)
-                truth[(domain, agent, variant, seed)] = hist
-        # Noise that must be skipped: a running run, another profile, a run without a seed tag.
-        running = client.create_run(
-            exp,
-            tags={
-                "domain": domain,
-                "agent": agent,
-                "variant": "se-nu",
-                "seed": "1",
-                "profile": "smoke",
-            },
+                key = (domain, agent, variant, seed)
+                run_ids[key] = _track(tracker, recipe, variant, seed, "smoke", hist, parent=parent)
+                truth[key] = hist
+        # Noise that must be skipped: a running run, another profile, a seed run without a seed
+        # tag, and a run with the old untagged names (domain, seed, ...) but no serlfd.kind.
+        _track(tracker, recipe, "se-nu", 1, "smoke", {"score_100": [99.0]}, finish=False)
+        _track(tracker, recipe, "rlfd", 5, "paper", {"score_100": [55.0]})
+        seedless = _track(tracker, recipe, "rlfd", 6, "smoke", {"score_100": [77.0]})
+        client.delete_tag(seedless, SEED_TAG)
+        legacy = client.create_run(
+            tracker.experiment_id(domain, agent),
+            tags={"domain": domain, "agent": agent, "variant": "rlfd", "seed": "7", "profile": "smoke"},
         )
-        client.log_metric(running.info.run_id, "score_100", 99.0, step=1)
-        other = client.create_run(
-            exp,
-            tags={
-                "domain": domain,
-                "agent": agent,
-                "variant": "rlfd",
-                "seed": "5",
-                "profile": "paper",
-            },
-        )
-        client.log_metric(other.info.run_id, "score_100", 55.0, step=1)
-        client.set_terminated(other.info.run_id)
-        seedless = client.create_run(
-            exp, tags={"domain": domain, "agent": agent, "variant": "rlfd"}
-        )
-        client.log_metric(seedless.info.run_id, "score_100", 77.0, step=1)
-        client.set_terminated(seedless.info.run_id)
+        client.log_metric(legacy.info.run_id, "score_100", 66.0, step=1)
+        client.set_terminated(legacy.info.run_id)
     client.create_experiment("Default-ish")  # not "<domain>/<agent>": ignored
-    return uri, truth
+    return Store(uri, truth, results, run_ids)
 
 
 @pytest.fixture(scope="module")
 def histories(store):
-    uri, _ = store
+    uri = store.uri
     return load_histories(uri, profile="smoke")
 
 
@@ -151,7 +169,7 @@ def _common_mean(truth, domain, agent, variant):
 
 
 def test_load_histories_returns_the_tracked_seeds(store, histories):
-    uri, truth = store
+    uri, truth = store.uri, store.truth
     df = histories
     assert list(df.columns) == HISTORY_COLUMNS
     got = {
@@ -169,7 +187,7 @@ def test_load_histories_returns_the_tracked_seeds(store, histories):
                 == pd.Series(key, index=["domain", "agent", "variant", "seed"])
             ).all(axis=1)
         ]
-        assert run["run_id"].nunique() == 1
+        assert run["run_id"].unique().tolist() == [store.run_ids[key]]
         assert run["episode"].tolist() == list(range(1, len(hist["score"]) + 1))
         for metric, values in hist.items():
             np.testing.assert_allclose(run[metric].to_numpy(), values)
@@ -182,19 +200,34 @@ def test_load_histories_returns_the_tracked_seeds(store, histories):
 
 
 def test_load_histories_errors(store, tmp_path):
-    uri, _ = store
+    uri = store.uri
     with pytest.raises(SerlfdError, match="no experiment named 'pacman/sql'"):
         load_histories(uri, experiments=["pacman/sql"])
     with pytest.raises(SerlfdError, match="tracking store not found"):
         load_histories(tmp_path / "missing.db")
     assert load_histories(uri, profile="nope").empty
+    with pytest.raises(SerlfdError, match="may not contain quotes"):
+        load_histories(uri, profile="x' or tags.`serlfd.profile` != 'x")
+
+
+def test_store_is_tracked_like_the_trainer(store):
+    """The fixture's runs carry the tracking package's tags (so the skips above mean something)."""
+    from mlflow import MlflowClient
+
+    client = MlflowClient(tracking_uri=store.uri)
+    run = client.get_run(store.run_ids[("robot-push", "td3", "se", 777)])
+    tags = run.data.tags
+    assert tags[KIND_TAG] == KIND_SEED and tags[PROFILE_TAG] == "smoke" and tags[SEED_TAG] == "777"
+    parent = client.get_run(tags[MLFLOW_PARENT_TAG])
+    assert parent.data.tags[KIND_TAG] == KIND_PARENT and parent.data.metrics["score_100"] == 123.0
+    assert run.info.run_name == "se-seed777-smoke" and run.info.status == "FINISHED"
 
 
 # --- curves ----------------------------------------------------------------------------------
 
 
 def test_plot_curves_panels_lines_and_legends(store, histories):
-    _, truth = store
+    truth = store.truth
     fig = plot_curves(histories)
     axes = [ax for ax in fig.axes if ax.get_visible()]
     assert [ax.get_title() for ax in axes] == ["Robot-Push (TD3fD)", "Robot-Push-Simple (SACfD)"]
@@ -233,7 +266,7 @@ def _band_bounds(band, x):
 
 
 def test_bands_are_std_or_minmax(store, histories):
-    _, truth = store
+    truth = store.truth
     for minmax in (False, True):
         fig = plot_curves(histories, minmax=minmax)
         for ax, ((domain, agent), variants) in zip(fig.axes, LAYOUT.items(), strict=False):
@@ -270,7 +303,7 @@ def test_smoothing_and_save(histories, tmp_path):
 
 
 def test_results_table_numbers(store, histories, tmp_path):
-    _, truth = store
+    truth = store.truth
     table = results_table(histories)
     expected_keys = [(d, a, v) for (d, a), vs in LAYOUT.items() for v in VARIANTS if v in vs]
     assert (
@@ -428,3 +461,178 @@ def test_load_explanation_missing_or_corrupt(tmp_path):
     junk.write_bytes(b"not a zip")
     with pytest.raises(SerlfdError, match="not a readable"):
         load_explanation(junk)
+
+
+# --- the `serlfd plot curves|table|explain` commands -----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def plot_app():
+    """The three commands on a small app, registered as the real CLI will register them."""
+    app = typer.Typer(pretty_exceptions_enable=False, add_completion=False)
+    app.command("curves")(curves_command)
+    app.command("table")(table_command)
+    app.command("explain")(explain_command)
+    return app
+
+
+def _invoke(app, *args: str):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _ok(result):
+    assert result.exit_code == 0, (result.output, result.exception)
+    return result.stdout
+
+
+def _serlfd_error(result) -> str:
+    """The command failed with a one-line SerlfdError (what `serlfd` prints), no other exception."""
+    assert result.exit_code != 0
+    assert isinstance(result.exception, SerlfdError), repr(result.exception)
+    text = str(result.exception)
+    assert "\n" not in text and "Traceback" not in result.output
+    return text
+
+
+def _figures_runs(uri: str, profile: str) -> dict[tuple[str, str], str]:
+    """(domain, agent) -> id of each experiment's figures run(s) for the profile (exactly one)."""
+    from mlflow import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    found = {}
+    for domain, agent in LAYOUT:
+        exp = client.get_experiment_by_name(f"{domain}/{agent}")
+        runs = client.search_runs(
+            [exp.experiment_id],
+            filter_string=f"attributes.run_name = 'figures' and tags.`{PROFILE_TAG}` = '{profile}'",
+        )
+        assert len(runs) == 1, [r.info.run_id for r in runs]
+        assert runs[0].data.tags[KIND_TAG] == KIND_PARENT and runs[0].info.status == "FINISHED"
+        found[(domain, agent)] = runs[0].info.run_id
+    return found
+
+
+def _artifacts(uri: str, run_id: str, folder: str) -> dict[str, bytes]:
+    from mlflow import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    out = {}
+    for info in client.list_artifacts(run_id, folder):
+        local = client.download_artifacts(run_id, info.path, str(PREVIEW / "downloads" / run_id))
+        out[info.path] = Path(local).read_bytes()
+    return out
+
+
+def _png(fig, path: Path) -> bytes:
+    return save_figure(fig, path)[0].read_bytes()
+
+
+def test_curves_command_files_and_figures_run(store, histories, plot_app, tmp_path):
+    out = _ok(_invoke(plot_app, "curves", "--results", store.results, "--profile", "smoke"))
+    stem = store.results / "figures" / "curves"
+    png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
+    assert f"{png}\n{pdf}\n" in out and pdf.read_bytes()[:5] == b"%PDF-"
+    # the smoke histories' figure, exactly (nothing from the parent, figures or paper runs)
+    assert png.read_bytes() == _png(plot_curves(histories), tmp_path / "direct")
+    runs = _figures_runs(store.uri, "smoke")
+    for run_id in runs.values():
+        assert f"logged figures/curves.png, figures/curves.pdf to MLflow run {run_id}" in out
+        logged = _artifacts(store.uri, run_id, "figures")
+        assert logged["figures/curves.png"] == png.read_bytes()
+        assert logged["figures/curves.pdf"] == pdf.read_bytes()
+    # again, min/max bands to another stem: the figures runs are reused
+    custom = tmp_path / "figs" / "mm"
+    args = ("--profile", "smoke", "--minmax", "--smooth", "3", "--out", custom)
+    _ok(_invoke(plot_app, "curves", "--results", store.results, *args))
+    assert custom.with_suffix(".png").read_bytes() == _png(
+        plot_curves(histories, minmax=True, smooth=3), tmp_path / "direct_mm"
+    )
+    assert _figures_runs(store.uri, "smoke") == runs
+    for run_id in runs.values():
+        assert {"figures/mm.png", "figures/mm.pdf", "figures/curves.png"} <= set(
+            _artifacts(store.uri, run_id, "figures")
+        )
+    # --no-log-to-mlflow writes the files only
+    quiet = tmp_path / "quiet"
+    out = _ok(_invoke(plot_app, "curves", "--results", store.results, "--profile", "smoke",
+                      "--out", quiet, "--no-log-to-mlflow"))
+    assert quiet.with_suffix(".png").is_file() and "logged" not in out
+    for run_id in runs.values():
+        assert "figures/quiet.png" not in _artifacts(store.uri, run_id, "figures")
+    # the figures runs are parents: the histories do not change
+    pd.testing.assert_frame_equal(load_histories(store.uri, profile="smoke"), histories)
+
+
+def test_table_command_markdown_csv_and_figures_run(store, histories, plot_app):
+    out = _ok(_invoke(plot_app, "table", "--tracking-uri", store.uri, "--results", store.results,
+                      "--profile", "smoke"))
+    md = store.results / "tables" / "final_scores.md"
+    csv = md.with_suffix(".csv")
+    assert md.read_text() in out and f"{md}\n{csv}\n" in out
+    assert "| Domain |" in out and "TD3fD+SE" in out and "~29" in out
+    expected = results_table(histories)
+    back = pd.read_csv(csv)
+    assert back["label"].tolist() == expected["label"].tolist()
+    np.testing.assert_allclose(back[["mean", "iqm", "ci_low", "ci_high"]], expected[["mean", "iqm", "ci_low", "ci_high"]])
+    for run_id in _figures_runs(store.uri, "smoke").values():
+        logged = _artifacts(store.uri, run_id, "tables")
+        assert logged == {"tables/final_scores.md": md.read_bytes(), "tables/final_scores.csv": csv.read_bytes()}
+
+
+def test_plot_commands_bad_input(store, plot_app, tmp_path):
+    empty = tmp_path / "empty"
+    for command in ("curves", "table"):
+        text = _serlfd_error(_invoke(plot_app, command, "--results", empty))
+        assert "tracking store not found" in text and str(empty / "mlflow.db") in text
+        assert not (empty / "mlflow.db").exists()  # no empty store created on the way
+    text = _serlfd_error(_invoke(plot_app, "table", "--results", store.results, "--profile", "nope"))
+    assert "no finished seed runs with profile 'nope'" in text
+    text = _serlfd_error(_invoke(plot_app, "explain", "no-such-run", "--episode", "3", "--results", store.results))
+    assert "no tracked run matches 'no-such-run'" in text
+    text = _serlfd_error(_invoke(plot_app, "explain", "x", "--episode", "3", "--results", empty))
+    assert "tracking store not found" in text
+    usage = _invoke(plot_app, "explain", "x", "--results", store.results)  # --episode is required
+    assert usage.exit_code == 2 and "--episode" in usage.output
+
+
+def _log_record(tmp_path, run_id: str, episode: int, results: Path, t: int = 10) -> Path:
+    rng = np.random.default_rng(episode)
+    path = save_explanation(
+        tmp_path / str(episode) / artifact_path(episode),
+        rng.integers(0, 256, size=(t, 24, 24, 3), dtype=np.uint8),
+        np.where(rng.random((t, 4)) < 0.5, 1.0, -1.0),
+        rng.normal(0, 1, (t, 4)),
+        ["is_on_region", "is_touching", "is_far", "is_blocked"],
+        rewards=rng.random(t),
+        domain="robot-push", agent="td3", variant="se", seed=777, episode=episode,
+    )
+    MlflowTracker(results).log_artifact(path, "explain", run_id=run_id)
+    return path
+
+
+def test_explain_command(store, plot_app, tmp_path):
+    run_id = store.run_ids[("robot-push", "td3", "se", 777)]
+    local = _log_record(tmp_path, run_id, 3, store.results)
+    _log_record(tmp_path, run_id, 10, store.results)
+    out = _ok(_invoke(plot_app, "explain", "se-seed777-smoke", "--episode", "3", "--max-steps", "4",
+                      "--results", store.results))
+    stem = store.results / "figures" / "explain_robot-push_td3_se_seed777_ep3"
+    png, pdf = stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf")
+    assert f"{png}\n{pdf}\n" in out and f"to MLflow run {run_id} (se-seed777-smoke)" in out
+    assert png.read_bytes() == _png(plot_explanation(load_explanation(local), max_steps=4), tmp_path / "direct")
+    logged = _artifacts(store.uri, run_id, "figures")
+    assert logged[f"figures/{png.name}"] == png.read_bytes() and f"figures/{pdf.name}" in logged
+    # by id prefix, another episode, own stem, not logged
+    other = tmp_path / "ep10"
+    out = _ok(_invoke(plot_app, "explain", run_id[:10], "--episode", "10", "--out", other,
+                      "--no-log-to-mlflow", "--results", store.results))
+    assert other.with_suffix(".png").is_file() and "logged" not in out
+    assert "figures/ep10.png" not in _artifacts(store.uri, run_id, "figures")
+    # a missing record: the run is named and the recorded episodes listed
+    text = _serlfd_error(_invoke(plot_app, "explain", run_id, "--episode", "5", "--results", store.results))
+    assert run_id in text and "explain/episode_5.npz" in text and "recorded episodes: 3, 10" in text
+    bare = store.run_ids[("robot-push", "td3", "rlfd", 777)]
+    text = _serlfd_error(_invoke(plot_app, "explain", bare, "--episode", "3", "--results", store.results))
+    assert bare in text and "no explain/ records" in text
+    PREVIEW.mkdir(parents=True, exist_ok=True)
+    save_figure(plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test")

@@ -77,30 +77,38 @@ def test_observation_layout_and_info(envs, task):
     assert np.allclose(regions[0], regions[3]) and np.allclose(regions[1], regions[2])
 
 
+def _layouts(env, seeds, **options):
+    seen = set()
+    for s in seeds:
+        env.reset(seed=s, options=options or None)
+        seen.add(env.colour_layout)
+    return seen
+
+
 def test_colour_layouts(envs):
-    simple = {
-        envs["push-simple"].reset(seed=s)[0] is not None and envs["push-simple"].colour_layout
-        for s in range(8)
-    }
-    assert simple == {"blue_on_L1"}
+    assert _layouts(envs["push-simple"], range(8)) == {"blue_on_L1"}
     for task in ("push", "remove-and-push"):
-        seen = set()
-        for s in range(12):
-            envs[task].reset(seed=s)
-            seen.add(envs[task].colour_layout)
-        assert seen == {"blue_on_L1", "yellow_on_L1"}, task
+        assert _layouts(envs[task], range(12)) == {"blue_on_L1", "yellow_on_L1"}, task
+        assert _layouts(envs[task], range(6), colour_layout="yellow_on_L1") == {"yellow_on_L1"}
+    # the object and its side are drawn at random too (Remove-and-Push)
+    kinds, sides = set(), set()
+    for s in range(12):
+        envs["remove-and-push"].reset(seed=s)
+        kinds.add(envs["remove-and-push"].task.kind)
+        sides.add(envs["remove-and-push"].task.needs_uncovering)
+    assert kinds == {"block", "cylinder"} and sides == {True, False}
     with pytest.raises(ValueError):
         envs["push"].reset(seed=0, options={"colour_layout": "green_on_L1"})
 
 
 def test_remove_and_push_absent_object_sentinel(envs):
     env = envs["remove-and-push"]
-    for kind, absent_slot in (("block", 3), ("cylinder", 1)):
+    # raw-state slots after the end effector: cube, cube cover, cylinder, cylinder cover
+    for kind, absent_slots, absent in (("block", (2, 3), "cylinder"), ("cylinder", (0, 1), "cube")):
         obs, info = env.reset(seed=4, options={"object": kind})
-        slots = obs[6:30].reshape(4, 6)  # cube, cube cover, cylinder, cylinder cover
-        assert np.allclose(slots[absent_slot - 1 if kind == "cylinder" else 2], ABSENT_POSE)
-        assert np.allclose(slots[absent_slot], ABSENT_POSE)
-        absent = "cylinder" if kind == "block" else "cube"
+        slots = obs[6:30].reshape(4, 6)
+        for i in range(4):
+            assert np.allclose(slots[i], ABSENT_POSE) == (i in absent_slots), (kind, i)
         assert not any(absent in n for n in _names(info))
         present = "cube" if kind == "block" else "cylinder"
         assert f"is_{present}_not_opened" in _names(info)

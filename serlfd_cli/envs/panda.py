@@ -9,7 +9,10 @@ panda-gym), clipped to a workspace box that keeps the closed fingertips above th
 observation (which holds the measured pose) is Markov: no hidden integrated target. The target is
 turned into joint angles by ``calculateInverseKinematics`` *with* the joint lower/upper limits, ranges
 and rest poses (null-space IK): without them the Panda's solution leaves its joint limits and the arm
-drives into the table. The fingers stay closed; the gripper always points straight down.
+drives into the table. The joints follow in position control at their URDF force limits with
+pybullet's default gain (0.1; higher gains oscillated at these substeps): about 80 % of a step's
+motion happens within the step, the rest carries into the next. The fingers stay closed; the
+gripper always points straight down, turned by ``yaw`` about the vertical (``home_yaw`` at reset).
 
 Orientation readout: the end effector's Euler angles are reported *relative to the pointing-down
 reference* ``Rx(pi)``, so the neutral pose reads (0, 0, yaw) instead of a roll that flips between

@@ -11,6 +11,10 @@ snapshot, so ``reset(seed=s)`` followed by the same actions gives bit-identical 
 ran before.
 
 Keyboard: ``ROBOT_KEYMAP`` maps each key to the unit action one key press sends (one env step).
+``gui=True`` or ``render_mode="human"`` opens the pybullet GUI (keyboard collection only), its camera
+behind the robot so that the keys match the screen; ``render_mode="rgb_array"`` renders 128 x 128
+TinyRenderer frames from beyond the far edge of the table, looking back at the robot (so the robot's
+left, +y, is on the frame's right).
 """
 
 from __future__ import annotations
@@ -79,6 +83,9 @@ class RobotEnv(gym.Env):
             pitch=cfg.camera_pitch,
             fov=50.0,
         )
+        # the GUI (keyboard collection) looks over the robot's shoulder: screen left = the robot's
+        # left = +y = key 'a', screen up = away from the robot = +x = key 'w'
+        self.sim.set_gui_camera(target=cfg.camera_target, distance=1.3, yaw=-90.0, pitch=-75.0)
         self.robot = PandaRobot(
             self.sim,
             ee_step=cfg.ee_step if ee_step is None else ee_step,
@@ -136,11 +143,8 @@ class RobotEnv(gym.Env):
         if self._done:
             raise RuntimeError("step() called on a finished episode: call reset() first")
         self.robot.set_action(np.asarray(action, dtype=np.float64))
-        task, cid = self.task, self.sim.cid
-        for i in range(self.sim.substeps):
-            pb.stepSimulation(physicsClientId=cid)
-            if (i + 1) % SUBSTEP_HOOK_EVERY == 0:
-                task.substep_hook()
+        self._run_physics()
+        task = self.task
         task.after_step()
         self.steps += 1
         obs, preds = self._observation()
@@ -162,6 +166,14 @@ class RobotEnv(gym.Env):
             self.sim.close()
 
     # --- helpers ------------------------------------------------------------------------------
+    def _run_physics(self) -> None:
+        """The fixed-timestep substeps of one env step (the task checks its contacts in between)."""
+        task, cid = self.task, self.sim.cid
+        for i in range(self.sim.substeps):
+            pb.stepSimulation(physicsClientId=cid)
+            if (i + 1) % SUBSTEP_HOOK_EVERY == 0:
+                task.substep_hook()
+
     def _observation(self) -> tuple[np.ndarray, np.ndarray]:
         self.task.observe()
         pos, euler = self.robot.ee_position_euler()

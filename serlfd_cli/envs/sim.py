@@ -281,6 +281,15 @@ class PyBulletSim:
             farVal=4.0,
             physicsClientId=self.cid,
         )
+
+    def set_gui_camera(
+        self,
+        target: Sequence[float] = (0.0, 0.0, 0.0),
+        distance: float = 1.0,
+        yaw: float = -90.0,
+        pitch: float = -45.0,
+    ) -> None:
+        """Place the GUI window's camera (no effect headless)."""
         if self.gui:
             pb.resetDebugVisualizerCamera(
                 cameraDistance=distance,

@@ -9,6 +9,8 @@ package (and the CLI) does not pull in matplotlib or MLflow.
 - ``results_table(df)``, ``write_table(table, out_stem)``, ``PAPER_FINAL_SCORES`` (``plots.table``).
 - ``load_explanation(path)``, ``save_explanation(path, ...)``, ``plot_explanation(record, max_steps=8)``
   (``plots.explain``).
+- ``curves_command``, ``table_command``, ``explain_command`` (``plots.cli``): the typer command
+  functions of ``serlfd plot curves|table|explain`` (files, then MLflow artifacts).
 """
 
 from __future__ import annotations

@@ -29,7 +29,8 @@ GIT_COMMIT_TAG = "serlfd.git_commit"
 GIT_DIRTY_TAG = "serlfd.git_dirty"
 RESUMED_TAG = "serlfd.resumed_from_episode"
 RERUN_PATH_TAG = "serlfd.rerun_path"
-RUN_DIR_TAG = "serlfd.run_dir"  # the run folder: checkpoints, recordings, run.json
+RUN_DIR_TAG = "serlfd.run_dir"
+RECIPE_DIGEST_TAG = "serlfd.recipe_digest"  # Recipe.digest(): runs are reused only when it matches  # the run folder: checkpoints, recordings, run.json
 
 # MLflow's own tag names (the UI understands them).
 MLFLOW_PARENT_TAG = "mlflow.parentRunId"
@@ -53,6 +54,7 @@ __all__ = [
     "RERUN_PATH_TAG",
     "RESUMED_TAG",
     "RUN_DIR_TAG",
+    "RECIPE_DIGEST_TAG",
     "RerunRecorder",
     "SEED_TAG",
     "TAG_PREFIX",

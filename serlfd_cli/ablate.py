@@ -1,0 +1,203 @@
+"""`serlfd ablate`: the paper's ablation grid (variants x seeds) as tracked runs, in parallel.
+
+Each (variant, seed) is one MLflow run nested under one parent run of the grid. The grid is
+idempotent: a run already FINISHED with the same resolved recipe is skipped, an unfinished one
+with a checkpoint on this machine is resumed, anything else starts fresh. Jobs run in a process
+pool (one per core by default, torch threads split so workers x threads = cores) or as Ray tasks.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
+from serlfd_cli.variants import VARIANTS, get_variant
+
+ABLATION_TAG = "serlfd.ablation"  # on the parent run: the digest of the grid's recipe
+
+
+@dataclass(frozen=True)
+class Job:
+    """One cell of the grid, as plain data so it pickles to a worker process or a Ray task."""
+
+    recipe: dict[str, Any]
+    variant: str
+    seed: int
+    profile: str
+    results: str
+    tracking_uri: str | None
+    parent_run_id: str | None
+    resume: str | None  # a run folder to continue, or None for a fresh run
+    device: str
+    threads: int
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Worker entry point: one seed's training, quiet, its summary returned."""
+    from serlfd_cli.runner import run_training
+
+    recipe = Recipe.model_validate(job.recipe)
+    summary = run_training(
+        None if job.resume else recipe,
+        None if job.resume else get_variant(job.variant),
+        job.seed,
+        job.profile,
+        Path(job.results),
+        device=job.device,
+        threads=job.threads,
+        tracking_uri=job.tracking_uri,
+        resume=job.resume,
+        parent_run_id=job.parent_run_id,
+        quiet=True,
+    )
+    return {"variant": job.variant, "seed": job.seed, **summary}
+
+
+def parse_variants(text: str) -> list[str]:
+    names = list(VARIANTS) if text.strip() == "all" else [v.strip() for v in text.split(",") if v.strip()]
+    for name in names:
+        get_variant(name)
+    if not names:
+        raise SerlfdError("no variants given", field="--variants")
+    return names
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise SerlfdError(f"seeds must be integers separated by commas, got {text!r}", field="--seeds") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise SerlfdError(f"give distinct seeds, got {text!r}", field="--seeds")
+    return seeds
+
+
+def plan(
+    recipe: Recipe,
+    variants: list[str],
+    seeds: list[int],
+    profile: str,
+    results: Path,
+    tracking_uri: str | None,
+    workers: int,
+    device: str,
+) -> tuple[list[Job], list[tuple[str, int, str]], str]:
+    """Find the parent run and decide, per cell, skip / resume / fresh. Returns (jobs, skipped, parent)."""
+    from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
+    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT
+    from serlfd_cli.tracking.mlflow import MlflowTracker, experiment_name, find_run, with_retry
+
+    tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
+    digest = recipe.digest()
+    parent_name = f"ablation {profile} {digest[:8]}"
+    experiment = experiment_name(recipe.domain, recipe.agent)
+    exp_id = tracker.experiment_id(recipe.domain, recipe.agent)
+    parents = with_retry(
+        tracker.client.search_runs, [exp_id],
+        filter_string=f"tags.`{ABLATION_TAG}` = '{digest}'", max_results=1,
+    )
+    if parents:
+        parent_id = parents[0].info.run_id
+    else:
+        parent_id = tracker.start_parent(recipe.domain, recipe.agent, profile, parent_name)
+        tracker.set_tags({ABLATION_TAG: digest, RECIPE_DIGEST_TAG: digest}, run_id=parent_id)
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    jobs, skipped = [], []
+    for variant in variants:
+        for seed in seeds:
+            run = find_run(tracker.client, experiment, recipe.domain, recipe.agent, variant, seed, profile)
+            resume = None
+            if run is not None and run.data.tags.get(RECIPE_DIGEST_TAG) == digest:
+                if run.info.status == "FINISHED":
+                    skipped.append((variant, seed, run.info.run_id))
+                    continue
+                folder = run.data.tags.get(RUN_DIR_TAG)
+                if folder and any((Path(folder) / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+                    resume = folder
+            jobs.append(Job(recipe.model_dump(mode="json"), variant, seed, profile, str(results),
+                            tracking_uri, parent_id, resume, device, threads))
+    return jobs, skipped, parent_id
+
+
+def execute(jobs: list[Job], workers: int, executor: str, ray_address: str | None, on_done=None) -> list[dict[str, Any]]:
+    """Run the jobs in a process pool or as Ray tasks; failures are collected, never hidden."""
+    summaries: list[dict[str, Any]] = []
+    failures: list[str] = []
+    if not jobs:
+        return summaries
+
+    def done(job: Job, result: dict[str, Any] | None, error: BaseException | None) -> None:
+        if error is not None:
+            failures.append(f"{job.variant} seed {job.seed}: {error}")
+        else:
+            summaries.append(result)
+        if on_done is not None:
+            on_done(job, result, error)
+
+    if executor == "process":
+        import multiprocessing
+
+        # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(run_job, job): job for job in jobs}
+            for future in as_completed(futures):
+                error = future.exception()
+                done(futures[future], None if error else future.result(), error)
+    elif executor == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            if ray_address:
+                ray.init(address=ray_address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=jobs[0].threads)(run_job)
+        refs = {remote.remote(job): job for job in jobs}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            try:
+                done(refs[ready[0]], ray.get(ready[0]), None)
+            except Exception as exc:  # noqa: BLE001 - reported per job below
+                done(refs[ready[0]], None, exc)
+    else:
+        raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
+    if failures:
+        raise SerlfdError(f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures), field="ablate")
+    return summaries
+
+
+def ablate(
+    domain: str,
+    agent: str,
+    variants: str = "all",
+    seeds: str = "777,92,450",
+    profile: str = "quick",
+    results: Path = Path("results"),
+    workers: int | None = None,
+    executor: str = "process",
+    ray_address: str | None = None,
+    tracking_uri: str | None = None,
+    overrides: tuple[str, ...] = (),
+    device: str = "cpu",
+    on_done=None,
+) -> dict[str, Any]:
+    """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}."""
+    recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise SerlfdError("must be at least 1", field="--workers")
+    jobs, skipped, parent = plan(recipe, parse_variants(variants), parse_seeds(seeds), profile,
+                                 Path(results), tracking_uri, workers, device)
+    ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
+    from serlfd_cli.tracking.mlflow import MlflowTracker
+
+    tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
+    tracker.set_terminated("FINISHED", run_id=parent)
+    return {"parent_run_id": parent, "skipped": skipped, "ran": ran, "jobs": [asdict(j) | {"recipe": None} for j in jobs]}

@@ -1,0 +1,44 @@
+"""scripts/bench.py --tiny runs end to end and writes every section (no timing assertions)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("sb3", "floor", "se_td3", "se_sac", "env", "tracking", "memory")
+
+
+@pytest.mark.slow
+def test_bench_tiny_writes_every_section(tmp_path):
+    out = tmp_path / "bench.json"
+    env = {**os.environ, "MLFLOW_TRACKING_URI": ""}  # the bench passes its own temp SQLite store
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env=env,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = json.loads(out.read_text())
+    assert report["tiny"] is True
+    assert set(SECTIONS) <= set(report["sections"]), sorted(report["sections"])
+    for key in ("machine", "git", "settings"):
+        assert key in report
+    assert report["machine"]["torch_threads"] == 1
+    assert report["machine"]["flush_denormal"] is True
+    sb3_installed = importlib.util.find_spec("stable_baselines3") is not None
+    for key in SECTIONS:
+        section = report["sections"][key]
+        assert {"ratio", "target", "passed", "skipped"} <= set(section), key
+        if key == "sb3" and not sb3_installed:
+            assert section["skipped"] and "not installed" in section["skipped"]
+            assert "SKIPPED" in proc.stdout
+        else:
+            assert section["skipped"] is None, key
+            assert section["ratio"] is not None and section["ratio"] > 0, key
+    assert "PASS" in proc.stdout or "FAIL" in proc.stdout
