@@ -34,7 +34,7 @@ demos: $(STAMP)
 	$(BIN)/python scripts/record_demos.py
 
 reproduce-paper: $(STAMP)
-	$(BIN)/serlfd train --domain robot-push-simple --agent td3 --variant se --seed 777 --profile $(PROFILE)
+	$(BIN)/python scripts/reproduce_paper.py --profile $(PROFILE)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

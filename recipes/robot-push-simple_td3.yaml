@@ -49,6 +49,8 @@ profiles:
     senet.failure_capacity: 1000
     senet.batch_size: 16
   quick:
-    train.episodes: 300
+    train.episodes: 400
     train.initial_random_steps: 2000
+    tracking.rerun_every: 50
+    tracking.checkpoint_every: 50
   paper: {}

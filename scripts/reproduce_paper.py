@@ -1,0 +1,129 @@
+"""`make reproduce-paper`: every panel's ablation, then every figure and the table, into results/.
+
+PROFILE=quick (default): Robot-Push-Simple and Robot-Push with TD3, all five variants, 2 seeds.
+PROFILE=paper: the paper's budget for every panel (TD3 on the three robot domains, SAC on
+Push-Simple and Push, SQL on Pacman), 3 seeds; its estimated time on this machine is printed first.
+Rerunning is cheap: finished runs are skipped, unfinished ones resumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from serlfd_cli.ablate import ablate
+from serlfd_cli.estimate import estimate_grid
+from serlfd_cli.plots.cli import curves_command, explain_command, recorded_episodes, table_command
+from serlfd_cli.tracking.mlflow import MlflowTracker
+from serlfd_cli.variants import VARIANTS
+
+PANELS = {
+    "smoke": [("robot-push-simple", "td3"), ("robot-push", "td3")],
+    "quick": [("robot-push-simple", "td3"), ("robot-push", "td3")],
+    "paper": [
+        ("robot-push-simple", "td3"),
+        ("robot-push", "td3"),
+        ("robot-remove-and-push", "td3"),
+        ("robot-push-simple", "sac"),
+        ("robot-push", "sac"),
+        ("pacman", "sql"),
+    ],
+}
+SEEDS = {"smoke": "777,92", "quick": "777,92", "paper": "777,92,450"}
+
+
+def best_explained_run(results: Path, domain: str, agent: str, profile: str) -> tuple[str, int] | None:
+    """The +SE run with the best final score that has an explanation record: (run id, episode)."""
+    from serlfd_cli.runs import runs_table
+
+    tracker = MlflowTracker(results=results)
+    table = runs_table(tracker.tracking_uri)
+    rows = table[(table.domain == domain) & (table.agent == agent) & (table.variant == "se") & (table.profile == profile)]
+    for _, row in rows.sort_values("score_100", ascending=False).iterrows():
+        episodes = recorded_episodes(tracker.client, row.run_id)
+        if episodes:
+            return row.run_id, episodes[-1]
+    return None
+
+
+def write_readme(results: Path, profile: str, command: str, wall: float, panels, seeds: str) -> None:
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    table = (results / "tables" / "final_scores.md").read_text() if (results / "tables" / "final_scores.md").exists() else ""
+    figures = sorted(p.name for p in (results / "figures").glob("*.png"))
+    lines = [
+        f"# Results: `{profile}` profile",
+        "",
+        f"- command: `{command}`",
+        f"- commit: `{commit}`",
+        f"- machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}, "
+        f"torch {torch.__version__}, CPU only",
+        f"- wall time: {wall / 60:.1f} min",
+        f"- panels: {', '.join(f'{d} ({a})' for d, a in panels)}; variants: {', '.join(VARIANTS)}; seeds: {seeds}",
+        "",
+        "## Final scores",
+        "",
+        table,
+        "",
+        "## Figures",
+        "",
+        *[f"- [`figures/{name}`](figures/{name})" for name in figures],
+        "",
+        "The MLflow store (`mlflow.db`), the run folders (checkpoints, Rerun recordings) and the",
+        "artifacts stay out of git; `serlfd runs` lists them on the machine that made them.",
+    ]
+    (results / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--profile", default=os.environ.get("PROFILE", "quick"), choices=sorted(PANELS))
+    parser.add_argument("--results", type=Path, default=Path("results"))
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--yes", action="store_true", help="do not ask before a long (paper) run")
+    args = parser.parse_args()
+    profile, results = args.profile, args.results
+    panels, seeds = PANELS[profile], SEEDS[profile]
+    n_seeds = len(seeds.split(","))
+
+    print(f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(VARIANTS)} variants x {n_seeds} seeds")
+    estimate = estimate_grid(panels, profile, n_variants=len(VARIANTS), n_seeds=n_seeds, workers=args.workers)
+    print(estimate.describe())
+    if profile == "paper" and not args.yes and sys.stdin.isatty():
+        if input("continue? [y/N] ").strip().lower() != "y":
+            sys.exit(1)
+
+    t0 = time.perf_counter()
+    for domain, agent in panels:
+        print(f"== ablate {domain} / {agent}", flush=True)
+        out = ablate(domain, agent, "all", seeds, profile, results, workers=args.workers,
+                     on_done=lambda job, res, err: print(
+                         f"   {job.variant:8s} seed {job.seed}: " + (f"failed: {err}" if err else
+                         f"score100 {res['score_100']:6.2f} success {res['success_rate_100']:.0%} "
+                         f"({res['wall_seconds']:.0f} s)"), flush=True))
+        print(f"   {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
+
+    figures = results / "figures"
+    curves_command(results=results, profile=profile, out=figures / "curves")
+    curves_command(results=results, profile=profile, minmax=True, out=figures / "curves.minmax")
+    table_command(results=results, profile=profile, out=results / "tables" / "final_scores")
+    for domain, agent in panels:
+        best = best_explained_run(results, domain, agent, profile)
+        if best is not None:
+            run_id, episode = best
+            explain_command(run=run_id, episode=episode, results=results,
+                            out=figures / f"explain_{domain}_{agent}_se")
+    wall = time.perf_counter() - t0
+    command = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
+    write_readme(results, profile, command, wall, panels, seeds)
+    print(f"reproduce-paper done in {wall / 60:.1f} min; see {results / 'README.md'}")
+
+
+if __name__ == "__main__":
+    main()

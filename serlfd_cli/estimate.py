@@ -1,0 +1,94 @@
+"""How long a grid will take on this machine, measured rather than guessed.
+
+A short calibration trains each panel's recipe (the +SE variant, one torch thread, as one worker
+of the pool runs) for a couple of episodes and times the environment steps with their agent
+updates. The grid's time is then (episodes x steps per episode + random steps) x seconds per step,
+summed over variants and seeds and divided by the workers. Robot episodes are counted at their
+50-step limit (an upper bound: successes end sooner); Pacman at the mean length of the calibration
+episodes, since its 2,000-step limit is rarely reached.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from serlfd_cli.recipes import load_recipe, recipe_path
+from serlfd_cli.train import Trainer
+from serlfd_cli.variants import get_variant
+
+
+@dataclass
+class PanelEstimate:
+    domain: str
+    agent: str
+    runs: int
+    steps_per_run: float
+    seconds_per_step: float
+
+    @property
+    def cpu_seconds(self) -> float:
+        return self.runs * self.steps_per_run * self.seconds_per_step
+
+
+@dataclass
+class Estimate:
+    profile: str
+    workers: int
+    panels: list[PanelEstimate] = field(default_factory=list)
+
+    @property
+    def seconds(self) -> float:
+        return sum(p.cpu_seconds for p in self.panels) / self.workers
+
+    def describe(self) -> str:
+        lines = [f"estimated time on this machine ({self.workers} workers, measured per panel):"]
+        for p in self.panels:
+            lines.append(
+                f"  {p.domain:22s} {p.agent}: {p.runs} runs x {p.steps_per_run:,.0f} steps x "
+                f"{p.seconds_per_step * 1e3:.1f} ms/step = {p.cpu_seconds / 3600:.1f} CPU-hours"
+            )
+        lines.append(f"  total: about {self.seconds / 3600:.1f} hours ({self.seconds / 60:.0f} min) wall time")
+        return "\n".join(lines)
+
+
+def calibrate(domain: str, agent: str, profile: str, episodes: int = 2) -> tuple[float, float]:
+    """(seconds per training env step, mean episode length) from a short real training."""
+    overrides = ["train.initial_random_steps=200", "train.pretrain_steps=0", "tracking.rerun_every=0"]
+    if domain == "pacman":
+        overrides.append("train.max_episode_steps=60")
+    recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            trainer = Trainer(recipe, get_variant("se"), seed=0, run_dir=tmp)
+            trainer.setup()
+            lengths = []
+            t0, steps0 = time.perf_counter(), trainer.env_steps
+            for _ in range(episodes):
+                _, ep = trainer.train_episode()
+                lengths.append(len(ep.r))
+            per_step = (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
+    finally:
+        torch.set_num_threads(threads)
+    return per_step, sum(lengths) / len(lengths)
+
+
+def estimate_grid(panels, profile: str, n_variants: int, n_seeds: int, workers: int | None = None) -> Estimate:
+    workers = workers or os.cpu_count() or 1
+    est = Estimate(profile, workers)
+    for domain, agent in panels:
+        recipe = load_recipe(recipe_path(domain, agent), profile=profile)
+        per_step, mean_length = calibrate(domain, agent, profile)
+        limit = recipe.train.max_episode_steps or (2000 if domain == "pacman" else 50)
+        length = mean_length if domain == "pacman" else limit
+        # random steps make no updates (~0.1 of a training step); pretraining is updates alone
+        steps = (recipe.train.episodes * length + recipe.train.initial_random_steps * 0.1
+                 + recipe.train.pretrain_steps / max(1, recipe.train.updates_per_step))
+        est.panels.append(PanelEstimate(domain, agent, n_variants * n_seeds, steps, per_step))
+    return est
