@@ -49,7 +49,10 @@ profiles:
     senet.failure_capacity: 1000
     senet.batch_size: 16
   quick:
-    train.episodes: 400
+    # A 2-core CPU budget (about 50 minutes for the whole quick grid): fewer episodes and one
+    # update per env step instead of two, the same for every variant.
+    train.episodes: 300
+    train.updates_per_step: 1
     train.initial_random_steps: 2000
     tracking.rerun_every: 50
     tracking.checkpoint_every: 50

@@ -165,7 +165,7 @@ def find_or_make_demos(tmp: Path, n: int = 4) -> tuple[Path, str]:
 
 
 # --------------------------------------------------------------------------------------------------
-# arms: prepare() untimed, chunk(n) -> (env steps done, seconds)
+# arms: prepare() untimed, chunk(n) -> (env steps done, wall seconds); CPU seconds on the side
 # --------------------------------------------------------------------------------------------------
 
 
@@ -174,9 +174,11 @@ class Arm:
 
     def __init__(self) -> None:
         self.steps = 0
-        self.seconds = 0.0
+        self.seconds = 0.0  # wall clock: what the comparisons use
+        self.cpu_seconds = 0.0  # CPU time of the arm's thread: less sensitive to a busy machine
         self.prepare_seconds = 0.0
         self.extra: dict[str, Any] = {}
+        self._chunk_cpu: float | None = None  # set by _chunk when it measures CPU itself
 
     def prepare(self) -> None:
         t0 = time.perf_counter()
@@ -187,9 +189,13 @@ class Arm:
         pass
 
     def chunk(self, n: int) -> None:
+        self._chunk_cpu = None
+        c0 = time.thread_time()
         steps, seconds = self._chunk(n)
+        cpu = time.thread_time() - c0 if self._chunk_cpu is None else self._chunk_cpu
         self.steps += steps
         self.seconds += seconds
+        self.cpu_seconds += cpu
 
     def _chunk(self, n: int) -> tuple[int, float]:
         raise NotImplementedError
@@ -205,9 +211,15 @@ class Arm:
     def s_per_step(self) -> float:
         return self.seconds / self.steps if self.steps else float("nan")
 
+    @property
+    def cpu_s_per_step(self) -> float:
+        return self.cpu_seconds / self.steps if self.steps else float("nan")
+
     def summary(self) -> dict[str, Any]:
         return {"steps": self.steps, "seconds": self.seconds, "steps_per_s": self.steps_per_s,
-                "ms_per_step": 1e3 * self.s_per_step, "prepare_seconds": self.prepare_seconds, **self.extra}
+                "ms_per_step": 1e3 * self.s_per_step, "cpu_seconds": self.cpu_seconds,
+                "cpu_ms_per_step": 1e3 * self.cpu_s_per_step, "prepare_seconds": self.prepare_seconds,
+                **self.extra}
 
 
 class OursArm(Arm):
@@ -374,6 +386,54 @@ class FloorArm(Arm):
         self.env.close()
 
 
+class UpdateFloorArm(FloorArm):
+    """Informative, no target: bare env steps plus our own ``TD3fD.update`` on one fixed batch.
+
+    The same update math as our loop (1-step and n-step targets, priorities from the actor loss
+    every update) without the replay, the batch building, acting and the episode bookkeeping, so
+    ours / this = our framework's overhead, and this / the plain floor = what the TD3fD update
+    costs over plain TD3.
+    """
+
+    name = "floor_td3fd_update"
+
+    def _prepare(self) -> None:
+        from serlfd_cli.agents import AgentBatch, TD3fD
+        from serlfd_cli.envs import make_env
+
+        recipe = load("td3", self.s)
+        tc = recipe.train
+        self.env = make_env(DOMAIN)
+        n_pred = len(self.env.unwrapped.predicate_names)
+        x_dim = self.env.observation_space.shape[0] - n_pred
+        self.ups = tc.updates_per_step
+        self.agent = TD3fD(recipe.td3, (x_dim,), n_pred, self.env.action_space, "cpu",
+                           torch.Generator().manual_seed(SEED))
+        B, rng = tc.batch_size, np.random.default_rng(SEED)
+
+        def f(*shape):
+            return rng.normal(size=shape).astype(np.float32)
+
+        def z():
+            return rng.choice([-1.0, 1.0], size=(B, n_pred)).astype(np.float32)
+
+        self.batch = AgentBatch.from_numpy({
+            "x": f(B, x_dim), "z": z(), "a": rng.uniform(-1, 1, (B, 4)).astype(np.float32),
+            "r1": -rng.random(B).astype(np.float32), "x1": f(B, x_dim), "z1": z(),
+            "done1": (rng.random(B) < 0.02).astype(np.float32), "rn": -3 * rng.random(B).astype(np.float32),
+            "xn": f(B, x_dim), "zn": z(), "donen": (rng.random(B) < 0.02).astype(np.float32),
+            "gamma_n": (recipe.replay.gamma ** rng.integers(1, 6, B)).astype(np.float32),
+            "weights": rng.uniform(0.2, 1.0, B).astype(np.float32), "is_demo": rng.random(B) < 0.1,
+        })
+        self.actions = rng.uniform(-1, 1, (4096, 4)).astype(np.float32)
+        self.env.reset(seed=SEED)
+        self.extra.update(batch_size=B, updates_per_step=self.ups, hidden=list(recipe.td3.hidden),
+                          note="TD3fD.update on a fixed batch + env step (no replay, batch building, acting)")
+
+    def _update(self) -> None:
+        self.agent.update(self.batch)
+
+
 class EnvArm(Arm):
     """``env.step`` (through ``make_env``'s wrappers) with random actions; resets untimed."""
 
@@ -387,14 +447,16 @@ class EnvArm(Arm):
         self.actions = np.random.default_rng(SEED).uniform(-1, 1, (4096, 4)).astype(np.float32)
 
     def _chunk(self, n: int) -> tuple[int, float]:
-        env, acts, seconds = self.env, self.actions, 0.0
+        env, acts, seconds, cpu = self.env, self.actions, 0.0, 0.0
         for i in range(n):
             a = acts[(self.steps + i) % len(acts)]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             _, _, term, trunc, _ = env.step(a)
             seconds += time.perf_counter() - t0
+            cpu += time.thread_time() - c0
             if term or trunc:
                 env.reset()
+        self._chunk_cpu = cpu
         return n, seconds
 
     def close(self) -> None:
@@ -415,18 +477,20 @@ class RawPhysicsArm(EnvArm):
 
         u = self.env.unwrapped
         robot, cid, substeps = u.robot, u.sim.cid, u.sim.substeps
-        acts, seconds = self.actions, 0.0
+        acts, seconds, cpu = self.actions, 0.0, 0.0
         for i in range(n):
             target, yaw = robot.target_from_action(acts[(self.steps + i) % len(acts)])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             q = robot._ik(target, yaw)
             robot._command(q[:7])
             for _ in range(substeps):
                 pb.stepSimulation(physicsClientId=cid)
             seconds += time.perf_counter() - t0
+            cpu += time.thread_time() - c0
             if (self.steps + i + 1) % u.max_episode_steps == 0:
                 self.env.reset()
         self.extra["substeps"] = substeps
+        self._chunk_cpu = cpu
         return n, seconds
 
 
@@ -447,8 +511,12 @@ class TrainThreadArm(Arm):
         self._left = 0
         self._t0 = 0.0
         self._seconds = 0.0
+        self._cpu = 0.0
+        self._c0 = 0.0
         self._env_steps = 0
         self._steps_at_go = 0
+        self._last = 0.0
+        self.episode_seconds: list[tuple[int, float]] = []  # (episode, wall seconds incl. tracking)
         self.finished = False
 
     def _prepare(self) -> None:
@@ -472,13 +540,19 @@ class TrainThreadArm(Arm):
 
     def _hand_back(self) -> None:
         self._seconds = time.perf_counter() - self._t0
+        self._cpu = time.thread_time() - self._c0
         self._done.set()
         self._go.wait()
         self._go.clear()
-        self._t0 = time.perf_counter()
+        self._t0, self._c0 = time.perf_counter(), time.thread_time()
+        self._last = self._t0
 
     def _progress(self, episode: int, metrics: dict[str, float]) -> None:
         self._env_steps = int(metrics["env_steps"])
+        now = time.perf_counter()
+        if episode > 1:
+            self.episode_seconds.append((episode, now - self._last))
+        self._last = now
         if episode == 1:  # end of prepare
             self._hand_back()
             return
@@ -494,6 +568,7 @@ class TrainThreadArm(Arm):
             train(self.recipe, self._variant, SEED, self.tmp / self.name, profile="bench", tracker=self.tracker,
                   demos=self.s.demos, progress=self._progress)
             self._seconds = time.perf_counter() - self._t0
+            self._cpu = time.thread_time() - self._c0
         except BaseException as exc:  # noqa: BLE001 - reported in the main thread
             self._error = exc
         self.finished = True
@@ -506,6 +581,7 @@ class TrainThreadArm(Arm):
         steps0 = self._env_steps
         self._go.set()
         self._wait()
+        self._chunk_cpu = self._cpu
         return self._env_steps - steps0, self._seconds
 
     def close(self) -> None:
@@ -545,6 +621,7 @@ class Check:
     numbers: dict[str, Any]
     skipped: str | None = None
     unit: str = "x"
+    cpu_ratio: float | None = None  # the same ratio from CPU time (informative)
 
     @property
     def passed(self) -> bool | None:
@@ -561,7 +638,7 @@ class Check:
         return f"{self.title:<44} {self.ratio:6.3f}{u:<3} target {op} {self.target:.2f}{u:<3} {verdict}   {self.detail}"
 
     def as_json(self) -> dict[str, Any]:
-        return {"title": self.title, "ratio": self.ratio, "target": self.target, "unit": self.unit,
+        return {"title": self.title, "cpu_ratio": self.cpu_ratio, "ratio": self.ratio, "target": self.target, "unit": self.unit,
                 "target_rule": f"ratio {'>=' if self.direction == 'min' else '<='} target",
                 "passed": self.passed, "skipped": self.skipped, "detail": self.detail, **self.numbers}
 
@@ -580,6 +657,7 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
             log(f"  SB3 comparison skipped: {sb3_missing}")
     if "floor" in want:
         arms["floor"] = FloorArm(s)
+        arms["floor_td3fd"] = UpdateFloorArm(s)
     if "se" in want:
         arms["td3_se"] = OursArm("td3", "se", s, tmp / "td3_se")
         arms["sac_rlfd"] = OursArm("sac", "rlfd", s, tmp / "sac_rlfd")
@@ -594,19 +672,26 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
             sb3 = arms["sb3"]
             checks.append(Check("sb3", "1 ours TD3fD vs SB3 TD3 (steps/s)", ours.steps_per_s / sb3.steps_per_s, 1.3, "min",
                                 f"ours {ours.steps_per_s:.1f} vs SB3 {sb3.steps_per_s:.1f} steps/s",
-                                {"ours": ours.summary(), "sb3": sb3.summary()}))
+                                {"ours": ours.summary(), "sb3": sb3.summary()},
+                                cpu_ratio=sb3.cpu_s_per_step / ours.cpu_s_per_step))
     if "floor" in want:
         fl = arms["floor"]
+        fu = arms["floor_td3fd"]
         checks.append(Check("floor", "2 ours TD3fD vs bare floor (time/step)", ours.s_per_step / fl.s_per_step, 1.15, "max",
-                            f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step",
-                            {"ours": ours.summary(), "floor": fl.summary()}))
+                            f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step; "
+                            f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step",
+                            {"ours": ours.summary(), "floor": fl.summary(), "floor_td3fd_update": fu.summary(),
+                             "ours_over_td3fd_update_floor": ours.s_per_step / fu.s_per_step,
+                             "td3fd_update_floor_over_plain_floor": fu.s_per_step / fl.s_per_step},
+                            cpu_ratio=ours.cpu_s_per_step / fl.cpu_s_per_step))
     if "se" in want:
         for agent in ("td3", "sac"):
             base, se = arms[f"{agent}_rlfd"], arms[f"{agent}_se"]
             label = agent.upper()
             checks.append(Check(f"se_{agent}", f"3 {label}fD+SE vs {label}fD (time/step)", se.s_per_step / base.s_per_step,
                                 1.2, "max", f"+SE {se.steps_per_s:.1f} vs {base.steps_per_s:.1f} steps/s",
-                                {"with_se": se.summary(), "without_se": base.summary()}))
+                                {"with_se": se.summary(), "without_se": base.summary()},
+                                cpu_ratio=se.cpu_s_per_step / base.cpu_s_per_step))
     return checks
 
 
@@ -616,7 +701,8 @@ def run_env(s: Settings, log) -> Check:
     interleave([env_arm, raw], envs, log)
     return Check("env", "4 env.step vs IK + physics substeps (time)", env_arm.s_per_step / raw.s_per_step, 1.3, "max",
                  f"env.step {1e6 * env_arm.s_per_step:.0f} vs raw {1e6 * raw.s_per_step:.0f} us",
-                 {"env_step": env_arm.summary(), "raw": raw.summary()})
+                 {"env_step": env_arm.summary(), "raw": raw.summary()},
+                 cpu_ratio=env_arm.cpu_s_per_step / raw.cpu_s_per_step)
 
 
 def run_tracking(s: Settings, tmp: Path, log) -> Check:
@@ -631,13 +717,27 @@ def run_tracking(s: Settings, tmp: Path, log) -> Check:
     if off.steps != on.steps:
         log(f"  note: the runs took different step counts ({off.steps} vs {on.steps}); comparing time per step")
     ratio = on.s_per_step / off.s_per_step
-    per_recording = (on.seconds - off.seconds * on.steps / off.steps) / max(1, (episodes - 1) // s.rerun_every)
+    # per-episode times (episode + its tracking): split the cost into every-episode MLflow logging (m)
+    # and one recording (c), to project the overhead at the recipe's own rerun_every
+    from serlfd_cli.recipes import load_recipe, recipe_path
+
+    recipe_every = load_recipe(recipe_path(DOMAIN, "td3"), profile="paper").tracking.rerun_every
+    t_off = float(np.mean([t for _, t in off.episode_seconds])) if off.episode_seconds else float("nan")
+    rec = [t for e, t in on.episode_seconds if e % s.rerun_every == 0]
+    plain = [t for e, t in on.episode_seconds if e % s.rerun_every != 0]
+    m = (float(np.mean(plain)) - t_off) if plain else 0.0
+    c = (float(np.mean(rec)) - (t_off + m)) if rec else float("nan")
+    projected = (m + c / recipe_every) / t_off if recipe_every else m / t_off
     return Check("tracking", "5 tracking on vs off (time/step)", ratio, 1.03, "max",
-                 f"MLflow + Rerun every {s.rerun_every} episodes: +{100 * (ratio - 1):.1f}%; "
-                 f"~{per_recording:.2f} s per recorded episode",
+                 f"MLflow + Rerun every {s.rerun_every} episodes: +{100 * (ratio - 1):.1f}%; one recording "
+                 f"~{c:.2f} s, MLflow ~{1e3 * m:.0f} ms/episode (episode {t_off:.2f} s) -> at the recipe's "
+                 f"rerun_every={recipe_every}: ~+{100 * projected:.1f}%",
                  {"on": on.summary(), "off": off.summary(), "rerun_every": s.rerun_every, "variant": "se",
-                  "episodes_timed": episodes - 1, "seconds_per_recorded_episode": per_recording,
-                  "note": "initial_random_steps as in the recipe unless --tiny; one untimed first episode per run"})
+                  "episodes_timed": episodes - 1, "seconds_per_recording": c, "mlflow_seconds_per_episode": m,
+                  "episode_seconds_off": t_off, "recipe_rerun_every": recipe_every,
+                  "projected_overhead_at_recipe_rerun_every": projected,
+                  "note": "initial_random_steps as in the recipe unless --tiny; one untimed first episode per run"},
+                 cpu_ratio=on.cpu_s_per_step / off.cpu_s_per_step)
 
 
 def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
@@ -649,6 +749,15 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
 
     def rss() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
+
+    def vm_hwm() -> float:  # the kernel's peak RSS of this process image (reset by exec, unlike ru_maxrss)
+        try:
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024 / GIB
+        except OSError:
+            pass
+        return float("nan")
 
     out: dict[str, Any] = {"rss_after_imports_gib": rss()}
     overrides = ["tracking.rerun_every=0", "train.initial_random_steps=0", f"replay.capacity={capacity}",
@@ -703,6 +812,7 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         out["checkpoint_bytes"] = (Path(run_dir) / "checkpoint.pt").stat().st_size
         out["rss_after_checkpoint_gib"] = rss()
     out["peak_rss_gib"] = rss()
+    out["vm_hwm_gib"] = vm_hwm()
     return out
 
 
@@ -714,7 +824,7 @@ def run_memory(s: Settings, log) -> Check:
         raise RuntimeError(f"memory child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     data = json.loads(proc.stdout.strip().splitlines()[-1])
     peak = data["peak_rss_gib"]
-    log(f"  memory child: {json.dumps({k: v for k, v in data.items() if k.endswith('gib')})}")
+    log("  memory child (GiB): " + ", ".join(f"{k[:-4]} {v:.2f}" for k, v in data.items() if k.endswith("gib")))
     return Check("memory", f"6 peak RSS, {s.capacity:,}-row buffers (GiB)", peak, 2.0, "max",
                  f"peak {peak:.2f} GiB (after fill {data['rss_after_fill_gib']:.2f}, checkpoint "
                  f"{data['checkpoint_bytes'] / GIB:.2f} GiB on disk)", {"memory": data, "capacity": s.capacity}, unit="GiB")
@@ -808,6 +918,9 @@ def main(argv: list[str] | None = None) -> int:
         log(f"  demonstrations: {demo_note}")
 
         checks: list[Check] = []
+        if "memory" in want:  # first: ru_maxrss of a child starts at the parent's RSS at fork
+            log("[6] peak memory with full buffers (fresh subprocess)")
+            checks.append(run_memory(s, log))
         if want & {"sb3", "floor", "se"}:
             log("[1-3] training throughput (ours / SB3 / floor / +SE)")
             checks += run_throughput(s, tmp, want, log)
@@ -817,16 +930,13 @@ def main(argv: list[str] | None = None) -> int:
         if "tracking" in want:
             log("[5] tracking on vs off")
             checks.append(run_tracking(s, tmp, log))
-        if "memory" in want:
-            log("[6] peak memory with full buffers (fresh subprocess)")
-            checks.append(run_memory(s, log))
 
     info["load_average_end"] = os.getloadavg()
     total = time.perf_counter() - t_start
     log("")
     log(f"{'comparison':<44} {'ratio':>7}  target")
     log("-" * 100)
-    for c in checks:
+    for c in sorted(checks, key=lambda c: c.title):
         log(c.line())
     failed = [c.key for c in checks if c.passed is False]
     log(f"\n{len(checks) - len(failed)} of {len(checks)} comparisons met their targets (or were skipped); "

@@ -16,9 +16,11 @@ from typing import Any
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
+from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import VARIANTS, get_variant
 
 ABLATION_TAG = "serlfd.ablation"  # on the parent run: the digest of the grid's recipe
+EXECUTORS = ("process", "ray")
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,8 @@ def parse_seeds(text: str) -> list[int]:
         raise SerlfdError(f"seeds must be integers separated by commas, got {text!r}", field="--seeds") from None
     if not seeds or len(set(seeds)) != len(seeds):
         raise SerlfdError(f"give distinct seeds, got {text!r}", field="--seeds")
+    for seed in seeds:
+        check_seed(seed, field="--seeds")
     return seeds
 
 
@@ -89,8 +93,8 @@ def plan(
 ) -> tuple[list[Job], list[tuple[str, int, str]], str]:
     """Find the parent run and decide, per cell, skip / resume / fresh. Returns (jobs, skipped, parent)."""
     from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
-    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT
     from serlfd_cli.tracking.mlflow import MlflowTracker, experiment_name, find_run, with_retry
+    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT
 
     tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
     digest = recipe.digest()
@@ -189,12 +193,20 @@ def ablate(
     on_done=None,
 ) -> dict[str, Any]:
     """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}."""
+    from serlfd_cli.runner import resolve_device
+    from serlfd_cli.train import check_writable
+
+    # Every argument is checked before anything is written: no store, no parent run, no run folder.
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
+    if workers is not None and workers < 1:
+        raise SerlfdError(f"must be at least 1, got {workers}", field="--workers")
     workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise SerlfdError("must be at least 1", field="--workers")
-    jobs, skipped, parent = plan(recipe, parse_variants(variants), parse_seeds(seeds), profile,
-                                 Path(results), tracking_uri, workers, device)
+    if executor not in EXECUTORS:
+        raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
+    names, seed_list = parse_variants(variants), parse_seeds(seeds)
+    resolve_device(device)
+    check_writable(Path(results))
+    jobs, skipped, parent = plan(recipe, names, seed_list, profile, Path(results), tracking_uri, workers, device)
     ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
     from serlfd_cli.tracking.mlflow import MlflowTracker
 

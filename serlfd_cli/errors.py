@@ -27,4 +27,5 @@ class SerlfdError(Exception):
         if self.field:
             parts.append(f"field '{self.field}':")
         parts.append(self.message)
-        return " ".join(parts)
+        # One line, whatever the input held: a newline in a file or field name is shown escaped.
+        return " ".join(parts).replace("\r", "\\r").replace("\n", "\\n")

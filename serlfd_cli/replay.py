@@ -94,10 +94,14 @@ class SumTree:
         if idx.size == 0:
             return
         values = np.broadcast_to(np.asarray(values, dtype=np.float64), idx.shape)
-        if np.any(idx < 0) or np.any(idx >= self.capacity):
+        if idx.min() < 0 or idx.max() >= self.capacity:
             raise IndexError(f"SumTree index out of range [0, {self.capacity})")
-        if not np.all(np.isfinite(values)) or np.any(values < 0):
+        if not np.isfinite(values).all() or (values < 0).any():
             raise ValueError("SumTree values must be finite and >= 0")
+        self._set(idx, values)
+
+    def _set(self, idx: np.ndarray, values: np.ndarray) -> None:
+        """``update`` without the checks, for callers that made them (int64 ``idx``, float64 values)."""
         pos = idx + self.n_leaves
         self._sum[pos] = values
         self._min[pos] = np.where(values > 0, values, np.inf)
@@ -295,6 +299,17 @@ def _spec_list(specs: dict[str, tuple]) -> list:
     return [[k, list(shape), dt.str] for k, (shape, dt) in specs.items()]
 
 
+def _shared(arr: np.ndarray) -> torch.Tensor:
+    """A CPU tensor on the same memory as ``arr`` (a contiguous row slice of a buffer array).
+
+    ``state_dict`` hands these out instead of numpy views: ``torch.save`` writes a tensor's
+    storage straight into the checkpoint, while a numpy array is pickled, which for a full
+    200,000-row buffer made several transient copies (peak memory 0.7 -> 2.3 GiB while saving).
+    ``load_state_dict`` takes either (``np.asarray`` of a CPU tensor is a view).
+    """
+    return torch.from_numpy(np.ascontiguousarray(arr))
+
+
 def _check_state(state: dict, key: str, expected: Any) -> None:
     got = state.get(key)
     if got != expected:
@@ -480,13 +495,15 @@ class PrioritizedReplay:
             raise ValueError(
                 f"update_priorities: {prio.shape[0]} priorities for {idx.shape[0]} indices"
             )
-        if not np.all(np.isfinite(prio)):
+        if not np.isfinite(prio).all():
             raise ValueError("update_priorities: priorities must be finite (NaN or inf TD error?)")
-        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+        if idx.size == 0:
+            return
+        if idx.min() < 0 or idx.max() >= len(self):
             raise IndexError(f"update_priorities: index out of range [0, {len(self)})")
         raw = prio + self.config.eps + self.config.eps_demo * self._arrays["is_demo"][idx]
         self.max_priority = max(self.max_priority, float(raw.max(initial=0.0)))
-        self.tree.update(idx, raw**self.config.alpha)
+        self.tree._set(idx, raw**self.config.alpha)  # finite, >= 0 and in range: checked above
 
     # -- sampling ---------------------------------------------------------------------------------
     def sample(self, batch_size: int) -> ReplayBatch:
@@ -564,9 +581,11 @@ class PrioritizedReplay:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: written rows, priorities, pointers, max priority, beta step.
 
-        Array entries are views of the buffer: serialize them before the next write.
+        Array entries are CPU tensors sharing the buffer's memory (see ``_shared``): serialize
+        them before the next write.
         """
         n = len(self)
+        leaves = self.tree._sum[self.tree.n_leaves : self.tree.n_leaves + n]  # writable view
         return {
             "kind": "PrioritizedReplay",
             "config": self.config.model_dump(),
@@ -576,8 +595,8 @@ class PrioritizedReplay:
             "agent_ptr": self._agent_ptr,
             "max_priority": self.max_priority,
             "beta_step": self.beta_step,
-            "priorities": self.tree.leaves[:n],
-            "arrays": {k: v[:n] for k, v in self._arrays.items()},
+            "priorities": _shared(leaves),
+            "arrays": {k: _shared(v[:n]) for k, v in self._arrays.items()},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -723,14 +742,15 @@ class OutcomeBuffer:
         return OutcomeBatch(idx=idx, **{k: A[k][idx] for k in self.FIELDS})
 
     def state_dict(self) -> dict[str, Any]:
-        """Rows, size and pointer; array entries are views, serialize them before the next write."""
+        """Rows, size and pointer; array entries are tensors sharing the buffer's memory
+        (``_shared``), serialize them before the next write."""
         return {
             "kind": "OutcomeBuffer",
             "capacity": self.capacity,
             "specs": _spec_list(self._specs),
             "size": self._size,
             "ptr": self._ptr,
-            "arrays": {k: v[: self._size] for k, v in self._arrays.items()},
+            "arrays": {k: _shared(v[: self._size]) for k, v in self._arrays.items()},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

@@ -14,6 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe
+from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import Variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
@@ -49,6 +50,36 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
     return Path(folder)
 
 
+def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
+    """The recipe and the ``run.json`` record of a run folder; SerlfdError when it is not one."""
+    from serlfd_cli.train import RUN_INFO
+
+    try:
+        info = json.loads((run_dir / RUN_INFO).read_text())
+        recipe = Recipe.model_validate(info["recipe"])
+        check_seed(info["seed"], field="seed")
+        get_variant(info["variant"])
+        str(info["profile"])
+    except (OSError, ValueError, KeyError, TypeError, SerlfdError) as exc:
+        raise SerlfdError(f"not a resumable run folder ({type(exc).__name__})", path=run_dir / RUN_INFO) from None
+    return recipe, info
+
+
+def check_resume_target(ref: str, results: Path, tracking_uri: str | None, track: bool) -> None:
+    """Refuse a ``--resume`` that cannot work before any tracking store is created."""
+    if Path(ref).is_dir():
+        read_run_info(Path(ref))
+        return
+    if not track:
+        return  # resolve_resume says it: without tracking, --resume takes a folder
+    from serlfd_cli.tracking.mlflow import resolve_tracking_uri, sqlite_path
+
+    db = sqlite_path(resolve_tracking_uri(results, tracking_uri))
+    if db is not None and not db.exists():
+        raise SerlfdError(f"no run folder {ref!r} and no tracking store to look it up in ({db} does not exist)",
+                          field="--resume")
+
+
 def make_tracker(results: Path, tracking_uri: str | None, track: bool):
     if not track:
         return None
@@ -73,23 +104,28 @@ def run_training(
     quiet: bool = False,
 ) -> dict[str, float]:
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
-    from serlfd_cli.train import RUN_INFO, check_writable, train
+    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, check_writable, load_checkpoint, train
 
     device = resolve_device(device)
+    # Every argument is checked before anything is written (no results folder, store or run folder).
+    if threads is not None and threads < 1:
+        raise SerlfdError(f"must be at least 1, got {threads}", field="--threads")
+    if resume is None:
+        check_seed(seed)
     # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (SPEC section 10).
     torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(threads)
     check_writable(Path(results))
+    if resume is not None:
+        check_resume_target(resume, results, tracking_uri, track)
     tracker = make_tracker(results, tracking_uri, track)
     if resume is not None:
         run_dir = resolve_resume(resume, results, tracker)
-        try:
-            info = json.loads((run_dir / RUN_INFO).read_text())
-            recipe = Recipe.model_validate(info["recipe"])
-        except (OSError, ValueError, KeyError) as exc:
-            raise SerlfdError(f"not a resumable run folder ({type(exc).__name__})", path=run_dir / RUN_INFO) from None
+        recipe, info = read_run_info(run_dir)
         variant, seed, profile = get_variant(info["variant"]), int(info["seed"]), info["profile"]
+        if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+            load_checkpoint(run_dir)  # killed before its first checkpoint: the one-line refusal, now
     else:
         run_dir = new_run_dir(results, recipe, variant, seed, profile)
 

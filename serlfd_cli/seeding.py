@@ -12,6 +12,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from serlfd_cli.errors import SerlfdError
+
+
+def check_seed(seed: object, field: str = "--seed") -> int:
+    """A run's seed is a non-negative integer (numpy's SeedSequence takes no negative one)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SerlfdError(f"a seed must be a non-negative integer, got {seed!r}", field=field)
+    return seed
+
 
 @dataclass
 class RunRNG:
@@ -20,6 +29,7 @@ class RunRNG:
     torch: torch.Generator = field(init=False)
 
     def __post_init__(self) -> None:
+        check_seed(self.seed, field="seed")
         root = np.random.SeedSequence(self.seed)
         np_seq, torch_seq, self._env_seq = root.spawn(3)
         self.np = np.random.Generator(np.random.PCG64(np_seq))

@@ -229,6 +229,12 @@ class Trainer:
     def update_agent(self) -> dict[str, float]:
         batch, idx = self.agent_batch(self.recipe.train.batch_size)
         metrics, priorities = self.agent.update(batch)
+        # A diverged update stops the run here, naming the loss, before the NaN reaches the replay.
+        when = f"episode {self.episode + 1}" if self.shaping_on else "pretraining (before episode 1)"
+        check_finite(metrics, self.episode + 1, self.run_dir, when=when)
+        if not np.isfinite(priorities).all():
+            check_finite({"td_priority": float(priorities[~np.isfinite(priorities)][0])},
+                         self.episode + 1, self.run_dir, when=when)
         self.replay.update_priorities(idx, priorities)
         return metrics
 
@@ -438,14 +444,13 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
     raise SerlfdError(f"no usable checkpoint to resume from ({'; '.join(problems)})", path=run_dir)
 
 
-def check_finite(metrics: dict[str, float], episode: int, run_dir: Path) -> None:
-    """A NaN or inf loss stops the run, naming the loss and the episode."""
+def check_finite(metrics: dict[str, float], episode: int, run_dir: Path, when: str | None = None) -> None:
+    """A NaN or inf loss stops the run, naming the loss and the episode (or ``when``)."""
     for key, value in metrics.items():
         if not np.isfinite(value):
-            raise SerlfdError(
-                f"{key} became {value} at episode {episode}; stopped, last good checkpoint kept in {run_dir}",
-                field=key,
-            )
+            kept = (f"last good checkpoint kept in {run_dir}" if (Path(run_dir) / CHECKPOINT).exists()
+                    else f"no checkpoint was written yet in {run_dir}")
+            raise SerlfdError(f"{key} became {value} at {when or f'episode {episode}'}; stopped, {kept}", field=key)
 
 
 def check_writable(folder: Path) -> None:
@@ -501,8 +506,13 @@ def train(
             {"run_id": run_id, "variant": variant.name, "seed": seed, "profile": profile,
              "demos": None if demos is None else str(Path(demos).resolve()),
              "recipe": recipe.model_dump(mode="json")}, indent=2))
-        trainer.setup()
-        save_checkpoint(trainer, run_dir)
+        try:
+            trainer.setup()
+            save_checkpoint(trainer, run_dir)
+        except BaseException as exc:  # a run that fails before its first episode still ends
+            if tracker is not None and tracker.run_id is not None:
+                tracker.set_terminated("KILLED" if isinstance(exc, KeyboardInterrupt) else "FAILED")
+            raise
 
     recorder = None
     if trk.rerun_every:

@@ -111,10 +111,107 @@ def make_adam(
         return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, eps=eps, foreach=True)
 
 
+def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
+    """True when ``adam_step`` may call the fused kernel itself (see there)."""
+    if type(opt) is not torch.optim.Adam or opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks:
+        return False
+    from torch.optim import optimizer as _optimizer
+
+    if _optimizer._global_optimizer_pre_hooks or _optimizer._global_optimizer_post_hooks:
+        return False
+    if getattr(opt, "grad_scale", None) is not None or getattr(opt, "found_inf", None) is not None:
+        return False
+    state = opt.state
+    for group in opt.param_groups:
+        if not group.get("fused") or group["amsgrad"] or group["maximize"] or group["capturable"]:
+            return False
+        if group["differentiable"] or group.get("decoupled_weight_decay") or isinstance(group["lr"], torch.Tensor):
+            return False
+        for p in group["params"]:
+            if p.grad is not None and (p.device.type != "cpu" or not state.get(p) or p.grad.is_sparse):
+                return False  # first step (Adam creates the state) or anything unusual: the stock path
+    return True
+
+
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """``opt.step()`` of a fused CPU ``torch.optim.Adam``, bit for bit, without its Python layers.
+
+    Once every parameter has its state, the stock step gathers the same lists and calls
+    ``torch._foreach_add_(steps, 1)`` and ``torch._fused_adam_`` with the group's floats; the
+    wrappers around it (profiler record, hooks, grouping by device and dtype, ``_init_group``)
+    cost about 0.1 ms a call at these sizes, a third of the kernel. Anything the fast path does
+    not cover (hooks, amsgrad, a tensor lr, GPU parameters, the first step) goes through
+    ``opt.step()``. The optimizer and its ``state_dict`` are the stock ones.
+    """
+    if not _fast_adam_ok(opt):
+        opt.step()
+        return
+    state = opt.state
+    with torch.no_grad():
+        for group in opt.param_groups:
+            params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                st = state[p]
+                params.append(p)
+                grads.append(p.grad)
+                exp_avgs.append(st["exp_avg"])
+                exp_avg_sqs.append(st["exp_avg_sq"])
+                steps.append(st["step"])
+            if not params:
+                continue
+            beta1, beta2 = group["betas"]
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(
+                params, grads, exp_avgs, exp_avg_sqs, [], steps,
+                amsgrad=False, lr=group["lr"], beta1=float(beta1), beta2=float(beta2),
+                weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
+                grad_scale=None, found_inf=None,
+            )
+
+
+def zero_grads(opt: torch.optim.Optimizer) -> None:
+    """``opt.zero_grad(set_to_none=True)`` without its profiler record and foreach grouping."""
+    for group in opt.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
 @torch.no_grad()
-def polyak_update(source: nn.Module, target: nn.Module, tau: float) -> None:
-    """target <- (1 - tau) * target + tau * source, all parameters in one foreach call."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+def polyak_update(
+    source: nn.Module | list[torch.Tensor], target: nn.Module | list[torch.Tensor], tau: float
+) -> None:
+    """target <- (1 - tau) * target + tau * source, all parameters in one foreach call.
+
+    Either modules or their parameter lists (an agent caches them: ``Module.parameters()`` walks
+    the module tree each call).
+    """
+    if isinstance(target, nn.Module):
+        target = list(target.parameters())
+    if isinstance(source, nn.Module):
+        source = list(source.parameters())
+    torch._foreach_lerp_(target, source, tau)
+
+
+class no_param_grads:
+    """Within the block, ``params`` do not require grad (restored after, also on an exception).
+
+    For an actor loss that goes through a critic: autograd then computes only the gradient of
+    the critic's input, not the critic weight gradients that the next critic step would throw
+    away (``zero_grad(set_to_none=True)``). The actor's gradients are bit for bit the same.
+    """
+
+    def __init__(self, params: list[nn.Parameter]):
+        self.params = params
+
+    def __enter__(self) -> None:
+        for p in self.params:
+            p.requires_grad_(False)
+
+    def __exit__(self, *exc) -> None:
+        for p in self.params:
+            p.requires_grad_(True)
 
 
 def frozen_copy(module: nn.Module) -> nn.Module:

@@ -39,7 +39,14 @@ def init_from_generator(module: nn.Module, generator: torch.Generator) -> nn.Mod
 
 
 class MLP(nn.Module):
-    """Linear layers with ReLU between them; no activation after the last layer."""
+    """Linear layers with ReLU between them; no activation after the last layer.
+
+    The layers live in ``self.net`` (an ``nn.Sequential``, so checkpoints keep their keys), but
+    ``forward`` calls ``F.linear`` / ``relu_`` on them directly: the same operations as the
+    Sequential, without three ``nn.Module.__call__`` per layer, which at batch 64 on one CPU thread
+    cost about as much as the smaller matmuls (the ReLU runs in place on the fresh linear output,
+    which autograd allows: ``addmm`` does not save its output).
+    """
 
     def __init__(self, in_dim: int, out_dim: int, hidden: Sequence[int]):
         super().__init__()
@@ -50,9 +57,16 @@ class MLP(nn.Module):
             if i < len(dims) - 2:
                 layers.append(nn.ReLU())
         self.net = nn.Sequential(*layers)
+        # a plain tuple (not registered twice); deepcopy maps it to the copied layers
+        self._linears: tuple[nn.Linear, ...] = tuple(m for m in layers if isinstance(m, nn.Linear))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        last = len(self._linears) - 1
+        for i, layer in enumerate(self._linears):
+            x = F.linear(x, layer.weight, layer.bias)
+            if i < last:
+                x = torch.relu_(x)
+        return x
 
 
 class ImageEncoder(nn.Module):
@@ -203,6 +217,9 @@ class TwinCritic(nn.Module):
     def forward(
         self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.q1.encoder.cnn is None:  # vector states: the encoders hold no weights, concat once
+            h = self.q1.encoder(x, z, a)
+            return self.q1.mlp(h).squeeze(-1), self.q2.mlp(h).squeeze(-1)
         return self.q1(x, z, a), self.q2(x, z, a)
 
 

@@ -25,10 +25,13 @@ from torch import nn
 from serlfd_cli.agents.base import (
     AgentBase,
     AgentBatch,
+    adam_step,
     clip_grads,
     frozen_copy,
     make_adam,
+    no_param_grads,
     polyak_update,
+    zero_grads,
 )
 from serlfd_cli.agents.networks import SquashedGaussianActor, TwinCritic, init_from_generator
 
@@ -152,6 +155,8 @@ class SACfD(AgentBase):
         self.bias = torch.as_tensor(self._bias_np, device=device)
         self.log_scale_sum = torch.log(self.scale).sum()
         self._last_actor = tuple(t.to(device) for t in self._last_actor)
+        # parameter lists for the Polyak update and the actor loss (parameters() walks modules)
+        self._params = {k: list(m.parameters()) for k, m in self._nets.items()}
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -212,26 +217,28 @@ class SACfD(AgentBase):
         td1 = q1 - y1
         critic_elem = td1**2 + (q2 - y1) ** 2 + c.lambda_nstep * ((q1 - yn) ** 2 + (q2 - yn) ** 2)
         critic_loss = (b.weights * critic_elem).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
+        zero_grads(self.critic_opt)
         critic_loss.backward()
         clip_grads(self.critic, c.grad_clip)
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
 
         metrics: dict[str, torch.Tensor | float] = {"critic_loss": critic_loss, "q1": q1.mean()}
         if self.n_updates % c.policy_delay == 0:
-            a_pi, logp = self._sample(b.x, b.z)
-            q_pi = torch.min(*self.critic(b.x, b.z, a_pi))
-            actor_loss = (b.weights * (alpha * logp - q_pi)).mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
+            # the critics' weights get no gradient from the actor loss (it would be discarded)
+            with no_param_grads(self._params["critic"]):
+                a_pi, logp = self._sample(b.x, b.z)
+                q_pi = torch.min(*self.critic(b.x, b.z, a_pi))
+                actor_loss = (b.weights * (alpha * logp - q_pi)).mean()
+                zero_grads(self.actor_opt)
+                actor_loss.backward()
             clip_grads(self.actor, c.grad_clip)
-            self.actor_opt.step()
+            adam_step(self.actor_opt)
             if c.auto_entropy:
                 alpha_loss = -(self.log_alpha.value * (logp.detach() + self.target_entropy)).mean()
-                self.alpha_opt.zero_grad(set_to_none=True)
+                zero_grads(self.alpha_opt)
                 alpha_loss.backward()
-                self.alpha_opt.step()
-            polyak_update(self.critic, self.critic_target, c.tau)
+                adam_step(self.alpha_opt)
+            polyak_update(self._params["critic"], self._params["critic_target"], c.tau)
             self._last_actor = (actor_loss.detach(), -logp.detach().mean())
         metrics["actor_loss"], metrics["entropy"] = self._last_actor
         metrics["alpha"] = alpha

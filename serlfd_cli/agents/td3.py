@@ -20,10 +20,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from serlfd_cli.agents.base import (
     AgentBase,
     AgentBatch,
+    adam_step,
     clip_grads,
     frozen_copy,
     make_adam,
+    no_param_grads,
     polyak_update,
+    zero_grads,
 )
 from serlfd_cli.agents.networks import DeterministicActor, TwinCritic, init_from_generator
 
@@ -144,6 +147,9 @@ class TD3fD(AgentBase):
         self.scale = torch.as_tensor(self._scale_np, device=device)
         self.bias = torch.as_tensor(self._bias_np, device=device)
         self.low, self.high = self.bias - self.scale, self.bias + self.scale
+        # parameter lists for the Polyak updates and the actor loss (parameters() walks modules)
+        self._params = {k: list(m.parameters()) for k, m in self._nets.items()}
+        self._q1_params = list(self.critic.q1.parameters())
 
     @property
     def exploration_sigma(self) -> float:
@@ -206,20 +212,23 @@ class TD3fD(AgentBase):
         td1 = q1 - y1
         critic_elem = td1**2 + (q2 - y1) ** 2 + c.lambda_nstep * ((q1 - yn) ** 2 + (q2 - yn) ** 2)
         critic_loss = (b.weights * critic_elem).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
+        zero_grads(self.critic_opt)
         critic_loss.backward()
         clip_grads(self.critic, c.grad_clip)
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
 
         if self.n_updates % c.policy_delay == 0:
-            actor_elem = -self.critic.q1(b.x, b.z, self._policy(self.actor, b.x, b.z))
-            actor_loss = (b.weights * actor_elem).mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
+            # the critic's weights get no gradient from the actor loss (it would be discarded)
+            with no_param_grads(self._q1_params):
+                actor_elem = -self.critic.q1(b.x, b.z, self._policy(self.actor, b.x, b.z))
+                actor_loss = (b.weights * actor_elem).mean()
+                zero_grads(self.actor_opt)
+                actor_loss.backward()
             clip_grads(self.actor, c.grad_clip)
-            self.actor_opt.step()
-            polyak_update(self.critic, self.critic_target, c.tau)
-            polyak_update(self.actor, self.actor_target, c.tau)
+            adam_step(self.actor_opt)
+            P = self._params
+            polyak_update(P["critic"], P["critic_target"], c.tau)
+            polyak_update(P["actor"], P["actor_target"], c.tau)
             actor_elem = actor_elem.detach()
         else:  # the latest actor's per-sample loss on this batch, for the priorities only
             with torch.no_grad():

@@ -23,6 +23,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 from torch import nn
 
@@ -140,8 +141,21 @@ class SENet(nn.Module):
             raise ValueError(f"x_shape must be (d,) or (C, H, W), got {self.x_shape}")
         self.head = mlp(features, config.hidden, self.n_predicates)
         init_from_generator_(self, generator)
+        # the head's layers as a plain tuple: ``forward`` calls them without nn.Module.__call__
+        self._linears: tuple[nn.Linear, ...] = tuple(m for m in self.head if isinstance(m, nn.Linear))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, *x_shape) -> (B, N)``. Frames are scaled by 1/255 here."""
+        """``(B, *x_shape) -> (B, N)``. Frames are scaled by 1/255 here.
+
+        The head runs as ``F.linear`` / ``relu_`` on its layers: the same operations as
+        ``self.head(h)``, without the module-call overhead (the trainer runs the SE-Net on every
+        batch, twice per env step).
+        """
         x = x.float() / 255.0 if self.is_frames else x.float()
-        return self.head(self.encoder(x))
+        h = self.encoder(x) if self.is_frames else x
+        last = len(self._linears) - 1
+        for i, layer in enumerate(self._linears):
+            h = F.linear(h, layer.weight, layer.bias)
+            if i < last:
+                h = torch.relu_(h)
+        return h

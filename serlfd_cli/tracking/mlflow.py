@@ -171,11 +171,46 @@ def open_client(tracking_uri: str) -> MlflowClient:
     """An ``MlflowClient`` for the URI. For SQLite the first open (which creates the schema)
     is serialized across processes with a file lock next to the database."""
     db = sqlite_path(tracking_uri)
-    if db is None:
-        return MlflowClient(tracking_uri=tracking_uri)
-    db.parent.mkdir(parents=True, exist_ok=True)
-    with _file_lock(db.with_name(db.name + ".lock")):
-        return with_retry(MlflowClient, tracking_uri=tracking_uri)
+    try:
+        if db is None:
+            return MlflowClient(tracking_uri=tracking_uri)
+        db.parent.mkdir(parents=True, exist_ok=True)
+        _check_sqlite_file(db)
+        with _file_lock(db.with_name(db.name + ".lock")):
+            return with_retry(MlflowClient, tracking_uri=tracking_uri)
+    except SerlfdError:
+        raise
+    except Exception as exc:  # an unknown scheme, an unwritable or corrupt file, a full disk: one line
+        raise SerlfdError(f"cannot open the MLflow tracking store ({_first_line(exc)})", path=tracking_uri) from None
+
+
+SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def _check_sqlite_file(db: Path) -> None:
+    """Refuse at once a store SQLite cannot use: MLflow itself retries opening it for ~100 s,
+    printing a warning each time. The folder must take a new file (not full, not read-only) and
+    an existing store must be an SQLite file."""
+    if db.exists():
+        if not db.is_file():
+            raise SerlfdError("the MLflow store is not a file", path=db)
+        with db.open("rb") as fh:
+            head = fh.read(len(SQLITE_HEADER))
+        if head and head != SQLITE_HEADER:
+            raise SerlfdError("not an SQLite database (a corrupt MLflow store?)", path=db)
+    probe = db.with_name(f".{db.name}.probe")
+    try:
+        probe.write_bytes(b"0" * 4096)
+    except OSError as exc:
+        raise SerlfdError(f"cannot write the MLflow store's folder ({exc.strerror or exc})", path=db.parent) from None
+    finally:
+        probe.unlink(missing_ok=True)
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = lines[0] if lines else type(exc).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
 
 
 # --------------------------------------------------------------------------------------------
