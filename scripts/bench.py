@@ -1,6 +1,6 @@
 """Training throughput on Robot-Push against Stable-Baselines3 and against the compute floor.
 
-    .venv/bin/python scripts/bench.py [--steps 1000] [--reps 4] [--tiny] [--out results/bench.json]
+    .venv/bin/python scripts/bench.py [--steps 1000] [--reps 8] [--tiny] [--out results/bench.json]
 
 Everything runs side by side in this one process (the memory check in one fresh subprocess), with
 the paper's settings from ``recipes/robot-push_{td3,sac}.yaml`` (batch 64, [400, 300] TD3 nets,
@@ -8,7 +8,10 @@ the paper's settings from ``recipes/robot-push_{td3,sac}.yaml`` (batch 64, [400,
 prepared first (untimed: setup, pretraining, random steps), then the timed part runs as ``--reps``
 rounds; each round gives every arm one chunk of ``--steps / --reps`` env steps, the order rotating
 from round to round, so a slow spell of the shared machine hits all arms alike. Each comparison is
-a ratio of two arms of the same run, printed with its target and PASS / FAIL:
+a ratio of two arms of the same run: the median over rounds of the two arms' time-per-step ratio
+in that round (robust to a round another job disturbed), printed with its target and PASS / FAIL,
+and next to it the same ratio from process CPU time (informative: less sensitive to a busy
+machine, blind to waiting). The verdict is on wall-clock time.
 
 1. ours vs SB3: env steps/s of ``Trainer.train_episode`` (TD3fD, rlfd variant, tracking off)
    against Stable-Baselines3's TD3 (same nets, batch, learning_starts, train_freq 1,
@@ -17,6 +20,9 @@ a ratio of two arms of the same run, printed with its target and PASS / FAIL:
 2. ours vs the floor: the same env steps, each with 2 bare torch TD3 updates (plain twin critic +
    actor, fused Adam, fixed random tensors of the batch's shapes) and a bare env step with an
    action from a fixed random array (no buffers, no logging, no action forward). Target <= 1.15x.
+   Also shown (no target): bare env steps + our own ``TD3fD.update`` on one fixed batch, which
+   splits the gap into the TD3fD update's extra math (n-step targets, per-update priorities) and
+   the framework around it (replay, batch building, acting, bookkeeping).
 3. the cost of self-explanation: TD3fD+SE vs TD3fD and SACfD+SE vs SACfD. Target: <= 20% more
    time per env step.
 4. the environment: one ``env.step`` against the IK + motor command + ``stepSimulation`` x
@@ -24,10 +30,13 @@ a ratio of two arms of the same run, printed with its target and PASS / FAIL:
 5. tracking: ``train()`` with MLflow (SQLite in a temp folder) and Rerun (``--rerun-every``) on,
    against the same run with both off (TD3fD+SE, which also writes the explanation artifacts).
    Target <= 3% more time per episode. The two runs are threads of this process that hand a baton
-   to each other every chunk (never running at once).
+   to each other every chunk (never running at once); a chunk is ``--rerun-every`` episodes, so
+   each holds one recording. Also printed: the cost of one recording and of MLflow per episode,
+   and the overhead they project at the recipe's own ``rerun_every``.
 6. memory: peak resident memory (``ru_maxrss``) of a fresh process holding one paper-setting
    TD3fD+SE run whose replay, success and failure buffers are filled to 200,000 transitions each,
-   after updates and a checkpoint. Target <= 2 GiB.
+   after updates and a checkpoint. Target <= 2 GiB. It runs first: a child's ``ru_maxrss`` starts
+   at its parent's resident size at fork (``VmHWM`` is reported too).
 
 Every arm runs with ``torch.set_num_threads(1)`` and ``torch.set_flush_denormal(True)`` (SPEC
 section 10: subnormal Adam moments slow CPU arithmetic; both sides get the flush). The JSON
@@ -91,6 +100,7 @@ class Settings:
 
 
 TINY_OVERRIDES = [
+    "train.max_episode_steps=20",
     "train.initial_random_steps=100",
     "train.pretrain_steps=5",
     "replay.capacity=5000",
@@ -136,7 +146,9 @@ def find_or_make_demos(tmp: Path, n: int = 4) -> tuple[Path, str]:
     made = seed = 0
     while made < n and seed < 50:
         obs, info = env.reset(seed=seed, options=opts)
-        rows: dict[str, list] = {k: [] for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")}
+        rows: dict[str, list] = {
+            k: [] for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
+        }
         keys = []
         while True:
             key = robot_expert_key(env.unwrapped)
@@ -153,10 +165,18 @@ def find_or_make_demos(tmp: Path, n: int = 4) -> tuple[Path, str]:
             arr = {k: np.asarray(v) for k, v in rows.items()}
             for k in ("a", "p", "p2", "r"):
                 arr[k] = arr[k].astype(np.float32)
-            meta = DemoMeta(domain=DOMAIN, env_id=env.spec.id, env_version=env.unwrapped.ENV_VERSION,
-                            predicate_names=tuple(env.unwrapped.predicate_names), colour_layout="blue_on_L1",
-                            seed=seed, collected_by="scripted-keys", keys=tuple(keys), success=True,
-                            reset_options=opts)
+            meta = DemoMeta(
+                domain=DOMAIN,
+                env_id=env.spec.id,
+                env_version=env.unwrapped.ENV_VERSION,
+                predicate_names=tuple(env.unwrapped.predicate_names),
+                colour_layout="blue_on_L1",
+                seed=seed,
+                collected_by="scripted-keys",
+                keys=tuple(keys),
+                success=True,
+                reset_options=opts,
+            )
             save_trajectory(Trajectory(meta=meta, **arr), out / f"ep_{made:03d}.npz")
             made += 1
         seed += 1
@@ -175,7 +195,10 @@ class Arm:
     def __init__(self) -> None:
         self.steps = 0
         self.seconds = 0.0  # wall clock: what the comparisons use
-        self.cpu_seconds = 0.0  # CPU time of the arm's thread: less sensitive to a busy machine
+        self.cpu_seconds = (
+            0.0  # CPU time of the process while the arm runs (only one arm runs at a time)
+        )
+        self.rounds: list[tuple[int, float, float]] = []  # (steps, wall, cpu) of each chunk
         self.prepare_seconds = 0.0
         self.extra: dict[str, Any] = {}
         self._chunk_cpu: float | None = None  # set by _chunk when it measures CPU itself
@@ -190,12 +213,13 @@ class Arm:
 
     def chunk(self, n: int) -> None:
         self._chunk_cpu = None
-        c0 = time.thread_time()
+        c0 = time.process_time()
         steps, seconds = self._chunk(n)
-        cpu = time.thread_time() - c0 if self._chunk_cpu is None else self._chunk_cpu
+        cpu = time.process_time() - c0 if self._chunk_cpu is None else self._chunk_cpu
         self.steps += steps
         self.seconds += seconds
         self.cpu_seconds += cpu
+        self.rounds.append((steps, seconds, cpu))
 
     def _chunk(self, n: int) -> tuple[int, float]:
         raise NotImplementedError
@@ -216,10 +240,16 @@ class Arm:
         return self.cpu_seconds / self.steps if self.steps else float("nan")
 
     def summary(self) -> dict[str, Any]:
-        return {"steps": self.steps, "seconds": self.seconds, "steps_per_s": self.steps_per_s,
-                "ms_per_step": 1e3 * self.s_per_step, "cpu_seconds": self.cpu_seconds,
-                "cpu_ms_per_step": 1e3 * self.cpu_s_per_step, "prepare_seconds": self.prepare_seconds,
-                **self.extra}
+        return {
+            "steps": self.steps,
+            "seconds": self.seconds,
+            "steps_per_s": self.steps_per_s,
+            "ms_per_step": 1e3 * self.s_per_step,
+            "cpu_seconds": self.cpu_seconds,
+            "cpu_ms_per_step": 1e3 * self.cpu_s_per_step,
+            "prepare_seconds": self.prepare_seconds,
+            **self.extra,
+        }
 
 
 class OursArm(Arm):
@@ -235,12 +265,18 @@ class OursArm(Arm):
         from serlfd_cli.variants import get_variant
 
         recipe = load(self.agent, self.s)
-        self.trainer = Trainer(recipe, get_variant(self.variant), SEED, self.run_dir, demos=self.s.demos)
+        self.trainer = Trainer(
+            recipe, get_variant(self.variant), SEED, self.run_dir, demos=self.s.demos
+        )
         self.trainer.setup()
         tc = recipe.train
-        self.extra.update(batch_size=tc.batch_size, updates_per_step=tc.updates_per_step,
-                          learning_starts=tc.initial_random_steps, pretrain_steps=tc.pretrain_steps,
-                          hidden=list(recipe.agent_config.hidden))
+        self.extra.update(
+            batch_size=tc.batch_size,
+            updates_per_step=tc.updates_per_step,
+            learning_starts=tc.initial_random_steps,
+            pretrain_steps=tc.pretrain_steps,
+            hidden=list(recipe.agent_config.hidden),
+        )
 
     def _chunk(self, n: int) -> tuple[int, float]:
         tr = self.trainer
@@ -275,18 +311,35 @@ class SB3Arm(Arm):
         self.env = make_env(DOMAIN)
         n_act = self.env.action_space.shape[0]
         self.model = TD3(
-            "MlpPolicy", self.env, learning_rate=c.lr_actor, buffer_size=recipe.replay.capacity,
-            learning_starts=tc.initial_random_steps, batch_size=tc.batch_size, tau=c.tau, gamma=c.gamma,
-            train_freq=1, gradient_steps=tc.updates_per_step, policy_delay=c.policy_delay,
-            target_policy_noise=c.target_noise, target_noise_clip=c.target_noise_clip,
+            "MlpPolicy",
+            self.env,
+            learning_rate=c.lr_actor,
+            buffer_size=recipe.replay.capacity,
+            learning_starts=tc.initial_random_steps,
+            batch_size=tc.batch_size,
+            tau=c.tau,
+            gamma=c.gamma,
+            train_freq=1,
+            gradient_steps=tc.updates_per_step,
+            policy_delay=c.policy_delay,
+            target_policy_noise=c.target_noise,
+            target_noise_clip=c.target_noise_clip,
             action_noise=NormalActionNoise(np.zeros(n_act), 0.1 * np.ones(n_act)),
-            policy_kwargs={"net_arch": list(c.hidden)}, seed=SEED, device="cpu", verbose=0,
+            policy_kwargs={"net_arch": list(c.hidden)},
+            seed=SEED,
+            device="cpu",
+            verbose=0,
         )
         configure_torch()  # SB3's set_random_seed leaves threads alone; make sure anyway
         self.model.learn(total_timesteps=tc.initial_random_steps, log_interval=None)
-        self.extra.update(version=stable_baselines3.__version__, batch_size=tc.batch_size,
-                          gradient_steps=tc.updates_per_step, learning_starts=tc.initial_random_steps,
-                          net_arch=list(c.hidden), action_noise="NormalActionNoise(sigma=0.1)")
+        self.extra.update(
+            version=stable_baselines3.__version__,
+            batch_size=tc.batch_size,
+            gradient_steps=tc.updates_per_step,
+            learning_starts=tc.initial_random_steps,
+            net_arch=list(c.hidden),
+            action_noise="NormalActionNoise(sigma=0.1)",
+        )
 
     def _chunk(self, n: int) -> tuple[int, float]:
         t0 = time.perf_counter()
@@ -316,7 +369,12 @@ class FloorArm(Arm):
         self.env = make_env(DOMAIN)
         obs_dim = self.env.observation_space.shape[0]
         act_dim = self.env.action_space.shape[0]
-        self.ups, self.delay, self.tau, self.gamma = tc.updates_per_step, c.policy_delay, c.tau, c.gamma
+        self.ups, self.delay, self.tau, self.gamma = (
+            tc.updates_per_step,
+            c.policy_delay,
+            c.tau,
+            c.gamma,
+        )
         self.noise, self.noise_clip = c.target_noise, c.target_noise_clip
 
         def mlp(i: int, o: int) -> nn.Sequential:
@@ -331,10 +389,13 @@ class FloorArm(Arm):
         self.q1, self.q2 = mlp(obs_dim + act_dim, 1), mlp(obs_dim + act_dim, 1)
         import copy
 
-        self.actor_t, self.q1_t, self.q2_t = (copy.deepcopy(m).requires_grad_(False)
-                                              for m in (self.actor, self.q1, self.q2))
+        self.actor_t, self.q1_t, self.q2_t = (
+            copy.deepcopy(m).requires_grad_(False) for m in (self.actor, self.q1, self.q2)
+        )
         self.opt_a = torch.optim.Adam(self.actor.parameters(), lr=c.lr_actor, fused=True)
-        self.opt_c = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=c.lr_critic, fused=True)
+        self.opt_c = torch.optim.Adam(
+            [*self.q1.parameters(), *self.q2.parameters()], lr=c.lr_critic, fused=True
+        )
         B = tc.batch_size
         g = torch.Generator().manual_seed(SEED)
         self.o = torch.randn(B, obs_dim, generator=g)
@@ -346,9 +407,14 @@ class FloorArm(Arm):
         rng = np.random.default_rng(SEED)
         self.actions = rng.uniform(-1, 1, (4096, act_dim)).astype(np.float32)
         self.env.reset(seed=SEED)
-        self.extra.update(batch_size=B, updates_per_step=self.ups, hidden=list(c.hidden), adam="fused",
-                          note="plain TD3 (1-step targets, actor every policy_delay), fixed random batch; "
-                               "env actions from a fixed random array")
+        self.extra.update(
+            batch_size=B,
+            updates_per_step=self.ups,
+            hidden=list(c.hidden),
+            adam="fused",
+            note="plain TD3 (1-step targets, actor every policy_delay), fixed random batch; "
+            "env actions from a fixed random array",
+        )
 
     def _update(self) -> None:
         self.n_updates += 1
@@ -368,7 +434,11 @@ class FloorArm(Arm):
             actor_loss.backward()
             self.opt_a.step()
             with torch.no_grad():
-                for src, dst in ((self.actor, self.actor_t), (self.q1, self.q1_t), (self.q2, self.q2_t)):
+                for src, dst in (
+                    (self.actor, self.actor_t),
+                    (self.q1, self.q1_t),
+                    (self.q2, self.q2_t),
+                ):
                     torch._foreach_lerp_(list(dst.parameters()), list(src.parameters()), self.tau)
 
     def _chunk(self, n: int) -> tuple[int, float]:
@@ -407,8 +477,14 @@ class UpdateFloorArm(FloorArm):
         n_pred = len(self.env.unwrapped.predicate_names)
         x_dim = self.env.observation_space.shape[0] - n_pred
         self.ups = tc.updates_per_step
-        self.agent = TD3fD(recipe.td3, (x_dim,), n_pred, self.env.action_space, "cpu",
-                           torch.Generator().manual_seed(SEED))
+        self.agent = TD3fD(
+            recipe.td3,
+            (x_dim,),
+            n_pred,
+            self.env.action_space,
+            "cpu",
+            torch.Generator().manual_seed(SEED),
+        )
         B, rng = tc.batch_size, np.random.default_rng(SEED)
 
         def f(*shape):
@@ -417,18 +493,32 @@ class UpdateFloorArm(FloorArm):
         def z():
             return rng.choice([-1.0, 1.0], size=(B, n_pred)).astype(np.float32)
 
-        self.batch = AgentBatch.from_numpy({
-            "x": f(B, x_dim), "z": z(), "a": rng.uniform(-1, 1, (B, 4)).astype(np.float32),
-            "r1": -rng.random(B).astype(np.float32), "x1": f(B, x_dim), "z1": z(),
-            "done1": (rng.random(B) < 0.02).astype(np.float32), "rn": -3 * rng.random(B).astype(np.float32),
-            "xn": f(B, x_dim), "zn": z(), "donen": (rng.random(B) < 0.02).astype(np.float32),
-            "gamma_n": (recipe.replay.gamma ** rng.integers(1, 6, B)).astype(np.float32),
-            "weights": rng.uniform(0.2, 1.0, B).astype(np.float32), "is_demo": rng.random(B) < 0.1,
-        })
+        self.batch = AgentBatch.from_numpy(
+            {
+                "x": f(B, x_dim),
+                "z": z(),
+                "a": rng.uniform(-1, 1, (B, 4)).astype(np.float32),
+                "r1": -rng.random(B).astype(np.float32),
+                "x1": f(B, x_dim),
+                "z1": z(),
+                "done1": (rng.random(B) < 0.02).astype(np.float32),
+                "rn": -3 * rng.random(B).astype(np.float32),
+                "xn": f(B, x_dim),
+                "zn": z(),
+                "donen": (rng.random(B) < 0.02).astype(np.float32),
+                "gamma_n": (recipe.replay.gamma ** rng.integers(1, 6, B)).astype(np.float32),
+                "weights": rng.uniform(0.2, 1.0, B).astype(np.float32),
+                "is_demo": rng.random(B) < 0.1,
+            }
+        )
         self.actions = rng.uniform(-1, 1, (4096, 4)).astype(np.float32)
         self.env.reset(seed=SEED)
-        self.extra.update(batch_size=B, updates_per_step=self.ups, hidden=list(recipe.td3.hidden),
-                          note="TD3fD.update on a fixed batch + env step (no replay, batch building, acting)")
+        self.extra.update(
+            batch_size=B,
+            updates_per_step=self.ups,
+            hidden=list(recipe.td3.hidden),
+            note="TD3fD.update on a fixed batch + env step (no replay, batch building, acting)",
+        )
 
     def _update(self) -> None:
         self.agent.update(self.batch)
@@ -450,10 +540,10 @@ class EnvArm(Arm):
         env, acts, seconds, cpu = self.env, self.actions, 0.0, 0.0
         for i in range(n):
             a = acts[(self.steps + i) % len(acts)]
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0, c0 = time.perf_counter(), time.process_time()
             _, _, term, trunc, _ = env.step(a)
             seconds += time.perf_counter() - t0
-            cpu += time.thread_time() - c0
+            cpu += time.process_time() - c0
             if term or trunc:
                 env.reset()
         self._chunk_cpu = cpu
@@ -480,13 +570,13 @@ class RawPhysicsArm(EnvArm):
         acts, seconds, cpu = self.actions, 0.0, 0.0
         for i in range(n):
             target, yaw = robot.target_from_action(acts[(self.steps + i) % len(acts)])
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0, c0 = time.perf_counter(), time.process_time()
             q = robot._ik(target, yaw)
             robot._command(q[:7])
             for _ in range(substeps):
                 pb.stepSimulation(physicsClientId=cid)
             seconds += time.perf_counter() - t0
-            cpu += time.thread_time() - c0
+            cpu += time.process_time() - c0
             if (self.steps + i + 1) % u.max_episode_steps == 0:
                 self.env.reset()
         self.extra["substeps"] = substeps
@@ -502,9 +592,25 @@ class TrainThreadArm(Arm):
     (final flush, checkpoint and, when tracked, the weights artifact).
     """
 
-    def __init__(self, name: str, recipe, variant: str, tracked: bool, tmp: Path, s: Settings, chunk_episodes: int):
+    def __init__(
+        self,
+        name: str,
+        recipe,
+        variant: str,
+        tracked: bool,
+        tmp: Path,
+        s: Settings,
+        chunk_episodes: int,
+    ):
         super().__init__()
-        self.name, self.recipe, self.variant, self.tracked, self.tmp, self.s = name, recipe, variant, tracked, tmp, s
+        self.name, self.recipe, self.variant, self.tracked, self.tmp, self.s = (
+            name,
+            recipe,
+            variant,
+            tracked,
+            tmp,
+            s,
+        )
         self.chunk_episodes = chunk_episodes
         self._go, self._done = threading.Event(), threading.Event()
         self._error: BaseException | None = None
@@ -526,7 +632,9 @@ class TrainThreadArm(Arm):
         if self.tracked:
             from serlfd_cli.tracking.mlflow import MlflowTracker
 
-            self.tracker = MlflowTracker(self.tmp / "results", tracking_uri=f"sqlite:///{self.tmp / 'mlflow.db'}")
+            self.tracker = MlflowTracker(
+                self.tmp / "results", tracking_uri=f"sqlite:///{self.tmp / 'mlflow.db'}"
+            )
         self._variant = get_variant(self.variant)
         self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
         self._thread.start()
@@ -540,11 +648,11 @@ class TrainThreadArm(Arm):
 
     def _hand_back(self) -> None:
         self._seconds = time.perf_counter() - self._t0
-        self._cpu = time.thread_time() - self._c0
+        self._cpu = time.process_time() - self._c0
         self._done.set()
         self._go.wait()
         self._go.clear()
-        self._t0, self._c0 = time.perf_counter(), time.thread_time()
+        self._t0, self._c0 = time.perf_counter(), time.process_time()
         self._last = self._t0
 
     def _progress(self, episode: int, metrics: dict[str, float]) -> None:
@@ -565,10 +673,18 @@ class TrainThreadArm(Arm):
 
         try:
             configure_torch()
-            train(self.recipe, self._variant, SEED, self.tmp / self.name, profile="bench", tracker=self.tracker,
-                  demos=self.s.demos, progress=self._progress)
+            train(
+                self.recipe,
+                self._variant,
+                SEED,
+                self.tmp / self.name,
+                profile="bench",
+                tracker=self.tracker,
+                demos=self.s.demos,
+                progress=self._progress,
+            )
             self._seconds = time.perf_counter() - self._t0
-            self._cpu = time.thread_time() - self._c0
+            self._cpu = time.process_time() - self._c0
         except BaseException as exc:  # noqa: BLE001 - reported in the main thread
             self._error = exc
         self.finished = True
@@ -591,16 +707,44 @@ class TrainThreadArm(Arm):
             self._thread.join(timeout=600)
 
 
+def time_ratio(a: Arm, b: Arm, cpu: bool = False) -> float:
+    """Time per step of ``a`` over ``b``: the median over rounds of the two arms' ratio in the same
+    round (robust to a round disturbed by another job on the shared machine)."""
+    k = 2 if cpu else 1
+    per_round = [
+        (ra[k] / ra[0]) / (rb[k] / rb[0])
+        for ra, rb in zip(a.rounds, b.rounds, strict=True)
+        if ra[0] and rb[0] and rb[k] > 0
+    ]
+    return float(np.median(per_round)) if per_round else float("nan")
+
+
+def ratio_numbers(a: Arm, b: Arm) -> dict[str, Any]:
+    k = [
+        (ra[1] / ra[0]) / (rb[1] / rb[0])
+        for ra, rb in zip(a.rounds, b.rounds, strict=True)
+        if ra[0] and rb[0]
+    ]
+    return {
+        "per_round_ratios": k,
+        "ratio_of_totals": a.s_per_step / b.s_per_step,
+        "cpu_ratio_of_totals": a.cpu_s_per_step / b.cpu_s_per_step,
+    }
+
+
 def interleave(arms: list[Arm], s: Settings, log) -> None:
     for arm in arms:
         log(f"  preparing {arm.name} ...")
         arm.prepare()
         log(f"  prepared {arm.name} in {arm.prepare_seconds:.1f} s")
     for rep in range(s.reps):
-        order = arms[rep % len(arms):] + arms[: rep % len(arms)]
+        order = arms[rep % len(arms) :] + arms[: rep % len(arms)]
         for arm in order:
             arm.chunk(s.chunk)
-        log(f"  round {rep + 1}/{s.reps}: " + ", ".join(f"{a.name} {a.steps_per_s:.1f}/s" for a in arms))
+        log(
+            f"  round {rep + 1}/{s.reps}: "
+            + ", ".join(f"{a.name} {a.steps_per_s:.1f}/s" for a in arms)
+        )
     for arm in arms:
         arm.close()
 
@@ -635,12 +779,25 @@ class Check:
         op = ">=" if self.direction == "min" else "<="
         verdict = "PASS" if self.passed else "FAIL"
         u = self.unit
-        return f"{self.title:<44} {self.ratio:6.3f}{u:<3} target {op} {self.target:.2f}{u:<3} {verdict}   {self.detail}"
+        cpu = f"{self.cpu_ratio:6.3f}x" if self.cpu_ratio is not None else " " * 7
+        return (
+            f"{self.title:<44} {self.ratio:6.3f}{u:<3} {cpu}  target {op} {self.target:.2f}{u:<3} {verdict}   "
+            f"{self.detail}"
+        )
 
     def as_json(self) -> dict[str, Any]:
-        return {"title": self.title, "cpu_ratio": self.cpu_ratio, "ratio": self.ratio, "target": self.target, "unit": self.unit,
-                "target_rule": f"ratio {'>=' if self.direction == 'min' else '<='} target",
-                "passed": self.passed, "skipped": self.skipped, "detail": self.detail, **self.numbers}
+        return {
+            "title": self.title,
+            "cpu_ratio": self.cpu_ratio,
+            "ratio": self.ratio,
+            "target": self.target,
+            "unit": self.unit,
+            "target_rule": f"ratio {'>=' if self.direction == 'min' else '<='} target",
+            "passed": self.passed,
+            "skipped": self.skipped,
+            "detail": self.detail,
+            **self.numbers,
+        }
 
 
 def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
@@ -653,7 +810,9 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
 
             arms["sb3"] = SB3Arm(s)
         except ImportError:
-            sb3_missing = "stable_baselines3 is not installed: pip install -e '.[bench]' (make bench does)"
+            sb3_missing = (
+                "stable_baselines3 is not installed: pip install -e '.[bench]' (make bench does)"
+            )
             log(f"  SB3 comparison skipped: {sb3_missing}")
     if "floor" in want:
         arms["floor"] = FloorArm(s)
@@ -667,31 +826,75 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
     checks = []
     if "sb3" in want:
         if sb3_missing:
-            checks.append(Check("sb3", "1 ours TD3fD vs SB3 TD3 (steps/s)", None, 1.3, "min", "", {}, skipped=sb3_missing))
+            checks.append(
+                Check(
+                    "sb3",
+                    "1 ours TD3fD vs SB3 TD3 (steps/s)",
+                    None,
+                    1.3,
+                    "min",
+                    "",
+                    {},
+                    skipped=sb3_missing,
+                )
+            )
         else:
             sb3 = arms["sb3"]
-            checks.append(Check("sb3", "1 ours TD3fD vs SB3 TD3 (steps/s)", ours.steps_per_s / sb3.steps_per_s, 1.3, "min",
-                                f"ours {ours.steps_per_s:.1f} vs SB3 {sb3.steps_per_s:.1f} steps/s",
-                                {"ours": ours.summary(), "sb3": sb3.summary()},
-                                cpu_ratio=sb3.cpu_s_per_step / ours.cpu_s_per_step))
+            checks.append(
+                Check(
+                    "sb3",
+                    "1 ours TD3fD vs SB3 TD3 (steps/s)",
+                    time_ratio(sb3, ours),
+                    1.3,
+                    "min",
+                    f"ours {ours.steps_per_s:.1f} vs SB3 {sb3.steps_per_s:.1f} steps/s",
+                    {"ours": ours.summary(), "sb3": sb3.summary(), **ratio_numbers(sb3, ours)},
+                    cpu_ratio=time_ratio(sb3, ours, cpu=True),
+                )
+            )
     if "floor" in want:
         fl = arms["floor"]
         fu = arms["floor_td3fd"]
-        checks.append(Check("floor", "2 ours TD3fD vs bare floor (time/step)", ours.s_per_step / fl.s_per_step, 1.15, "max",
-                            f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step; "
-                            f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step",
-                            {"ours": ours.summary(), "floor": fl.summary(), "floor_td3fd_update": fu.summary(),
-                             "ours_over_td3fd_update_floor": ours.s_per_step / fu.s_per_step,
-                             "td3fd_update_floor_over_plain_floor": fu.s_per_step / fl.s_per_step},
-                            cpu_ratio=ours.cpu_s_per_step / fl.cpu_s_per_step))
+        checks.append(
+            Check(
+                "floor",
+                "2 ours TD3fD vs bare floor (time/step)",
+                time_ratio(ours, fl),
+                1.15,
+                "max",
+                f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step; "
+                f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step",
+                {
+                    "ours": ours.summary(),
+                    "floor": fl.summary(),
+                    "floor_td3fd_update": fu.summary(),
+                    **ratio_numbers(ours, fl),
+                    "ours_over_td3fd_update_floor": time_ratio(ours, fu),
+                    "td3fd_update_floor_over_plain_floor": time_ratio(fu, fl),
+                },
+                cpu_ratio=time_ratio(ours, fl, cpu=True),
+            )
+        )
     if "se" in want:
         for agent in ("td3", "sac"):
             base, se = arms[f"{agent}_rlfd"], arms[f"{agent}_se"]
             label = agent.upper()
-            checks.append(Check(f"se_{agent}", f"3 {label}fD+SE vs {label}fD (time/step)", se.s_per_step / base.s_per_step,
-                                1.2, "max", f"+SE {se.steps_per_s:.1f} vs {base.steps_per_s:.1f} steps/s",
-                                {"with_se": se.summary(), "without_se": base.summary()},
-                                cpu_ratio=se.cpu_s_per_step / base.cpu_s_per_step))
+            checks.append(
+                Check(
+                    f"se_{agent}",
+                    f"3 {label}fD+SE vs {label}fD (time/step)",
+                    time_ratio(se, base),
+                    1.2,
+                    "max",
+                    f"+SE {se.steps_per_s:.1f} vs {base.steps_per_s:.1f} steps/s",
+                    {
+                        "with_se": se.summary(),
+                        "without_se": base.summary(),
+                        **ratio_numbers(se, base),
+                    },
+                    cpu_ratio=time_ratio(se, base, cpu=True),
+                )
+            )
     return checks
 
 
@@ -699,45 +902,88 @@ def run_env(s: Settings, log) -> Check:
     env_arm, raw = EnvArm(), RawPhysicsArm()
     envs = Settings(**{**s.__dict__, "steps": s.steps * 2})  # env steps are cheap: twice the count
     interleave([env_arm, raw], envs, log)
-    return Check("env", "4 env.step vs IK + physics substeps (time)", env_arm.s_per_step / raw.s_per_step, 1.3, "max",
-                 f"env.step {1e6 * env_arm.s_per_step:.0f} vs raw {1e6 * raw.s_per_step:.0f} us",
-                 {"env_step": env_arm.summary(), "raw": raw.summary()},
-                 cpu_ratio=env_arm.cpu_s_per_step / raw.cpu_s_per_step)
+    return Check(
+        "env",
+        "4 env.step vs IK + physics substeps (time)",
+        time_ratio(env_arm, raw),
+        1.3,
+        "max",
+        f"env.step {1e6 * env_arm.s_per_step:.0f} vs raw {1e6 * raw.s_per_step:.0f} us",
+        {"env_step": env_arm.summary(), "raw": raw.summary(), **ratio_numbers(env_arm, raw)},
+        cpu_ratio=time_ratio(env_arm, raw, cpu=True),
+    )
 
 
 def run_tracking(s: Settings, tmp: Path, log) -> Check:
-    chunk_eps = max(1, math.ceil(s.chunk / 50))
-    episodes = 1 + chunk_eps * s.reps
+    # every chunk is rerun_every episodes, so each round holds exactly one recording
+    chunk_eps = s.rerun_every
+    rounds = max(2, (s.reps + 1) // 3)
+    episodes = 1 + chunk_eps * rounds
+    s = Settings(**{**s.__dict__, "reps": rounds})
     extra = [f"train.episodes={episodes}"]
-    off = TrainThreadArm("tracking_off", load("td3", s, [*extra, "tracking.rerun_every=0"]), "se", False,
-                         tmp / "off", s, chunk_eps)
-    on = TrainThreadArm("tracking_on", load("td3", s, [*extra, f"tracking.rerun_every={s.rerun_every}"]), "se", True,
-                        tmp / "on", s, chunk_eps)
+    off = TrainThreadArm(
+        "tracking_off",
+        load("td3", s, [*extra, "tracking.rerun_every=0"]),
+        "se",
+        False,
+        tmp / "off",
+        s,
+        chunk_eps,
+    )
+    on = TrainThreadArm(
+        "tracking_on",
+        load("td3", s, [*extra, f"tracking.rerun_every={s.rerun_every}"]),
+        "se",
+        True,
+        tmp / "on",
+        s,
+        chunk_eps,
+    )
     interleave([off, on], s, log)
     if off.steps != on.steps:
-        log(f"  note: the runs took different step counts ({off.steps} vs {on.steps}); comparing time per step")
-    ratio = on.s_per_step / off.s_per_step
+        log(
+            f"  note: the runs took different step counts ({off.steps} vs {on.steps}); comparing time per step"
+        )
+    ratio = time_ratio(on, off)
     # per-episode times (episode + its tracking): split the cost into every-episode MLflow logging (m)
     # and one recording (c), to project the overhead at the recipe's own rerun_every
     from serlfd_cli.recipes import load_recipe, recipe_path
 
     recipe_every = load_recipe(recipe_path(DOMAIN, "td3"), profile="paper").tracking.rerun_every
-    t_off = float(np.mean([t for _, t in off.episode_seconds])) if off.episode_seconds else float("nan")
+    t_off = (
+        float(np.mean([t for _, t in off.episode_seconds])) if off.episode_seconds else float("nan")
+    )
     rec = [t for e, t in on.episode_seconds if e % s.rerun_every == 0]
     plain = [t for e, t in on.episode_seconds if e % s.rerun_every != 0]
-    m = (float(np.mean(plain)) - t_off) if plain else 0.0
-    c = (float(np.mean(rec)) - (t_off + m)) if rec else float("nan")
+    m = max(0.0, float(np.mean(plain)) - t_off) if plain else 0.0  # below the noise: clamp at 0
+    c = max(0.0, float(np.mean(rec)) - (t_off + m)) if rec else float("nan")
     projected = (m + c / recipe_every) / t_off if recipe_every else m / t_off
-    return Check("tracking", "5 tracking on vs off (time/step)", ratio, 1.03, "max",
-                 f"MLflow + Rerun every {s.rerun_every} episodes: +{100 * (ratio - 1):.1f}%; one recording "
-                 f"~{c:.2f} s, MLflow ~{1e3 * m:.0f} ms/episode (episode {t_off:.2f} s) -> at the recipe's "
-                 f"rerun_every={recipe_every}: ~+{100 * projected:.1f}%",
-                 {"on": on.summary(), "off": off.summary(), "rerun_every": s.rerun_every, "variant": "se",
-                  "episodes_timed": episodes - 1, "seconds_per_recording": c, "mlflow_seconds_per_episode": m,
-                  "episode_seconds_off": t_off, "recipe_rerun_every": recipe_every,
-                  "projected_overhead_at_recipe_rerun_every": projected,
-                  "note": "initial_random_steps as in the recipe unless --tiny; one untimed first episode per run"},
-                 cpu_ratio=on.cpu_s_per_step / off.cpu_s_per_step)
+    return Check(
+        "tracking",
+        "5 tracking on vs off (time/step)",
+        ratio,
+        1.03,
+        "max",
+        f"MLflow + Rerun every {s.rerun_every} episodes: +{100 * (ratio - 1):.1f}%; one recording "
+        f"~{c:.2f} s, MLflow ~{1e3 * m:.0f} ms/episode (episode {t_off:.2f} s) -> at the recipe's "
+        f"rerun_every={recipe_every}: ~+{100 * projected:.1f}%",
+        {
+            "on": on.summary(),
+            "off": off.summary(),
+            "rerun_every": s.rerun_every,
+            "variant": "se",
+            "episodes_timed": episodes - 1,
+            "seconds_per_recording": c,
+            "mlflow_seconds_per_episode": m,
+            "episode_seconds_off": t_off,
+            "recipe_rerun_every": recipe_every,
+            "projected_overhead_at_recipe_rerun_every": projected,
+            **ratio_numbers(on, off),
+            "note": "initial_random_steps as in the recipe unless --tiny; one untimed first episode per run; "
+            "CPU time is the whole process's (Rerun and MLflow work in their own threads)",
+        },
+        cpu_ratio=time_ratio(on, off, cpu=True),
+    )
 
 
 def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
@@ -750,7 +996,9 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
     def rss() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / GIB
 
-    def vm_hwm() -> float:  # the kernel's peak RSS of this process image (reset by exec, unlike ru_maxrss)
+    def vm_hwm() -> (
+        float
+    ):  # the kernel's peak RSS of this process image (reset by exec, unlike ru_maxrss)
         try:
             for line in Path("/proc/self/status").read_text().splitlines():
                 if line.startswith("VmHWM:"):
@@ -760,8 +1008,13 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         return float("nan")
 
     out: dict[str, Any] = {"rss_after_imports_gib": rss()}
-    overrides = ["tracking.rerun_every=0", "train.initial_random_steps=0", f"replay.capacity={capacity}",
-                 f"senet.success_capacity={capacity}", f"senet.failure_capacity={capacity}"]
+    overrides = [
+        "tracking.rerun_every=0",
+        "train.initial_random_steps=0",
+        f"replay.capacity={capacity}",
+        f"senet.success_capacity={capacity}",
+        f"senet.failure_capacity={capacity}",
+    ]
     if tiny:
         overrides.append("train.pretrain_steps=5")
     recipe = load_recipe(recipe_path(DOMAIN, "td3"), profile="paper", overrides=overrides)
@@ -789,21 +1042,40 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         x2, p2 = o2[:, :-n_pred], o2[:, -n_pred:]
         T = 50
         t0 = time.perf_counter()
-        for buf, protected in ((tr.replay, tr.replay.n_demos), (tr.success_buf, len(tr.success_buf)), (tr.failure_buf, 0)):
+        for buf, protected in (
+            (tr.replay, tr.replay.n_demos),
+            (tr.success_buf, len(tr.success_buf)),
+            (tr.failure_buf, 0),
+        ):
             for k in range(math.ceil((capacity - protected) / T)):
                 i = (k * T) % (len(r) - T)
                 jitter = rng.normal(0, 1e-3, (T, x.shape[1])).astype(np.float32)
-                ep = {"x": x[i:i + T] + jitter, "p": p[i:i + T], "a": a[i:i + T], "r": r[i:i + T],
-                      "x2": x2[i:i + T] + jitter, "p2": p2[i:i + T]}
+                ep = {
+                    "x": x[i : i + T] + jitter,
+                    "p": p[i : i + T],
+                    "a": a[i : i + T],
+                    "r": r[i : i + T],
+                    "x2": x2[i : i + T] + jitter,
+                    "p2": p2[i : i + T],
+                }
                 if buf is tr.replay:
                     term = np.zeros(T, bool)
-                    buf.add_episode(**ep, terminated=term, truncated=np.r_[np.zeros(T - 1, bool), True])
+                    buf.add_episode(
+                        **ep, terminated=term, truncated=np.r_[np.zeros(T - 1, bool), True]
+                    )
                 else:
                     buf.add_episode(**ep)
         out["fill_seconds"] = time.perf_counter() - t0
-        out["buffer_rows"] = {"replay": len(tr.replay), "success": len(tr.success_buf), "failure": len(tr.failure_buf)}
-        out["buffer_bytes"] = {"replay": tr.replay.memory_bytes(), "success": tr.success_buf.memory_bytes(),
-                               "failure": tr.failure_buf.memory_bytes()}
+        out["buffer_rows"] = {
+            "replay": len(tr.replay),
+            "success": len(tr.success_buf),
+            "failure": len(tr.failure_buf),
+        }
+        out["buffer_bytes"] = {
+            "replay": tr.replay.memory_bytes(),
+            "success": tr.success_buf.memory_bytes(),
+            "failure": tr.failure_buf.memory_bytes(),
+        }
         out["rss_after_fill_gib"] = rss()
         for _ in range(1 if tiny else 3):
             tr.train_episode()
@@ -817,17 +1089,35 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
 
 
 def run_memory(s: Settings, log) -> Check:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--memory-child", "--capacity", str(s.capacity),
-           "--demos", str(s.demos)] + (["--tiny"] if s.tiny else [])
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--memory-child",
+        "--capacity",
+        str(s.capacity),
+        "--demos",
+        str(s.demos),
+    ] + (["--tiny"] if s.tiny else [])
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=str(ROOT))
     if proc.returncode != 0:
         raise RuntimeError(f"memory child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     data = json.loads(proc.stdout.strip().splitlines()[-1])
     peak = data["peak_rss_gib"]
-    log("  memory child (GiB): " + ", ".join(f"{k[:-4]} {v:.2f}" for k, v in data.items() if k.endswith("gib")))
-    return Check("memory", f"6 peak RSS, {s.capacity:,}-row buffers (GiB)", peak, 2.0, "max",
-                 f"peak {peak:.2f} GiB (after fill {data['rss_after_fill_gib']:.2f}, checkpoint "
-                 f"{data['checkpoint_bytes'] / GIB:.2f} GiB on disk)", {"memory": data, "capacity": s.capacity}, unit="GiB")
+    log(
+        "  memory child (GiB): "
+        + ", ".join(f"{k[:-4]} {v:.2f}" for k, v in data.items() if k.endswith("gib"))
+    )
+    return Check(
+        "memory",
+        f"6 peak RSS, {s.capacity:,}-row buffers (GiB)",
+        peak,
+        2.0,
+        "max",
+        f"peak {peak:.2f} GiB (after fill {data['rss_after_fill_gib']:.2f}, checkpoint "
+        f"{data['checkpoint_bytes'] / GIB:.2f} GiB on disk)",
+        {"memory": data, "capacity": s.capacity},
+        unit="GiB",
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -838,11 +1128,16 @@ def run_memory(s: Settings, log) -> Check:
 def git_state() -> dict[str, Any]:
     def git(*args: str) -> str:
         try:
-            return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+            return subprocess.run(
+                ["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10
+            ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    return {"commit": git("rev-parse", "HEAD") or None, "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    return {
+        "commit": git("rev-parse", "HEAD") or None,
+        "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+    }
 
 
 def machine_info() -> dict[str, Any]:
@@ -854,10 +1149,17 @@ def machine_info() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    info = {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
-            "cpu_count": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-            "torch_interop_threads": torch.get_num_interop_threads(), "flush_denormal": True,
-            "load_average_start": os.getloadavg()}
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "flush_denormal": True,
+        "load_average_start": os.getloadavg(),
+    }
     try:
         import stable_baselines3
 
@@ -868,14 +1170,39 @@ def machine_info() -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=None, help="timed env steps per arm (default 1000; --tiny 60)")
-    ap.add_argument("--reps", type=int, default=None, help="interleaved rounds (default 4; --tiny 2)")
-    ap.add_argument("--tiny", action="store_true", help="seconds-long smoke run: tiny budgets, numbers meaningless")
-    ap.add_argument("--rerun-every", type=int, default=None, help="tracking arm: record every K-th episode (default 10)")
-    ap.add_argument("--capacity", type=int, default=None, help="memory check buffer capacity (default 200000)")
-    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {','.join(SECTIONS)}")
-    ap.add_argument("--demos", default=None, help="demonstration folder (default demos/robot-push, else scripted)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--steps", type=int, default=None, help="timed env steps per arm (default 1000; --tiny 40)"
+    )
+    ap.add_argument(
+        "--reps", type=int, default=None, help="interleaved rounds (default 8; --tiny 2)"
+    )
+    ap.add_argument(
+        "--tiny",
+        action="store_true",
+        help="seconds-long smoke run: tiny budgets, numbers meaningless",
+    )
+    ap.add_argument(
+        "--rerun-every",
+        type=int,
+        default=None,
+        help="tracking arm: record every K-th episode (default 10)",
+    )
+    ap.add_argument(
+        "--capacity", type=int, default=None, help="memory check buffer capacity (default 200000)"
+    )
+    ap.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help=f"comma-separated subset of {','.join(SECTIONS)}",
+    )
+    ap.add_argument(
+        "--demos",
+        default=None,
+        help="demonstration folder (default demos/robot-push, else scripted)",
+    )
     ap.add_argument("--out", default=str(ROOT / "results" / "bench.json"))
     ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -901,8 +1228,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             demos, demo_note = find_or_make_demos(tmp)
         s = Settings(
-            steps=args.steps or (60 if args.tiny else 1000),
-            reps=args.reps or (2 if args.tiny else 4),
+            steps=args.steps or (40 if args.tiny else 1000),
+            reps=args.reps or (2 if args.tiny else 8),
             tiny=args.tiny,
             rerun_every=args.rerun_every or (2 if args.tiny else 10),
             capacity=args.capacity or (5000 if args.tiny else 200_000),
@@ -910,11 +1237,17 @@ def main(argv: list[str] | None = None) -> int:
             overrides=list(TINY_OVERRIDES) if args.tiny else [],
         )
         info = machine_info()
-        log(f"serlfd bench on {DOMAIN}: {s.steps} timed env steps per arm in {s.reps} interleaved rounds"
-            f"{' (TINY smoke run: numbers are meaningless)' if s.tiny else ''}")
-        log(f"  machine: {info['cpu']}, {info['cpu_count']} cores, torch {info['torch']}, "
-            f"torch threads {info['torch_threads']}, load {info['load_average_start'][0]:.2f}")
-        log("  every arm (ours, SB3, floor) runs with torch.set_num_threads(1) and torch.set_flush_denormal(True)")
+        log(
+            f"serlfd bench on {DOMAIN}: {s.steps} timed env steps per arm in {s.reps} interleaved rounds"
+            f"{' (TINY smoke run: numbers are meaningless)' if s.tiny else ''}"
+        )
+        log(
+            f"  machine: {info['cpu']}, {info['cpu_count']} cores, torch {info['torch']}, "
+            f"torch threads {info['torch_threads']}, load {info['load_average_start'][0]:.2f}"
+        )
+        log(
+            "  every arm (ours, SB3, floor) runs with torch.set_num_threads(1) and torch.set_flush_denormal(True)"
+        )
         log(f"  demonstrations: {demo_note}")
 
         checks: list[Check] = []
@@ -934,18 +1267,33 @@ def main(argv: list[str] | None = None) -> int:
     info["load_average_end"] = os.getloadavg()
     total = time.perf_counter() - t_start
     log("")
-    log(f"{'comparison':<44} {'ratio':>7}  target")
+    log(
+        f"{'comparison':<44} {'ratio':>7}   {'(cpu)':>7}  target   (ratio: median over rounds of wall-clock ratios)"
+    )
     log("-" * 100)
     for c in sorted(checks, key=lambda c: c.title):
         log(c.line())
     failed = [c.key for c in checks if c.passed is False]
-    log(f"\n{len(checks) - len(failed)} of {len(checks)} comparisons met their targets (or were skipped); "
-        f"total {total:.0f} s")
+    log(
+        f"\n{len(checks) - len(failed)} of {len(checks)} comparisons met their targets (or were skipped); "
+        f"total {total:.0f} s"
+    )
     report = {
-        "domain": DOMAIN, "tiny": s.tiny, "steps_per_arm": s.steps, "reps": s.reps, "seed": SEED,
-        "settings": {"demos": demo_note, "overrides": s.overrides, "rerun_every": s.rerun_every,
-                     "memory_capacity": s.capacity, "sections": sorted(want)},
-        "machine": info, "git": git_state(), "total_seconds": total,
+        "domain": DOMAIN,
+        "tiny": s.tiny,
+        "steps_per_arm": s.steps,
+        "reps": s.reps,
+        "seed": SEED,
+        "settings": {
+            "demos": demo_note,
+            "overrides": s.overrides,
+            "rerun_every": s.rerun_every,
+            "memory_capacity": s.capacity,
+            "sections": sorted(want),
+        },
+        "machine": info,
+        "git": git_state(),
+        "total_seconds": total,
         "sections": {c.key: c.as_json() for c in checks},
         "failed": failed,
     }

@@ -61,8 +61,15 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3000)
     ap.add_argument("--metrics", type=int, default=15)
     ap.add_argument("--log-every", type=int, default=10)
-    ap.add_argument("--uri", default=None, help="tracking URI (default: a fresh SQLite file in a temp folder)")
-    ap.add_argument("--steps-per-second", type=float, default=121.0, help="real training speed for the percentage")
+    ap.add_argument(
+        "--uri", default=None, help="tracking URI (default: a fresh SQLite file in a temp folder)"
+    )
+    ap.add_argument(
+        "--steps-per-second",
+        type=float,
+        default=121.0,
+        help="real training speed for the percentage",
+    )
     ap.add_argument("--episode-steps", type=int, default=50)
     args = ap.parse_args()
 
@@ -83,8 +90,12 @@ def main() -> None:
         t = time.perf_counter()
         tracker.set_terminated("FINISHED")
         end_s = time.perf_counter() - t
-        history = tracker.client.get_metric_history(tracker.client.search_runs(
-            [tracker.experiment_id("robot-push-simple", "td3")])[0].info.run_id, "score")
+        history = tracker.client.get_metric_history(
+            tracker.client.search_runs([tracker.experiment_id("robot-push-simple", "td3")])[
+                0
+            ].info.run_id,
+            "score",
+        )
         assert len(history) == args.episodes, len(history)
 
         from serlfd_cli.tracking.rerun import RerunRecorder
@@ -102,15 +113,25 @@ def main() -> None:
     real_run = args.episodes * args.episode_steps / args.steps_per_second
     n_metrics = args.episodes * args.metrics
     print(f"store: {tracker.tracking_uri if args.uri else 'fresh SQLite file'}")
-    print(f"{args.episodes} episodes x {args.metrics} metrics = {n_metrics} values, flush every {args.log_every} episodes")
+    print(
+        f"{args.episodes} episodes x {args.metrics} metrics = {n_metrics} values, flush every {args.log_every} episodes"
+    )
     print(f"loop without tracking:  {bare:8.3f} s")
-    print(f"loop with tracking:     {tracked:8.3f} s  (overhead {overhead:.3f} s, {1e6 * overhead / n_metrics:.1f} us per value)")
+    print(
+        f"loop with tracking:     {tracked:8.3f} s  (overhead {overhead:.3f} s, {1e6 * overhead / n_metrics:.1f} us per value)"
+    )
     print(f"start run (params, recipe.yaml): {start_s:.3f} s; set_terminated: {end_s:.3f} s")
-    print(f"one-time: import mlflow {import_s:.2f} s, open store {open_s:.2f} s (creates the schema when new)")
-    print(f"tracking per run: {per_run:.3f} s = {100 * per_run / real_run:.3f}% of a real run "
-          f"(~{real_run:.0f} s at {args.steps_per_second:g} steps/s x {args.episode_steps} steps)")
-    print(f"rerun: one {args.episode_steps}-step episode with 128x128 frames: {rerun_s:.3f} s "
-          f"({1e3 * rerun_s / args.episode_steps:.2f} ms per step)")
+    print(
+        f"one-time: import mlflow {import_s:.2f} s, open store {open_s:.2f} s (creates the schema when new)"
+    )
+    print(
+        f"tracking per run: {per_run:.3f} s = {100 * per_run / real_run:.3f}% of a real run "
+        f"(~{real_run:.0f} s at {args.steps_per_second:g} steps/s x {args.episode_steps} steps)"
+    )
+    print(
+        f"rerun: one {args.episode_steps}-step episode with 128x128 frames: {rerun_s:.3f} s "
+        f"({1e3 * rerun_s / args.episode_steps:.2f} ms per step)"
+    )
 
 
 if __name__ == "__main__":

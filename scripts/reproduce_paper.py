@@ -39,13 +39,20 @@ PANELS = {
 SEEDS = {"smoke": "777,92", "quick": "777,92", "paper": "777,92,450"}
 
 
-def best_explained_run(results: Path, domain: str, agent: str, profile: str) -> tuple[str, int] | None:
+def best_explained_run(
+    results: Path, domain: str, agent: str, profile: str
+) -> tuple[str, int] | None:
     """The +SE run with the best final score that has an explanation record: (run id, episode)."""
     from serlfd_cli.runs import runs_table
 
     tracker = MlflowTracker(results=results)
     table = runs_table(tracker.tracking_uri)
-    rows = table[(table.domain == domain) & (table.agent == agent) & (table.variant == "se") & (table.profile == profile)]
+    rows = table[
+        (table.domain == domain)
+        & (table.agent == agent)
+        & (table.variant == "se")
+        & (table.profile == profile)
+    ]
     for _, row in rows.sort_values("score_100", ascending=False).iterrows():
         episodes = recorded_episodes(tracker.client, row.run_id)
         if episodes:
@@ -53,9 +60,17 @@ def best_explained_run(results: Path, domain: str, agent: str, profile: str) -> 
     return None
 
 
-def write_readme(results: Path, profile: str, command: str, wall: float, panels, seeds: str) -> None:
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    table = (results / "tables" / "final_scores.md").read_text() if (results / "tables" / "final_scores.md").exists() else ""
+def write_readme(
+    results: Path, profile: str, command: str, wall: float, panels, seeds: str
+) -> None:
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    table = (
+        (results / "tables" / "final_scores.md").read_text()
+        if (results / "tables" / "final_scores.md").exists()
+        else ""
+    )
     figures = sorted(p.name for p in (results / "figures").glob("*.png"))
     lines = [
         f"# Results: `{profile}` profile",
@@ -83,7 +98,9 @@ def write_readme(results: Path, profile: str, command: str, wall: float, panels,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--profile", default=os.environ.get("PROFILE", "quick"), choices=sorted(PANELS))
+    parser.add_argument(
+        "--profile", default=os.environ.get("PROFILE", "quick"), choices=sorted(PANELS)
+    )
     parser.add_argument("--results", type=Path, default=Path("results"))
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--yes", action="store_true", help="do not ask before a long (paper) run")
@@ -92,8 +109,12 @@ def main() -> None:
     panels, seeds = PANELS[profile], SEEDS[profile]
     n_seeds = len(seeds.split(","))
 
-    print(f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(VARIANTS)} variants x {n_seeds} seeds")
-    estimate = estimate_grid(panels, profile, n_variants=len(VARIANTS), n_seeds=n_seeds, workers=args.workers)
+    print(
+        f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(VARIANTS)} variants x {n_seeds} seeds"
+    )
+    estimate = estimate_grid(
+        panels, profile, n_variants=len(VARIANTS), n_seeds=n_seeds, workers=args.workers
+    )
     print(estimate.describe())
     if profile == "paper" and not args.yes and sys.stdin.isatty():
         if input("continue? [y/N] ").strip().lower() != "y":
@@ -102,11 +123,25 @@ def main() -> None:
     t0 = time.perf_counter()
     for domain, agent in panels:
         print(f"== ablate {domain} / {agent}", flush=True)
-        out = ablate(domain, agent, "all", seeds, profile, results, workers=args.workers,
-                     on_done=lambda job, res, err: print(
-                         f"   {job.variant:8s} seed {job.seed}: " + (f"failed: {err}" if err else
-                         f"score100 {res['score_100']:6.2f} success {res['success_rate_100']:.0%} "
-                         f"({res['wall_seconds']:.0f} s)"), flush=True))
+        out = ablate(
+            domain,
+            agent,
+            "all",
+            seeds,
+            profile,
+            results,
+            workers=args.workers,
+            on_done=lambda job, res, err: print(
+                f"   {job.variant:8s} seed {job.seed}: "
+                + (
+                    f"failed: {err}"
+                    if err
+                    else f"score100 {res['score_100']:6.2f} success {res['success_rate_100']:.0%} "
+                    f"({res['wall_seconds']:.0f} s)"
+                ),
+                flush=True,
+            ),
+        )
         print(f"   {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
 
     figures = results / "figures"
@@ -117,8 +152,12 @@ def main() -> None:
         best = best_explained_run(results, domain, agent, profile)
         if best is not None:
             run_id, episode = best
-            explain_command(run=run_id, episode=episode, results=results,
-                            out=figures / f"explain_{domain}_{agent}_se")
+            explain_command(
+                run=run_id,
+                episode=episode,
+                results=results,
+                out=figures / f"explain_{domain}_{agent}_se",
+            )
     wall = time.perf_counter() - t0
     command = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
     write_readme(results, profile, command, wall, panels, seeds)

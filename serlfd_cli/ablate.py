@@ -61,7 +61,11 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def parse_variants(text: str) -> list[str]:
-    names = list(VARIANTS) if text.strip() == "all" else [v.strip() for v in text.split(",") if v.strip()]
+    names = (
+        list(VARIANTS)
+        if text.strip() == "all"
+        else [v.strip() for v in text.split(",") if v.strip()]
+    )
     for name in names:
         get_variant(name)
     if not names:
@@ -73,7 +77,9 @@ def parse_seeds(text: str) -> list[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise SerlfdError(f"seeds must be integers separated by commas, got {text!r}", field="--seeds") from None
+        raise SerlfdError(
+            f"seeds must be integers separated by commas, got {text!r}", field="--seeds"
+        ) from None
     if not seeds or len(set(seeds)) != len(seeds):
         raise SerlfdError(f"give distinct seeds, got {text!r}", field="--seeds")
     for seed in seeds:
@@ -102,8 +108,10 @@ def plan(
     experiment = experiment_name(recipe.domain, recipe.agent)
     exp_id = tracker.experiment_id(recipe.domain, recipe.agent)
     parents = with_retry(
-        tracker.client.search_runs, [exp_id],
-        filter_string=f"tags.`{ABLATION_TAG}` = '{digest}'", max_results=1,
+        tracker.client.search_runs,
+        [exp_id],
+        filter_string=f"tags.`{ABLATION_TAG}` = '{digest}'",
+        max_results=1,
     )
     if parents:
         parent_id = parents[0].info.run_id
@@ -115,21 +123,39 @@ def plan(
     jobs, skipped = [], []
     for variant in variants:
         for seed in seeds:
-            run = find_run(tracker.client, experiment, recipe.domain, recipe.agent, variant, seed, profile)
+            run = find_run(
+                tracker.client, experiment, recipe.domain, recipe.agent, variant, seed, profile
+            )
             resume = None
             if run is not None and run.data.tags.get(RECIPE_DIGEST_TAG) == digest:
                 if run.info.status == "FINISHED":
                     skipped.append((variant, seed, run.info.run_id))
                     continue
                 folder = run.data.tags.get(RUN_DIR_TAG)
-                if folder and any((Path(folder) / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+                if folder and any(
+                    (Path(folder) / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)
+                ):
                     resume = folder
-            jobs.append(Job(recipe.model_dump(mode="json"), variant, seed, profile, str(results),
-                            tracking_uri, parent_id, resume, device, threads))
+            jobs.append(
+                Job(
+                    recipe.model_dump(mode="json"),
+                    variant,
+                    seed,
+                    profile,
+                    str(results),
+                    tracking_uri,
+                    parent_id,
+                    resume,
+                    device,
+                    threads,
+                )
+            )
     return jobs, skipped, parent_id
 
 
-def execute(jobs: list[Job], workers: int, executor: str, ray_address: str | None, on_done=None) -> list[dict[str, Any]]:
+def execute(
+    jobs: list[Job], workers: int, executor: str, ray_address: str | None, on_done=None
+) -> list[dict[str, Any]]:
     """Run the jobs in a process pool or as Ray tasks; failures are collected, never hidden."""
     summaries: list[dict[str, Any]] = []
     failures: list[str] = []
@@ -148,7 +174,9 @@ def execute(jobs: list[Job], workers: int, executor: str, ray_address: str | Non
         import multiprocessing
 
         # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+        ) as pool:
             futures = {pool.submit(run_job, job): job for job in jobs}
             for future in as_completed(futures):
                 error = future.exception()
@@ -173,7 +201,9 @@ def execute(jobs: list[Job], workers: int, executor: str, ray_address: str | Non
     else:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
     if failures:
-        raise SerlfdError(f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures), field="ablate")
+        raise SerlfdError(
+            f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures), field="ablate"
+        )
     return summaries
 
 
@@ -206,10 +236,17 @@ def ablate(
     names, seed_list = parse_variants(variants), parse_seeds(seeds)
     resolve_device(device)
     check_writable(Path(results))
-    jobs, skipped, parent = plan(recipe, names, seed_list, profile, Path(results), tracking_uri, workers, device)
+    jobs, skipped, parent = plan(
+        recipe, names, seed_list, profile, Path(results), tracking_uri, workers, device
+    )
     ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
     from serlfd_cli.tracking.mlflow import MlflowTracker
 
     tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
     tracker.set_terminated("FINISHED", run_id=parent)
-    return {"parent_run_id": parent, "skipped": skipped, "ran": ran, "jobs": [asdict(j) | {"recipe": None} for j in jobs]}
+    return {
+        "parent_run_id": parent,
+        "skipped": skipped,
+        "ran": ran,
+        "jobs": [asdict(j) | {"recipe": None} for j in jobs],
+    }

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, one_line
 
 app = typer.Typer(
     name="serlfd",
@@ -23,7 +23,9 @@ def _register() -> None:
 
     collect_help = "Record demonstrations by keyboard.\n\n" + KEYMAP_HELP
     app.command("collect-demos", help=collect_help)(collect_demos)
-    app.command("collect", help="Alias of collect-demos.\n\n" + KEYMAP_HELP, hidden=False)(collect_demos)
+    app.command("collect", help="Alias of collect-demos.\n\n" + KEYMAP_HELP, hidden=False)(
+        collect_demos
+    )
     app.command("check-demos")(check_demos)
 
 
@@ -32,20 +34,38 @@ _register()
 
 @app.command()
 def train(
-    domain: str = typer.Option(None, help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman."),
-    agent: str = typer.Option("td3", help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman)."),
+    domain: str = typer.Option(
+        None, help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman."
+    ),
+    agent: str = typer.Option(
+        "td3", help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman)."
+    ),
     variant: str = typer.Option("se", help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl."),
     seed: int = typer.Option(777, help="Seed of the run's one generator."),
     profile: str = typer.Option("paper", help="Recipe profile: smoke (seconds), quick or paper."),
     episodes: int | None = typer.Option(None, help="Override train.episodes."),
-    recipe: Path | None = typer.Option(None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a recipe field: --set train.batch_size=128 (repeatable)."),
+    recipe: Path | None = typer.Option(
+        None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."
+    ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a recipe field: --set train.batch_size=128 (repeatable)."
+    ),
     device: str = typer.Option("cpu", help="Torch device: cpu, cuda or cuda:N."),
     threads: int | None = typer.Option(None, help="Torch CPU threads (default: torch's choice)."),
-    results: Path = typer.Option(Path("results"), help="Results folder: mlflow.db, run folders under runs/."),
-    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
-    track: bool = typer.Option(True, help="Log to MLflow (--no-track: only checkpoints and recordings)."),
-    resume: str | None = typer.Option(None, help="Continue a killed run: its MLflow run id (or prefix, or name) or its run folder."),
+    results: Path = typer.Option(
+        Path("results"), help="Results folder: mlflow.db, run folders under runs/."
+    ),
+    tracking_uri: str | None = typer.Option(
+        None,
+        help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
+    ),
+    track: bool = typer.Option(
+        True, help="Log to MLflow (--no-track: only checkpoints and recordings)."
+    ),
+    resume: str | None = typer.Option(
+        None,
+        help="Continue a killed run: its MLflow run id (or prefix, or name) or its run folder.",
+    ),
 ) -> None:
     """Train one seed of one variant (Algorithm 1) with a live progress bar."""
     from serlfd_cli.recipes import load_recipe, recipe_path
@@ -62,15 +82,24 @@ def train(
     overrides = list(set_) + ([f"train.episodes={episodes}"] if episodes is not None else [])
     loaded = load_recipe(path, profile=profile, overrides=overrides)
     if recipe is not None and (loaded.domain != domain or loaded.agent != agent):
-        raise SerlfdError(f"recipe is for {loaded.domain}/{loaded.agent}, not {domain}/{agent}", path=path, field="domain")
+        raise SerlfdError(
+            f"recipe is for {loaded.domain}/{loaded.agent}, not {domain}/{agent}",
+            path=path,
+            field="domain",
+        )
     run_training(loaded, get_variant(variant), seed, profile, results, **common)
 
 
 def _register_tracking() -> None:
     from serlfd_cli.runs import runs_command, view_command
 
-    app.command("runs", help="List tracked runs (domain, agent, variant, seed, episodes, final score, status).")(runs_command)
-    app.command("view", help="Open a run's Rerun recording (or print its path and the command).")(view_command)
+    app.command(
+        "runs",
+        help="List tracked runs (domain, agent, variant, seed, episodes, final score, status).",
+    )(runs_command)
+    app.command("view", help="Open a run's Rerun recording (or print its path and the command).")(
+        view_command
+    )
 
 
 _register_tracking()
@@ -79,10 +108,21 @@ _register_tracking()
 def _register_plots() -> None:
     from serlfd_cli.plots.cli import curves_command, explain_command, table_command
 
-    plot = typer.Typer(help="Regenerate the paper's figures and table from tracked runs.", no_args_is_help=True)
-    plot.command("curves", help="Learning curves: one panel per (domain, agent), one curve per variant, mean and std (or --minmax) over seeds.")(curves_command)
-    plot.command("table", help="Final scores per (domain, agent, variant): mean, std, IQM, 95% bootstrap CI, beside the paper's.")(table_command)
-    plot.command("explain", help="The self-explanation figure of one recorded episode: frames, p column, u column.")(explain_command)
+    plot = typer.Typer(
+        help="Regenerate the paper's figures and table from tracked runs.", no_args_is_help=True
+    )
+    plot.command(
+        "curves",
+        help="Learning curves: one panel per (domain, agent), one curve per variant, mean and std (or --minmax) over seeds.",
+    )(curves_command)
+    plot.command(
+        "table",
+        help="Final scores per (domain, agent, variant): mean, std, IQM, 95% bootstrap CI, beside the paper's.",
+    )(table_command)
+    plot.command(
+        "explain",
+        help="The self-explanation figure of one recorded episode: frames, p column, u column.",
+    )(explain_command)
     app.add_typer(plot, name="plot")
 
 
@@ -93,15 +133,26 @@ _register_plots()
 def ablate(
     domain: str = typer.Option(..., help="Domain short name."),
     agent: str = typer.Option("td3", help="Agent: td3, sac or sql."),
-    variants: str = typer.Option("all", help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl)."),
+    variants: str = typer.Option(
+        "all", help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl)."
+    ),
     seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),
     profile: str = typer.Option("quick", help="Recipe profile: smoke, quick or paper."),
-    workers: int | None = typer.Option(None, help="Parallel runs (default: one per core; torch threads = cores / workers)."),
+    workers: int | None = typer.Option(
+        None, help="Parallel runs (default: one per core; torch threads = cores / workers)."
+    ),
     executor: str = typer.Option("process", help="process (a local pool) or ray."),
-    ray_address: str | None = typer.Option(None, help="Ray cluster address (default: start a local Ray instance)."),
+    ray_address: str | None = typer.Option(
+        None, help="Ray cluster address (default: start a local Ray instance)."
+    ),
     results: Path = typer.Option(Path("results"), help="Results folder."),
-    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a recipe field for every run of the grid (repeatable)."),
+    tracking_uri: str | None = typer.Option(
+        None,
+        help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
+    ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a recipe field for every run of the grid (repeatable)."
+    ),
     device: str = typer.Option("cpu", help="Torch device for every run."),
 ) -> None:
     """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent."""
@@ -115,14 +166,31 @@ def ablate(
         if error is not None:
             console.print(f"[red]failed[/] {job.variant} seed {job.seed}: {error}")
         else:
-            console.print(f"done {job.variant} seed {job.seed}: score100 {result['score_100']:.2f}, "
-                          f"success {result['success_rate_100']:.1%}, {result['wall_seconds']:.0f} s")
+            console.print(
+                f"done {job.variant} seed {job.seed}: score100 {result['score_100']:.2f}, "
+                f"success {result['success_rate_100']:.1%}, {result['wall_seconds']:.0f} s"
+            )
 
-    out = run_grid(domain, agent, variants, seeds, profile, results, workers, executor, ray_address,
-                   tracking_uri, tuple(set_), device, on_done=on_done)
+    out = run_grid(
+        domain,
+        agent,
+        variants,
+        seeds,
+        profile,
+        results,
+        workers,
+        executor,
+        ray_address,
+        tracking_uri,
+        tuple(set_),
+        device,
+        on_done=on_done,
+    )
     for variant, seed, run_id in out["skipped"]:
         console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")
-    console.print(f"ablation {domain}/{agent}: {len(out['ran'])} ran, {len(out['skipped'])} skipped; parent run {out['parent_run_id']}")
+    console.print(
+        f"ablation {domain}/{agent}: {len(out['ran'])} ran, {len(out['skipped'])} skipped; parent run {out['parent_run_id']}"
+    )
 
 
 def main() -> None:
@@ -142,5 +210,5 @@ def main() -> None:
         sys.exit(1)
     except typer.TyperException as exc:  # usage errors (typer 0.29 vendors click): one line, exit 2
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
-        typer.echo(f"error: {message}", err=True)
+        typer.echo(f"error: {one_line(message)}", err=True)
         sys.exit(getattr(exc, "exit_code", 2))

@@ -27,5 +27,17 @@ class SerlfdError(Exception):
         if self.field:
             parts.append(f"field '{self.field}':")
         parts.append(self.message)
-        # One line, whatever the input held: a newline in a file or field name is shown escaped.
-        return " ".join(parts).replace("\r", "\\r").replace("\n", "\\n")
+        return one_line(" ".join(parts))
+
+
+# Line breaks (for str.splitlines and for terminals) and every other control character.
+_ESCAPES = {c: f"\\x{c:02x}" for c in (*range(0x20), 0x7F, *range(0x80, 0xA0))}
+_ESCAPES.update(
+    {ord("\n"): "\\n", ord("\r"): "\\r", ord("\t"): "\\t", 0x2028: "\\u2028", 0x2029: "\\u2029"}
+)
+
+
+def one_line(text: str) -> str:
+    """``text`` as one printable line, whatever the input held: a line break or another control
+    character in a file name, a field name or a value is shown escaped (``\\n``, ``\\x1e``)."""
+    return text.translate(_ESCAPES)

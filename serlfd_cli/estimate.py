@@ -52,13 +52,19 @@ class Estimate:
                 f"  {p.domain:22s} {p.agent}: {p.runs} runs x {p.steps_per_run:,.0f} steps x "
                 f"{p.seconds_per_step * 1e3:.1f} ms/step = {p.cpu_seconds / 3600:.1f} CPU-hours"
             )
-        lines.append(f"  total: about {self.seconds / 3600:.1f} hours ({self.seconds / 60:.0f} min) wall time")
+        lines.append(
+            f"  total: about {self.seconds / 3600:.1f} hours ({self.seconds / 60:.0f} min) wall time"
+        )
         return "\n".join(lines)
 
 
 def calibrate(domain: str, agent: str, profile: str, episodes: int = 2) -> tuple[float, float]:
     """(seconds per training env step, mean episode length) from a short real training."""
-    overrides = ["train.initial_random_steps=200", "train.pretrain_steps=0", "tracking.rerun_every=0"]
+    overrides = [
+        "train.initial_random_steps=200",
+        "train.pretrain_steps=0",
+        "tracking.rerun_every=0",
+    ]
     if domain == "pacman":
         overrides.append("train.max_episode_steps=60")
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
@@ -79,7 +85,9 @@ def calibrate(domain: str, agent: str, profile: str, episodes: int = 2) -> tuple
     return per_step, sum(lengths) / len(lengths)
 
 
-def estimate_grid(panels, profile: str, n_variants: int, n_seeds: int, workers: int | None = None) -> Estimate:
+def estimate_grid(
+    panels, profile: str, n_variants: int, n_seeds: int, workers: int | None = None
+) -> Estimate:
     workers = workers or os.cpu_count() or 1
     est = Estimate(profile, workers)
     for domain, agent in panels:
@@ -88,7 +96,10 @@ def estimate_grid(panels, profile: str, n_variants: int, n_seeds: int, workers: 
         limit = recipe.train.max_episode_steps or (2000 if domain == "pacman" else 50)
         length = mean_length if domain == "pacman" else limit
         # random steps make no updates (~0.1 of a training step); pretraining is updates alone
-        steps = (recipe.train.episodes * length + recipe.train.initial_random_steps * 0.1
-                 + recipe.train.pretrain_steps / max(1, recipe.train.updates_per_step))
+        steps = (
+            recipe.train.episodes * length
+            + recipe.train.initial_random_steps * 0.1
+            + recipe.train.pretrain_steps / max(1, recipe.train.updates_per_step)
+        )
         est.panels.append(PanelEstimate(domain, agent, n_variants * n_seeds, steps, per_step))
     return est

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from serlfd_cli.agents.sac import SACConfig
 from serlfd_cli.agents.sql import SQLConfig
 from serlfd_cli.agents.td3 import TD3Config
+from serlfd_cli.demos import PACMAN_X_SHAPE
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.senet import SENetConfig
@@ -27,7 +28,9 @@ from serlfd_cli.replay import ReplayConfig
 
 PROFILES = ("smoke", "quick", "paper")
 AGENTS = ("td3", "sac", "sql")
-RECIPES_DIR = Path(os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes"))
+RECIPES_DIR = Path(
+    os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes")
+)
 
 
 class TrainConfig(BaseModel):
@@ -35,13 +38,29 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    episodes: int = Field(3000, ge=1, description="Training episodes after pretraining and the random rollouts (x axis of the curves).")
+    episodes: int = Field(
+        3000,
+        ge=1,
+        description="Training episodes after pretraining and the random rollouts (x axis of the curves).",
+    )
     batch_size: int = Field(64, ge=1, description="Agent minibatch size.")
     updates_per_step: int = Field(2, ge=0, description="Agent gradient steps per environment step.")
-    pretrain_steps: int = Field(200, ge=0, description="Agent updates on the demonstrations alone before any rollout (shaping off).")
-    initial_random_steps: int = Field(5000, ge=0, description="Environment steps of uniformly random actions rolled out before training (the K random episodes of Algorithm 1).")
-    score_window: int = Field(100, ge=1, description="Episodes averaged for the reported score (the curves' y value).")
-    max_episode_steps: int | None = Field(None, ge=1, description="Override the domain's step limit (50 robot, 2000 Pacman).")
+    pretrain_steps: int = Field(
+        200,
+        ge=0,
+        description="Agent updates on the demonstrations alone before any rollout (shaping off).",
+    )
+    initial_random_steps: int = Field(
+        5000,
+        ge=0,
+        description="Environment steps of uniformly random actions rolled out before training (the K random episodes of Algorithm 1).",
+    )
+    score_window: int = Field(
+        100, ge=1, description="Episodes averaged for the reported score (the curves' y value)."
+    )
+    max_episode_steps: int | None = Field(
+        None, ge=1, description="Override the domain's step limit (50 robot, 2000 Pacman)."
+    )
 
 
 class TrackingConfig(BaseModel):
@@ -49,9 +68,19 @@ class TrackingConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    rerun_every: int = Field(100, ge=0, description="Record every K-th episode to Rerun and as an explanation artifact (0 = never).")
-    checkpoint_every: int = Field(100, ge=0, description="Checkpoint every N episodes for resume (0 = only at the start and the end).")
-    log_every: int = Field(10, ge=1, description="Flush metrics to the tracking store every N episodes.")
+    rerun_every: int = Field(
+        100,
+        ge=0,
+        description="Record every K-th episode to Rerun and as an explanation artifact (0 = never).",
+    )
+    checkpoint_every: int = Field(
+        100,
+        ge=0,
+        description="Checkpoint every N episodes for resume (0 = only at the start and the end).",
+    )
+    log_every: int = Field(
+        10, ge=1, description="Flush metrics to the tracking store every N episodes."
+    )
 
 
 class Recipe(BaseModel):
@@ -59,8 +88,12 @@ class Recipe(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    domain: Literal["robot-push-simple", "robot-push", "robot-remove-and-push", "pacman"] = Field(description="Domain short name.")
-    agent: Literal["td3", "sac", "sql"] = Field(description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD).")
+    domain: Literal["robot-push-simple", "robot-push", "robot-remove-and-push", "pacman"] = Field(
+        description="Domain short name."
+    )
+    agent: Literal["td3", "sac", "sql"] = Field(
+        description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD)."
+    )
     train: TrainConfig = Field(default_factory=TrainConfig)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     senet: SENetConfig = Field(default_factory=SENetConfig)
@@ -73,9 +106,24 @@ class Recipe(BaseModel):
     @model_validator(mode="after")
     def _agent_section(self) -> Recipe:
         if (self.agent == "sql") != (self.domain == "pacman"):
-            raise ValueError(f"agent {self.agent!r} does not fit domain {self.domain!r} (sql is for pacman, td3/sac for the robot)")
+            raise ValueError(
+                f"agent {self.agent!r} does not fit domain {self.domain!r} (sql is for pacman, td3/sac for the robot)"
+            )
         if getattr(self, self.agent) is None:
-            setattr(self, self.agent, {"td3": TD3Config, "sac": SACConfig, "sql": SQLConfig}[self.agent]())
+            setattr(
+                self,
+                self.agent,
+                {"td3": TD3Config, "sac": SACConfig, "sql": SQLConfig}[self.agent](),
+            )
+        if self.agent == "sql":  # the CNN must fit the Pacman frames
+            _, h, w = PACMAN_X_SHAPE
+            for i, (k, s) in enumerate(zip(self.sql.kernels, self.sql.strides, strict=True)):
+                h, w = (h - k) // s + 1, (w - k) // s + 1
+                if h < 1 or w < 1:
+                    raise ValueError(
+                        f"sql.kernels/sql.strides: conv layer {i + 1} (kernel {k}, stride {s}) "
+                        f"does not fit the {PACMAN_X_SHAPE[1]} x {PACMAN_X_SHAPE[2]} Pacman frames"
+                    )
         return self
 
     @property
@@ -110,7 +158,9 @@ def _set_dotted(data: dict, dotted: str, value: Any, source: str) -> None:
     for part in parents:
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise SerlfdError(f"cannot set {dotted!r}: {part!r} is not a section", path=source, field=dotted)
+            raise SerlfdError(
+                f"cannot set {dotted!r}: {part!r} is not a section", path=source, field=dotted
+            )
         node = child
     node[leaf] = value
 
@@ -128,17 +178,25 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def recipe_path(domain: str, agent: str) -> Path:
     if domain not in DOMAINS:
-        raise SerlfdError(f"unknown domain {domain!r}; choose from {', '.join(DOMAINS)}", field="domain")
+        raise SerlfdError(
+            f"unknown domain {domain!r}; choose from {', '.join(DOMAINS)}", field="domain"
+        )
     if agent not in AGENTS:
-        raise SerlfdError(f"unknown agent {agent!r}; choose from {', '.join(AGENTS)}", field="agent")
+        raise SerlfdError(
+            f"unknown agent {agent!r}; choose from {', '.join(AGENTS)}", field="agent"
+        )
     path = RECIPES_DIR / f"{domain}_{agent}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in RECIPES_DIR.glob("*.yaml"))
-        raise SerlfdError(f"no recipe for {domain} with {agent}; recipes: {', '.join(known)}", path=path)
+        raise SerlfdError(
+            f"no recipe for {domain} with {agent}; recipes: {', '.join(known)}", path=path
+        )
     return path
 
 
-def load_recipe(path: str | Path, profile: str = "paper", overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
+def load_recipe(
+    path: str | Path, profile: str = "paper", overrides: list[str] | tuple[str, ...] = ()
+) -> Recipe:
     """Read, apply the profile and the overrides, validate. Raises SerlfdError naming file and field."""
     path = Path(path)
     try:
@@ -155,10 +213,14 @@ def load_recipe(path: str | Path, profile: str = "paper", overrides: list[str] |
     if not isinstance(profiles, dict):
         raise SerlfdError("must map profile names to overrides", path=path, field="profiles")
     if profile not in PROFILES:
-        raise SerlfdError(f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}", field="profile")
+        raise SerlfdError(
+            f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}", field="profile"
+        )
     profile_overrides = profiles.get(profile, {}) or {}
     if not isinstance(profile_overrides, dict):
-        raise SerlfdError("must be a mapping of dotted keys to values", path=path, field=f"profiles.{profile}")
+        raise SerlfdError(
+            "must be a mapping of dotted keys to values", path=path, field=f"profiles.{profile}"
+        )
     for key, value in profile_overrides.items():
         _set_dotted(data, str(key), value, str(path))
     for text in overrides:

@@ -24,12 +24,16 @@ def resolve_device(device: str) -> str:
     if device != "cpu" and not device.startswith("cuda"):
         raise SerlfdError(f"unknown device {device!r}; use cpu, cuda or cuda:N", field="--device")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise SerlfdError(f"device {device!r} requested but CUDA is not available here", field="--device")
+        raise SerlfdError(
+            f"device {device!r} requested but CUDA is not available here", field="--device"
+        )
     return device
 
 
 def new_run_dir(results: Path, recipe: Recipe, variant: Variant, seed: int, profile: str) -> Path:
-    name = f"{recipe.domain}_{recipe.agent}_{variant.name}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
+    name = (
+        f"{recipe.domain}_{recipe.agent}_{variant.name}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
+    )
     return Path(results) / "runs" / name
 
 
@@ -40,13 +44,17 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
     if Path(ref).is_dir():
         return Path(ref)
     if tracker is None:
-        raise SerlfdError(f"no run folder {ref!r} (without tracking, --resume takes a folder)", field="--resume")
+        raise SerlfdError(
+            f"no run folder {ref!r} (without tracking, --resume takes a folder)", field="--resume"
+        )
     from serlfd_cli.runs import find_tracked_run
 
     run = find_tracked_run(tracker.client, ref)
     folder = run.data.tags.get(RUN_DIR_TAG)
     if not folder or not Path(folder).is_dir():
-        raise SerlfdError(f"run {run.info.run_id} has no run folder on this machine ({folder})", field="--resume")
+        raise SerlfdError(
+            f"run {run.info.run_id} has no run folder on this machine ({folder})", field="--resume"
+        )
     return Path(folder)
 
 
@@ -61,7 +69,9 @@ def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
         get_variant(info["variant"])
         str(info["profile"])
     except (OSError, ValueError, KeyError, TypeError, SerlfdError) as exc:
-        raise SerlfdError(f"not a resumable run folder ({type(exc).__name__})", path=run_dir / RUN_INFO) from None
+        raise SerlfdError(
+            f"not a resumable run folder ({type(exc).__name__})", path=run_dir / RUN_INFO
+        ) from None
     return recipe, info
 
 
@@ -76,8 +86,10 @@ def check_resume_target(ref: str, results: Path, tracking_uri: str | None, track
 
     db = sqlite_path(resolve_tracking_uri(results, tracking_uri))
     if db is not None and not db.exists():
-        raise SerlfdError(f"no run folder {ref!r} and no tracking store to look it up in ({db} does not exist)",
-                          field="--resume")
+        raise SerlfdError(
+            f"no run folder {ref!r} and no tracking store to look it up in ({db} does not exist)",
+            field="--resume",
+        )
 
 
 def make_tracker(results: Path, tracking_uri: str | None, track: bool):
@@ -104,7 +116,13 @@ def run_training(
     quiet: bool = False,
 ) -> dict[str, float]:
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
-    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, check_writable, load_checkpoint, train
+    from serlfd_cli.train import (
+        CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
+        check_writable,
+        load_checkpoint,
+        train,
+    )
 
     device = resolve_device(device)
     # Every argument is checked before anything is written (no results folder, store or run folder).
@@ -125,7 +143,9 @@ def run_training(
         recipe, info = read_run_info(run_dir)
         variant, seed, profile = get_variant(info["variant"]), int(info["seed"]), info["profile"]
         if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
-            load_checkpoint(run_dir)  # killed before its first checkpoint: the one-line refusal, now
+            load_checkpoint(
+                run_dir
+            )  # killed before its first checkpoint: the one-line refusal, now
     else:
         run_dir = new_run_dir(results, recipe, variant, seed, profile)
 
@@ -137,7 +157,9 @@ def run_training(
     columns = (
         TextColumn("ep {task.completed:>5.0f}/{task.total:.0f}"),
         BarColumn(),
-        TextColumn("score100 {task.fields[score]:7.2f}  success {task.fields[success]:5.1%}  {task.fields[sps]:6.1f} steps/s"),
+        TextColumn(
+            "score100 {task.fields[score]:7.2f}  success {task.fields[success]:5.1%}  {task.fields[sps]:6.1f} steps/s"
+        ),
         TimeElapsedColumn(),
         TextColumn("left"),
         TimeRemainingColumn(),
@@ -147,11 +169,26 @@ def run_training(
         task = bar.add_task("train", total=recipe.train.episodes, score=0.0, success=0.0, sps=0.0)
 
         def progress(episode: int, metrics: dict[str, float]) -> None:
-            bar.update(task, completed=episode, score=metrics["score_100"],
-                       success=metrics["success_rate_100"], sps=metrics["steps_per_second"])
+            bar.update(
+                task,
+                completed=episode,
+                score=metrics["score_100"],
+                success=metrics["success_rate_100"],
+                sps=metrics["steps_per_second"],
+            )
 
-        summary = train(recipe, variant, seed, run_dir, profile=profile, device=device, tracker=tracker,
-                        parent_run_id=parent_run_id, resume=resume is not None, progress=progress)
+        summary = train(
+            recipe,
+            variant,
+            seed,
+            run_dir,
+            profile=profile,
+            device=device,
+            tracker=tracker,
+            parent_run_id=parent_run_id,
+            resume=resume is not None,
+            progress=progress,
+        )
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
     console.print(
         f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "

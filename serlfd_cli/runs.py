@@ -52,9 +52,14 @@ COLUMNS = [
 
 TrackingUriOption = Annotated[
     str | None,
-    typer.Option("--tracking-uri", help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db)."),
+    typer.Option(
+        "--tracking-uri",
+        help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
+    ),
 ]
-ResultsOption = Annotated[Path, typer.Option("--results", help="Results folder holding mlflow.db and the runs.")]
+ResultsOption = Annotated[
+    Path, typer.Option("--results", help="Results folder holding mlflow.db and the runs.")
+]
 
 
 def _latest(run: Run, key: str) -> tuple[float, int | None]:
@@ -79,7 +84,9 @@ def _all_experiments(client: MlflowClient) -> list:
 
     experiments, token = [], None
     while True:
-        page = with_retry(client.search_experiments, view_type=ViewType.ACTIVE_ONLY, page_token=token)
+        page = with_retry(
+            client.search_experiments, view_type=ViewType.ACTIVE_ONLY, page_token=token
+        )
         experiments.extend(page)
         token = page.token
         if not token:
@@ -108,7 +115,9 @@ def tracked_runs(client: MlflowClient, include_parents: bool = False) -> list[tu
                 max_results=1000,
                 page_token=token,
             )
-            found.extend((r, names.get(r.info.experiment_id, "")) for r in page if KIND_TAG in r.data.tags)
+            found.extend(
+                (r, names.get(r.info.experiment_id, "")) for r in page if KIND_TAG in r.data.tags
+            )
             token = page.token
             if not token:
                 break
@@ -128,26 +137,30 @@ def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame
     for run, experiment in tracked_runs(client, include_parents=include_parents):
         tags = run.data.tags
         _, episodes = _latest(run, "score")
-        rows.append({
-            "domain": tags.get(DOMAIN_TAG),
-            "agent": tags.get(AGENT_TAG),
-            "variant": tags.get(VARIANT_TAG),
-            "seed": _seed(tags.get(SEED_TAG)),
-            "profile": tags.get(PROFILE_TAG),
-            "episodes": episodes or 0,
-            "score_100": _latest(run, "score_100")[0],
-            "success_rate_100": _latest(run, "success_rate_100")[0],
-            "status": run.info.status,
-            "run_id": run.info.run_id,
-            "start_time": pd.to_datetime(run.info.start_time, unit="ms", utc=True),
-            "run_name": run.info.run_name,
-            "kind": tags.get(KIND_TAG),
-            "parent_run_id": tags.get(MLFLOW_PARENT_TAG),
-            "experiment": experiment,
-        })
+        rows.append(
+            {
+                "domain": tags.get(DOMAIN_TAG),
+                "agent": tags.get(AGENT_TAG),
+                "variant": tags.get(VARIANT_TAG),
+                "seed": _seed(tags.get(SEED_TAG)),
+                "profile": tags.get(PROFILE_TAG),
+                "episodes": episodes or 0,
+                "score_100": _latest(run, "score_100")[0],
+                "success_rate_100": _latest(run, "success_rate_100")[0],
+                "status": run.info.status,
+                "run_id": run.info.run_id,
+                "start_time": pd.to_datetime(run.info.start_time, unit="ms", utc=True),
+                "run_name": run.info.run_name,
+                "kind": tags.get(KIND_TAG),
+                "parent_run_id": tags.get(MLFLOW_PARENT_TAG),
+                "experiment": experiment,
+            }
+        )
     df = pd.DataFrame(rows, columns=COLUMNS)
     if not df.empty:
-        df = df.sort_values(["domain", "agent", "variant", "seed", "start_time"], na_position="last", key=_sort_key)
+        df = df.sort_values(
+            ["domain", "agent", "variant", "seed", "start_time"], na_position="last", key=_sort_key
+        )
         df = df.reset_index(drop=True)
     return df
 
@@ -177,7 +190,9 @@ def runs_command(
     domain: Annotated[str | None, typer.Option(help="Only this domain.")] = None,
     agent: Annotated[str | None, typer.Option(help="Only this agent.")] = None,
     variant: Annotated[str | None, typer.Option(help="Only this variant.")] = None,
-    parents: Annotated[bool, typer.Option("--parents", help="Also list parent (group) runs.")] = False,
+    parents: Annotated[
+        bool, typer.Option("--parents", help="Also list parent (group) runs.")
+    ] = False,
 ) -> None:
     """List the tracked runs: one row per seed with its episodes, score and status."""
     from rich.console import Console
@@ -198,9 +213,23 @@ def runs_command(
         console.print(f"no tracked runs match in {uri}")
         return
     table = Table(title=f"serlfd runs ({uri})", show_lines=False)
-    shown = ["domain", "agent", "variant", "seed", "profile", "episodes", "score_100", "success_rate_100", "status", "run_id", "start_time"]
+    shown = [
+        "domain",
+        "agent",
+        "variant",
+        "seed",
+        "profile",
+        "episodes",
+        "score_100",
+        "success_rate_100",
+        "status",
+        "run_id",
+        "start_time",
+    ]
     for column in shown:
-        justify = "right" if column in ("seed", "episodes", "score_100", "success_rate_100") else "left"
+        justify = (
+            "right" if column in ("seed", "episodes", "score_100", "success_rate_100") else "left"
+        )
         table.add_column(column, justify=justify, no_wrap=column == "run_id")
     colours = {"FINISHED": "green", "RUNNING": "cyan", "FAILED": "red", "KILLED": "yellow"}
     for row in df.itertuples(index=False):
@@ -230,14 +259,19 @@ def find_tracked_run(client: MlflowClient, ref: str) -> Run:
         return with_retry(client.get_run, ref)
     except MlflowException:
         pass
-    matches = [r for r, _ in tracked_runs(client, include_parents=True)
-               if r.info.run_id.startswith(ref) or r.info.run_name == ref]
+    matches = [
+        r
+        for r, _ in tracked_runs(client, include_parents=True)
+        if r.info.run_id.startswith(ref) or r.info.run_name == ref
+    ]
     if not matches:
         raise SerlfdError(f"no tracked run matches {ref!r} (see `serlfd runs`)", field="RUN")
     if len(matches) > 1:
         listed = ", ".join(f"{r.info.run_id[:12]} ({r.info.run_name})" for r in matches[:5])
         more = f" and {len(matches) - 5} more" if len(matches) > 5 else ""
-        raise SerlfdError(f"{ref!r} matches {len(matches)} runs: {listed}{more}; give more of the id", field="RUN")
+        raise SerlfdError(
+            f"{ref!r} matches {len(matches)} runs: {listed}{more}; give more of the id", field="RUN"
+        )
     return matches[0]
 
 
@@ -258,23 +292,33 @@ def recording_path(client: MlflowClient, run: Run, results: Path) -> Path:
         listing = with_retry(client.list_artifacts, run.info.run_id)
         candidates = [f.path for f in listing if not f.is_dir and f.path.endswith(".rrd")]
         for folder in (f.path for f in listing if f.is_dir and f.path in ("rerun", "recordings")):
-            candidates += [f.path for f in with_retry(client.list_artifacts, run.info.run_id, folder)
-                           if not f.is_dir and f.path.endswith(".rrd")]
+            candidates += [
+                f.path
+                for f in with_retry(client.list_artifacts, run.info.run_id, folder)
+                if not f.is_dir and f.path.endswith(".rrd")
+            ]
     except Exception:
         candidates = []
     if candidates:
         dst = Path(results).resolve() / "rerun_downloads" / run.info.run_id
         dst.mkdir(parents=True, exist_ok=True)
-        return Path(with_retry(client.download_artifacts, run.info.run_id, sorted(candidates)[0], str(dst)))
+        return Path(
+            with_retry(client.download_artifacts, run.info.run_id, sorted(candidates)[0], str(dst))
+        )
     if tagged:
-        raise SerlfdError(f"the Rerun recording of run {run.info.run_id} is missing", path=tagged, field="RUN")
+        raise SerlfdError(
+            f"the Rerun recording of run {run.info.run_id} is missing", path=tagged, field="RUN"
+        )
     raise SerlfdError(
-        f"run {run.info.run_id} has no Rerun recording (train with tracking.rerun_every > 0)", field="RUN"
+        f"run {run.info.run_id} has no Rerun recording (train with tracking.rerun_every > 0)",
+        field="RUN",
     )
 
 
 def view_command(
-    run: Annotated[str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")],
+    run: Annotated[
+        str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")
+    ],
     tracking_uri: TrackingUriOption = None,
     results: ResultsOption = Path("results"),
 ) -> None:
@@ -289,4 +333,6 @@ def view_command(
         raise SerlfdError(f"no runs tracked yet ({uri} does not exist)", field="--tracking-uri")
     client = open_client(uri)
     found = find_tracked_run(client, run)
-    Console().print(open_viewer(recording_path(client, found, results)), highlight=False, soft_wrap=True)
+    Console().print(
+        open_viewer(recording_path(client, found, results)), highlight=False, soft_wrap=True
+    )

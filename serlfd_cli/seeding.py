@@ -33,7 +33,9 @@ class RunRNG:
         root = np.random.SeedSequence(self.seed)
         np_seq, torch_seq, self._env_seq = root.spawn(3)
         self.np = np.random.Generator(np.random.PCG64(np_seq))
-        self.torch = torch.Generator().manual_seed(int(torch_seq.generate_state(1, np.uint64)[0] >> 1))
+        self.torch = torch.Generator().manual_seed(
+            int(torch_seq.generate_state(1, np.uint64)[0] >> 1)
+        )
         self._env_rng = np.random.Generator(np.random.PCG64(self._env_seq))
 
     def env_seed(self) -> int:

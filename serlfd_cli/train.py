@@ -76,10 +76,19 @@ class Episode:
 
 
 def _demo_arrays(traj: Trajectory) -> dict[str, np.ndarray]:
-    return {k: getattr(traj, k) for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")}
+    return {
+        k: getattr(traj, k) for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
+    }
 
 
-def build_agent(recipe: Recipe, x_shape: tuple[int, ...], z_dim: int, env, device: str, generator: torch.Generator):
+def build_agent(
+    recipe: Recipe,
+    x_shape: tuple[int, ...],
+    z_dim: int,
+    env,
+    device: str,
+    generator: torch.Generator,
+):
     cfg = recipe.agent_config
     if recipe.agent == "td3":
         return TD3fD(cfg, x_shape, z_dim, env.action_space, device, generator)
@@ -125,14 +134,27 @@ class Trainer:
         self.explainer = None
         if variant.uses_se:
             mode = "imitation" if variant.reward == "discriminator" else "outcome"
-            self.explainer = SelfExplainer(self.x_shape, n_pred, recipe.senet, self.rng.torch, mode=mode, device=device)
+            self.explainer = SelfExplainer(
+                self.x_shape, n_pred, recipe.senet, self.rng.torch, mode=mode, device=device
+            )
 
         buf = (self.x_shape, self.x_dtype, n_pred, a_shape, a_dtype)
         self.replay = PrioritizedReplay(recipe.replay, *buf, rng=self.rng.np)
         self.success_buf = OutcomeBuffer(recipe.senet.success_capacity, *buf, rng=self.rng.np)
         self.failure_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
 
-        self.demos = load_demos(demos if demos is not None else recipe.domain, expected_domain=recipe.domain)
+        self.demos = load_demos(
+            demos if demos is not None else recipe.domain, expected_domain=recipe.domain
+        )
+        n_demo = sum(len(d) for d in self.demos)
+        if (
+            n_demo >= recipe.replay.capacity
+        ):  # the demos are kept for good: the agent needs room too
+            raise SerlfdError(
+                f"{recipe.replay.capacity} leaves no room beside the {n_demo} demonstration "
+                "transitions",
+                field="replay.capacity",
+            )
         # SA-GAN-GCL: demonstrations (positive) against the agent's own samples (negative).
         self.agent_buf = self.demo_buf = None
         if variant.reward == "discriminator":
@@ -158,7 +180,9 @@ class Trainer:
             return torch.cat([p, u], dim=-1)
         return p
 
-    def act(self, x: np.ndarray, p: np.ndarray, explore: bool) -> tuple[np.ndarray | int, np.ndarray | None]:
+    def act(
+        self, x: np.ndarray, p: np.ndarray, explore: bool
+    ) -> tuple[np.ndarray | int, np.ndarray | None]:
         u = None
         if self.explainer is not None:
             u = self._utilities(self._tensor(x[None]))[0]
@@ -201,7 +225,9 @@ class Trainer:
         elif self.variant.reward == "discriminator":
             h_s, h_next = potential(u_win, p_win), potential(u_next, p_next)
             z_win = self._z(p_win, u_win).reshape(B * n, -1)
-            log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(B, n)
+            log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
+                B, n
+            )
             r_step = airl_reward(h_next - h_s, log_q)
 
         discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
@@ -230,11 +256,17 @@ class Trainer:
         batch, idx = self.agent_batch(self.recipe.train.batch_size)
         metrics, priorities = self.agent.update(batch)
         # A diverged update stops the run here, naming the loss, before the NaN reaches the replay.
-        when = f"episode {self.episode + 1}" if self.shaping_on else "pretraining (before episode 1)"
+        when = (
+            f"episode {self.episode + 1}" if self.shaping_on else "pretraining (before episode 1)"
+        )
         check_finite(metrics, self.episode + 1, self.run_dir, when=when)
         if not np.isfinite(priorities).all():
-            check_finite({"td_priority": float(priorities[~np.isfinite(priorities)][0])},
-                         self.episode + 1, self.run_dir, when=when)
+            check_finite(
+                {"td_priority": float(priorities[~np.isfinite(priorities)][0])},
+                self.episode + 1,
+                self.run_dir,
+                when=when,
+            )
         self.replay.update_priorities(idx, priorities)
         return metrics
 
@@ -242,7 +274,9 @@ class Trainer:
         if self.explainer is None:
             return {}
         positive, negative = (
-            (self.demo_buf, self.agent_buf) if self.variant.reward == "discriminator" else (self.success_buf, self.failure_buf)
+            (self.demo_buf, self.agent_buf)
+            if self.variant.reward == "discriminator"
+            else (self.success_buf, self.failure_buf)
         )
         metrics: dict[str, float] = {}
         cfg = self.recipe.senet
@@ -279,7 +313,9 @@ class Trainer:
                 if self.discrete:
                     action = int(self.rng.np.integers(self.env.action_space.n))
                 else:
-                    action = self.rng.np.uniform(-1.0, 1.0, self.env.action_space.shape).astype(np.float32)
+                    action = self.rng.np.uniform(-1.0, 1.0, self.env.action_space.shape).astype(
+                        np.float32
+                    )
                 u = None
             else:
                 action, u = self.act(x, p, explore=True)
@@ -288,7 +324,14 @@ class Trainer:
                 ep.utilities.append(u)
             obs, reward, terminated, truncated, info = self.env.step(action)
             x2, p2 = split_observation(obs, n_pred)
-            for key, value in (("x", x), ("p", p), ("a", action), ("r", float(reward)), ("x2", x2), ("p2", p2)):
+            for key, value in (
+                ("x", x),
+                ("p", p),
+                ("a", action),
+                ("r", float(reward)),
+                ("x2", x2),
+                ("p2", p2),
+            ):
                 getattr(ep, key).append(value)
             ep.terminated.append(bool(terminated))
             ep.truncated.append(bool(truncated))
@@ -304,7 +347,9 @@ class Trainer:
                 break
         if record:
             ep.frames.append(self.env.render())
-            ep.utilities.append(None if self.explainer is None else self.act(x, p, explore=False)[1])
+            ep.utilities.append(
+                None if self.explainer is None else self.act(x, p, explore=False)[1]
+            )
         return ep, {k: v / n_updates for k, v in sums.items()} if n_updates else {}
 
     def shaped_rewards(self, ep: Episode) -> np.ndarray | None:
@@ -326,8 +371,13 @@ class Trainer:
 
     # ---- checkpoints ------------------------------------------------------------------------
     def buffers(self) -> dict[str, PrioritizedReplay | OutcomeBuffer | None]:
-        return {"replay": self.replay, "success": self.success_buf, "failure": self.failure_buf,
-                "agent_samples": self.agent_buf, "demo_samples": self.demo_buf}
+        return {
+            "replay": self.replay,
+            "success": self.success_buf,
+            "failure": self.failure_buf,
+            "agent_samples": self.agent_buf,
+            "demo_samples": self.demo_buf,
+        }
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs to continue exactly as an uninterrupted one."""
@@ -340,7 +390,9 @@ class Trainer:
             "rng": self.rng.state(),
             "agent": self.agent.state_dict(),
             "explainer": None if self.explainer is None else self.explainer.state_dict(),
-            "buffers": {k: None if b is None else b.state_dict() for k, b in self.buffers().items()},
+            "buffers": {
+                k: None if b is None else b.state_dict() for k, b in self.buffers().items()
+            },
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -409,7 +461,11 @@ CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt
 
 def save_checkpoint(trainer: Trainer, run_dir: Path) -> Path:
     """Write the trainer's state atomically; the previous checkpoint is kept as a fallback."""
-    path, previous, tmp = run_dir / CHECKPOINT, run_dir / PREVIOUS_CHECKPOINT, run_dir / (CHECKPOINT + ".tmp")
+    path, previous, tmp = (
+        run_dir / CHECKPOINT,
+        run_dir / PREVIOUS_CHECKPOINT,
+        run_dir / (CHECKPOINT + ".tmp"),
+    )
     with tmp.open("wb") as fh:
         torch.save(trainer.state_dict(), fh)
         fh.flush()
@@ -437,20 +493,33 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
             if not isinstance(state, dict) or "episode" not in state:
                 raise ValueError("not a serlfd checkpoint")
             if problems:
-                warnings.warn(f"{run_dir / CHECKPOINT} unusable ({problems[-1]}); resuming from {path}", stacklevel=2)
+                warnings.warn(
+                    f"{run_dir / CHECKPOINT} unusable ({problems[-1]}); resuming from {path}",
+                    stacklevel=2,
+                )
             return state, path
         except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, not raised
-            problems.append(f"{name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+            problems.append(
+                f"{name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            )
     raise SerlfdError(f"no usable checkpoint to resume from ({'; '.join(problems)})", path=run_dir)
 
 
-def check_finite(metrics: dict[str, float], episode: int, run_dir: Path, when: str | None = None) -> None:
+def check_finite(
+    metrics: dict[str, float], episode: int, run_dir: Path, when: str | None = None
+) -> None:
     """A NaN or inf loss stops the run, naming the loss and the episode (or ``when``)."""
     for key, value in metrics.items():
         if not np.isfinite(value):
-            kept = (f"last good checkpoint kept in {run_dir}" if (Path(run_dir) / CHECKPOINT).exists()
-                    else f"no checkpoint was written yet in {run_dir}")
-            raise SerlfdError(f"{key} became {value} at {when or f'episode {episode}'}; stopped, {kept}", field=key)
+            kept = (
+                f"last good checkpoint kept in {run_dir}"
+                if (Path(run_dir) / CHECKPOINT).exists()
+                else f"no checkpoint was written yet in {run_dir}"
+            )
+            raise SerlfdError(
+                f"{key} became {value} at {when or f'episode {episode}'}; stopped, {kept}",
+                field=key,
+            )
 
 
 def check_writable(folder: Path) -> None:
@@ -461,7 +530,9 @@ def check_writable(folder: Path) -> None:
         probe.write_bytes(b"0" * 4096)
         probe.unlink()
     except OSError as exc:
-        raise SerlfdError(f"cannot write the results folder ({exc.strerror or exc})", path=folder) from None
+        raise SerlfdError(
+            f"cannot write the results folder ({exc.strerror or exc})", path=folder
+        ) from None
 
 
 def train(
@@ -501,11 +572,22 @@ def train(
         run_id = None
         if tracker is not None:
             run_id = tracker.start(recipe, variant.name, seed, profile, parent_run_id=parent_run_id)
-            tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()})
-        (run_dir / RUN_INFO).write_text(json.dumps(
-            {"run_id": run_id, "variant": variant.name, "seed": seed, "profile": profile,
-             "demos": None if demos is None else str(Path(demos).resolve()),
-             "recipe": recipe.model_dump(mode="json")}, indent=2))
+            tracker.set_tags(
+                {RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()}
+            )
+        (run_dir / RUN_INFO).write_text(
+            json.dumps(
+                {
+                    "run_id": run_id,
+                    "variant": variant.name,
+                    "seed": seed,
+                    "profile": profile,
+                    "demos": None if demos is None else str(Path(demos).resolve()),
+                    "recipe": recipe.model_dump(mode="json"),
+                },
+                indent=2,
+            )
+        )
         try:
             trainer.setup()
             save_checkpoint(trainer, run_dir)
@@ -519,8 +601,12 @@ def train(
         from serlfd_cli.tracking.rerun import RerunRecorder
 
         segment = f"recording.from{trainer.episode:06d}.rrd"
-        recorder = RerunRecorder(run_dir / segment, f"serlfd-{recipe.domain}", trainer.predicate_names,
-                                 recording_id=tracker.run_id if tracker is not None else None)
+        recorder = RerunRecorder(
+            run_dir / segment,
+            f"serlfd-{recipe.domain}",
+            trainer.predicate_names,
+            recording_id=tracker.run_id if tracker is not None else None,
+        )
         if tracker is not None:
             tracker.set_tags({RERUN_PATH_TAG: str((run_dir / segment).resolve())})
 
@@ -551,8 +637,15 @@ def train(
         save_checkpoint(trainer, run_dir)
         if tracker is not None:
             weights = run_dir / "weights.pt"
-            torch.save({"agent": trainer.agent.state_dict(),
-                        "explainer": None if trainer.explainer is None else trainer.explainer.state_dict()}, weights)
+            torch.save(
+                {
+                    "agent": trainer.agent.state_dict(),
+                    "explainer": None
+                    if trainer.explainer is None
+                    else trainer.explainer.state_dict(),
+                },
+                weights,
+            )
             tracker.log_artifact(weights, "checkpoints")
         status = "FINISHED"
     except KeyboardInterrupt:
@@ -565,7 +658,9 @@ def train(
             tracker.set_terminated(status)
     return {
         "episodes": trainer.episode,
-        "score_100": metrics.get("score_100", float(np.mean(trainer.scores)) if trainer.scores else float("nan")),
+        "score_100": metrics.get(
+            "score_100", float(np.mean(trainer.scores)) if trainer.scores else float("nan")
+        ),
         "success_rate_100": metrics.get("success_rate_100", float("nan")),
         "env_steps": trainer.env_steps,
         "wall_seconds": time.perf_counter() - t0,
@@ -573,7 +668,9 @@ def train(
     }
 
 
-def log_recorded_episode(trainer: Trainer, ep: Episode, episode: int, recorder, tracker, run_dir: Path) -> None:
+def log_recorded_episode(
+    trainer: Trainer, ep: Episode, episode: int, recorder, tracker, run_dir: Path
+) -> None:
     """Every K-th episode: the Rerun recording and the explanation record (an MLflow artifact)."""
     from serlfd_cli.plots.explain import artifact_path, save_explanation
 
@@ -583,13 +680,30 @@ def log_recorded_episode(trainer: Trainer, ep: Episode, episode: int, recorder, 
     shaped_at = None if shaped is None else np.concatenate([[0.0], shaped])
     for t, frame in enumerate(ep.frames):
         u = ep.utilities[t]
-        recorder.log_step(episode, t, frame, p_states[t], u, float(rewards[t]),
-                          None if shaped_at is None else float(shaped_at[t]))
+        recorder.log_step(
+            episode,
+            t,
+            frame,
+            p_states[t],
+            u,
+            float(rewards[t]),
+            None if shaped_at is None else float(shaped_at[t]),
+        )
     if trainer.explainer is None or tracker is None:
         return
     path = run_dir / artifact_path(episode)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_explanation(path, np.stack(ep.frames), p_states, np.stack(ep.utilities), trainer.predicate_names,
-                     rewards=rewards, domain=trainer.recipe.domain, agent=trainer.recipe.agent,
-                     variant=trainer.variant.name, seed=trainer.seed, episode=episode)
+    save_explanation(
+        path,
+        np.stack(ep.frames),
+        p_states,
+        np.stack(ep.utilities),
+        trainer.predicate_names,
+        rewards=rewards,
+        domain=trainer.recipe.domain,
+        agent=trainer.recipe.agent,
+        variant=trainer.variant.name,
+        seed=trainer.seed,
+        episode=episode,
+    )
     tracker.log_artifact(path, str(Path(artifact_path(episode)).parent))

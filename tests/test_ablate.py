@@ -7,8 +7,14 @@ from serlfd_cli.ablate import ablate
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.tracking import KIND_TAG, MLFLOW_PARENT_TAG, SEED_TAG, VARIANT_TAG
 
-GRID = dict(domain="robot-push-simple", agent="td3", variants="rlfd,se", seeds="1,2", profile="smoke",
-            overrides=("tracking.rerun_every=0",))
+GRID = dict(
+    domain="robot-push-simple",
+    agent="td3",
+    variants="rlfd,se",
+    seeds="1,2",
+    profile="smoke",
+    overrides=("tracking.rerun_every=0",),
+)
 
 
 def tracked(results):
@@ -48,7 +54,9 @@ def test_unfinished_run_is_resumed(tmp_path):
     ablate(**{**GRID, "variants": "rlfd", "seeds": "1"}, results=tmp_path, workers=1)
     client, seeds, _ = tracked(tmp_path)
     (run,) = seeds
-    client.set_terminated(run.info.run_id, "KILLED")  # as if the machine went down after the last episode
+    client.set_terminated(
+        run.info.run_id, "KILLED"
+    )  # as if the machine went down after the last episode
     out = ablate(**{**GRID, "variants": "rlfd", "seeds": "1"}, results=tmp_path, workers=1)
     assert len(out["ran"]) == 1 and out["jobs"][0]["resume"] is not None
     _, seeds, _ = tracked(tmp_path)

@@ -21,7 +21,11 @@ def test_bench_tiny_writes_every_section(tmp_path):
     env = {**os.environ, "MLFLOW_TRACKING_URI": ""}  # the bench passes its own temp SQLite store
     proc = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "bench.py"), "--tiny", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = json.loads(out.read_text())

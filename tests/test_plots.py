@@ -140,7 +140,13 @@ def store(tmp_path_factory) -> Store:
         client.delete_tag(seedless, SEED_TAG)
         legacy = client.create_run(
             tracker.experiment_id(domain, agent),
-            tags={"domain": domain, "agent": agent, "variant": "rlfd", "seed": "7", "profile": "smoke"},
+            tags={
+                "domain": domain,
+                "agent": agent,
+                "variant": "rlfd",
+                "seed": "7",
+                "profile": "smoke",
+            },
         )
         client.log_metric(legacy.info.run_id, "score_100", 66.0, step=1)
         client.set_terminated(legacy.info.run_id)
@@ -554,8 +560,19 @@ def test_curves_command_files_and_figures_run(store, histories, plot_app, tmp_pa
         )
     # --no-log-to-mlflow writes the files only
     quiet = tmp_path / "quiet"
-    out = _ok(_invoke(plot_app, "curves", "--results", store.results, "--profile", "smoke",
-                      "--out", quiet, "--no-log-to-mlflow"))
+    out = _ok(
+        _invoke(
+            plot_app,
+            "curves",
+            "--results",
+            store.results,
+            "--profile",
+            "smoke",
+            "--out",
+            quiet,
+            "--no-log-to-mlflow",
+        )
+    )
     assert quiet.with_suffix(".png").is_file() and "logged" not in out
     for run_id in runs.values():
         assert "figures/quiet.png" not in _artifacts(store.uri, run_id, "figures")
@@ -564,8 +581,18 @@ def test_curves_command_files_and_figures_run(store, histories, plot_app, tmp_pa
 
 
 def test_table_command_markdown_csv_and_figures_run(store, histories, plot_app):
-    out = _ok(_invoke(plot_app, "table", "--tracking-uri", store.uri, "--results", store.results,
-                      "--profile", "smoke"))
+    out = _ok(
+        _invoke(
+            plot_app,
+            "table",
+            "--tracking-uri",
+            store.uri,
+            "--results",
+            store.results,
+            "--profile",
+            "smoke",
+        )
+    )
     md = store.results / "tables" / "final_scores.md"
     csv = md.with_suffix(".csv")
     assert md.read_text() in out and f"{md}\n{csv}\n" in out
@@ -573,10 +600,15 @@ def test_table_command_markdown_csv_and_figures_run(store, histories, plot_app):
     expected = results_table(histories)
     back = pd.read_csv(csv)
     assert back["label"].tolist() == expected["label"].tolist()
-    np.testing.assert_allclose(back[["mean", "iqm", "ci_low", "ci_high"]], expected[["mean", "iqm", "ci_low", "ci_high"]])
+    np.testing.assert_allclose(
+        back[["mean", "iqm", "ci_low", "ci_high"]], expected[["mean", "iqm", "ci_low", "ci_high"]]
+    )
     for run_id in _figures_runs(store.uri, "smoke").values():
         logged = _artifacts(store.uri, run_id, "tables")
-        assert logged == {"tables/final_scores.md": md.read_bytes(), "tables/final_scores.csv": csv.read_bytes()}
+        assert logged == {
+            "tables/final_scores.md": md.read_bytes(),
+            "tables/final_scores.csv": csv.read_bytes(),
+        }
 
 
 def test_plot_commands_bad_input(store, plot_app, tmp_path):
@@ -585,9 +617,13 @@ def test_plot_commands_bad_input(store, plot_app, tmp_path):
         text = _serlfd_error(_invoke(plot_app, command, "--results", empty))
         assert "tracking store not found" in text and str(empty / "mlflow.db") in text
         assert not (empty / "mlflow.db").exists()  # no empty store created on the way
-    text = _serlfd_error(_invoke(plot_app, "table", "--results", store.results, "--profile", "nope"))
+    text = _serlfd_error(
+        _invoke(plot_app, "table", "--results", store.results, "--profile", "nope")
+    )
     assert "no finished seed runs with profile 'nope'" in text
-    text = _serlfd_error(_invoke(plot_app, "explain", "no-such-run", "--episode", "3", "--results", store.results))
+    text = _serlfd_error(
+        _invoke(plot_app, "explain", "no-such-run", "--episode", "3", "--results", store.results)
+    )
     assert "no tracked run matches 'no-such-run'" in text
     text = _serlfd_error(_invoke(plot_app, "explain", "x", "--episode", "3", "--results", empty))
     assert "tracking store not found" in text
@@ -604,7 +640,11 @@ def _log_record(tmp_path, run_id: str, episode: int, results: Path, t: int = 10)
         rng.normal(0, 1, (t, 4)),
         ["is_on_region", "is_touching", "is_far", "is_blocked"],
         rewards=rng.random(t),
-        domain="robot-push", agent="td3", variant="se", seed=777, episode=episode,
+        domain="robot-push",
+        agent="td3",
+        variant="se",
+        seed=777,
+        episode=episode,
     )
     MlflowTracker(results).log_artifact(path, "explain", run_id=run_id)
     return path
@@ -614,25 +654,56 @@ def test_explain_command(store, plot_app, tmp_path):
     run_id = store.run_ids[("robot-push", "td3", "se", 777)]
     local = _log_record(tmp_path, run_id, 3, store.results)
     _log_record(tmp_path, run_id, 10, store.results)
-    out = _ok(_invoke(plot_app, "explain", "se-seed777-smoke", "--episode", "3", "--max-steps", "4",
-                      "--results", store.results))
+    out = _ok(
+        _invoke(
+            plot_app,
+            "explain",
+            "se-seed777-smoke",
+            "--episode",
+            "3",
+            "--max-steps",
+            "4",
+            "--results",
+            store.results,
+        )
+    )
     stem = store.results / "figures" / "explain_robot-push_td3_se_seed777_ep3"
     png, pdf = stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf")
     assert f"{png}\n{pdf}\n" in out and f"to MLflow run {run_id} (se-seed777-smoke)" in out
-    assert png.read_bytes() == _png(plot_explanation(load_explanation(local), max_steps=4), tmp_path / "direct")
+    assert png.read_bytes() == _png(
+        plot_explanation(load_explanation(local), max_steps=4), tmp_path / "direct"
+    )
     logged = _artifacts(store.uri, run_id, "figures")
     assert logged[f"figures/{png.name}"] == png.read_bytes() and f"figures/{pdf.name}" in logged
     # by id prefix, another episode, own stem, not logged
     other = tmp_path / "ep10"
-    out = _ok(_invoke(plot_app, "explain", run_id[:10], "--episode", "10", "--out", other,
-                      "--no-log-to-mlflow", "--results", store.results))
+    out = _ok(
+        _invoke(
+            plot_app,
+            "explain",
+            run_id[:10],
+            "--episode",
+            "10",
+            "--out",
+            other,
+            "--no-log-to-mlflow",
+            "--results",
+            store.results,
+        )
+    )
     assert other.with_suffix(".png").is_file() and "logged" not in out
     assert "figures/ep10.png" not in _artifacts(store.uri, run_id, "figures")
     # a missing record: the run is named and the recorded episodes listed
-    text = _serlfd_error(_invoke(plot_app, "explain", run_id, "--episode", "5", "--results", store.results))
+    text = _serlfd_error(
+        _invoke(plot_app, "explain", run_id, "--episode", "5", "--results", store.results)
+    )
     assert run_id in text and "explain/episode_5.npz" in text and "recorded episodes: 3, 10" in text
     bare = store.run_ids[("robot-push", "td3", "rlfd", 777)]
-    text = _serlfd_error(_invoke(plot_app, "explain", bare, "--episode", "3", "--results", store.results))
+    text = _serlfd_error(
+        _invoke(plot_app, "explain", bare, "--episode", "3", "--results", store.results)
+    )
     assert bare in text and "no explain/ records" in text
     PREVIEW.mkdir(parents=True, exist_ok=True)
-    save_figure(plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test")
+    save_figure(
+        plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test"
+    )

@@ -13,8 +13,12 @@ RECIPES = sorted(RECIPES_DIR.glob("*.yaml"))
 def test_one_recipe_per_paper_panel():
     names = {p.stem for p in RECIPES}
     assert names == {
-        "robot-push-simple_td3", "robot-push_td3", "robot-remove-and-push_td3",
-        "robot-push-simple_sac", "robot-push_sac", "pacman_sql",
+        "robot-push-simple_td3",
+        "robot-push_td3",
+        "robot-remove-and-push_td3",
+        "robot-push-simple_sac",
+        "robot-push_sac",
+        "pacman_sql",
     }
 
 
@@ -42,7 +46,11 @@ def test_paper_values_for_td3_push():
 
 
 def test_overrides_apply_after_profile():
-    r = load_recipe(recipe_path("robot-push", "td3"), profile="smoke", overrides=["train.episodes=7", "shaping.scale=0.5"])
+    r = load_recipe(
+        recipe_path("robot-push", "td3"),
+        profile="smoke",
+        overrides=["train.episodes=7", "shaping.scale=0.5"],
+    )
     assert r.train.episodes == 7
     assert r.shaping.scale == 0.5
     assert r.train.batch_size == 16  # from the smoke profile

@@ -21,7 +21,12 @@ from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint, t
 from serlfd_cli.variants import get_variant
 
 CLI = [sys.executable, "-c", "from serlfd_cli.cli import main; main()"]
-LONG = ["train.episodes=14", "tracking.checkpoint_every=2", "tracking.log_every=1", "tracking.rerun_every=0"]
+LONG = [
+    "train.episodes=14",
+    "tracking.checkpoint_every=2",
+    "tracking.log_every=1",
+    "tracking.rerun_every=0",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -30,17 +35,24 @@ def _one_thread():
 
 
 def history(client, run_id, key="score"):
-    return [(m.step, m.value) for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)]
+    return [
+        (m.step, m.value)
+        for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
+    ]
 
 
 def test_tracked_smoke_run(tmp_path):
-    recipe = load_recipe(recipe_path("robot-push-simple", "td3"), profile="smoke", overrides=["train.episodes=4"])
+    recipe = load_recipe(
+        recipe_path("robot-push-simple", "td3"), profile="smoke", overrides=["train.episodes=4"]
+    )
     tracker = MlflowTracker(results=tmp_path)
     run_dir = tmp_path / "runs" / "one"
     train(recipe, get_variant("se"), seed=4, run_dir=run_dir, profile="smoke", tracker=tracker)
     assert tracker.tracking_uri == f"sqlite:///{tmp_path.resolve()}/mlflow.db"
     client = MlflowClient(tracker.tracking_uri)
-    (run,) = client.search_runs([client.get_experiment_by_name("robot-push-simple/td3").experiment_id])
+    (run,) = client.search_runs(
+        [client.get_experiment_by_name("robot-push-simple/td3").experiment_id]
+    )
     assert run.info.status == "FINISHED"
     for key in ("score", "score_100", "success", "length", "critic_loss", "se_loss"):
         assert [s for s, _ in history(client, run.info.run_id, key)] == [1, 2, 3, 4], key
@@ -50,22 +62,50 @@ def test_tracked_smoke_run(tmp_path):
     assert run.data.tags[RUN_DIR_TAG] == str(run_dir.resolve())
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"recipe.yaml", "checkpoints", "explain"} <= artifacts
-    assert [a.path for a in client.list_artifacts(run.info.run_id, "explain")] == ["explain/episode_2.npz", "explain/episode_4.npz"]
+    assert [a.path for a in client.list_artifacts(run.info.run_id, "explain")] == [
+        "explain/episode_2.npz",
+        "explain/episode_4.npz",
+    ]
 
     recording = read_recording(run.data.tags[RERUN_PATH_TAG])
     names = PREDICATE_NAMES["robot-push-simple"]
-    expected = {"camera", "utilities/bar", "reward/env", "reward/shaped"} | {f"predicates/{n}" for n in names} | {f"utilities/{n}" for n in names}
+    expected = (
+        {"camera", "utilities/bar", "reward/env", "reward/shaped"}
+        | {f"predicates/{n}" for n in names}
+        | {f"utilities/{n}" for n in names}
+    )
     assert expected <= set(recording.entity_paths)
     lengths = dict(history(client, run.info.run_id, "length"))
-    assert recording.rows["camera"] == lengths[2] + 1 + lengths[4] + 1  # every state of episodes 2 and 4
-    assert recording.rows["camera"] == recording.rows["predicates/is_block_pushed"] == recording.rows["utilities/bar"]
+    assert (
+        recording.rows["camera"] == lengths[2] + 1 + lengths[4] + 1
+    )  # every state of episodes 2 and 4
+    assert (
+        recording.rows["camera"]
+        == recording.rows["predicates/is_block_pushed"]
+        == recording.rows["utilities/bar"]
+    )
 
 
 def test_kill_and_resume_equals_uninterrupted(tmp_path):
     killed = tmp_path / "killed"
     env = {**os.environ, "MLFLOW_TRACKING_URI": ""}
-    args = CLI + ["train", "--domain", "robot-push-simple", "--agent", "td3", "--variant", "se", "--seed", "21",
-                  "--profile", "smoke", "--threads", "1", "--results", str(killed)]
+    args = CLI + [
+        "train",
+        "--domain",
+        "robot-push-simple",
+        "--agent",
+        "td3",
+        "--variant",
+        "se",
+        "--seed",
+        "21",
+        "--profile",
+        "smoke",
+        "--threads",
+        "1",
+        "--results",
+        str(killed),
+    ]
     for override in LONG:
         args += ["--set", override]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
@@ -76,7 +116,8 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
         time.sleep(0.5)
         try:
             runs = MlflowClient(uri).search_runs(
-                [e.experiment_id for e in MlflowClient(uri).search_experiments()])
+                [e.experiment_id for e in MlflowClient(uri).search_experiments()]
+            )
         except Exception:  # store not created yet
             continue
         if runs and len(history(MlflowClient(uri), runs[0].info.run_id)) >= 5:
@@ -89,8 +130,13 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     before = history(client, run_id)
     assert 5 <= len(before) < 14, "the kill must land mid-run"
 
-    resumed = subprocess.run(CLI + ["train", "--resume", run_id, "--results", str(killed), "--threads", "1"],
-                             capture_output=True, text=True, timeout=300, env=env)
+    resumed = subprocess.run(
+        CLI + ["train", "--resume", run_id, "--results", str(killed), "--threads", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert resumed.returncode == 0, resumed.stderr
     after = history(client, run_id)
     assert [s for s, _ in after] == list(range(1, 15)), "no gaps, no duplicate steps"
@@ -99,16 +145,28 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
 
     recipe = load_recipe(recipe_path("robot-push-simple", "td3"), profile="smoke", overrides=LONG)
     reference = MlflowTracker(results=tmp_path / "reference")
-    train(recipe, get_variant("se"), seed=21, run_dir=tmp_path / "reference" / "run", profile="smoke", tracker=reference)
+    train(
+        recipe,
+        get_variant("se"),
+        seed=21,
+        run_dir=tmp_path / "reference" / "run",
+        profile="smoke",
+        tracker=reference,
+    )
     ref_client = MlflowClient(reference.tracking_uri)
-    (ref_run,) = ref_client.search_runs([ref_client.get_experiment_by_name("robot-push-simple/td3").experiment_id])
+    (ref_run,) = ref_client.search_runs(
+        [ref_client.get_experiment_by_name("robot-push-simple/td3").experiment_id]
+    )
     for key in ("score", "critic_loss", "se_loss"):
         assert history(client, run_id, key) == history(ref_client, ref_run.info.run_id, key), key
 
 
 def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path):
-    recipe = load_recipe(recipe_path("robot-push-simple", "td3"), profile="smoke",
-                         overrides=["train.episodes=3", "tracking.rerun_every=0"])
+    recipe = load_recipe(
+        recipe_path("robot-push-simple", "td3"),
+        profile="smoke",
+        overrides=["train.episodes=3", "tracking.rerun_every=0"],
+    )
     run_dir = tmp_path / "run"
     train(recipe, get_variant("rlfd"), seed=2, run_dir=run_dir)
     good, _ = load_checkpoint(run_dir)
@@ -122,6 +180,15 @@ def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path):
         load_checkpoint(run_dir)
     assert str(run_dir) in info.value.line() and CHECKPOINT in info.value.line()
 
-    result = subprocess.run(CLI + ["train", "--resume", str(run_dir), "--no-track"], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2 and "no usable checkpoint" in result.stderr and "Traceback" not in result.stderr
+    result = subprocess.run(
+        CLI + ["train", "--resume", str(run_dir), "--no-track"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (
+        result.returncode == 2
+        and "no usable checkpoint" in result.stderr
+        and "Traceback" not in result.stderr
+    )
     assert json.loads((run_dir / "run.json").read_text())["seed"] == 2

@@ -100,8 +100,12 @@ def fake_training(tracker: MlflowTracker, first: int, last: int, log_every: int)
 def expected_commit() -> str:
     root = Path(serlfd_cli.__file__).resolve().parents[1]
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                              check=True).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+            ).stdout.strip()
+            or "unknown"
+        )
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -115,7 +119,9 @@ def test_resolve_tracking_uri(tmp_path, monkeypatch):
     default = resolve_tracking_uri(tmp_path / "res", None)
     assert default == f"sqlite:///{(tmp_path / 'res').resolve()}/mlflow.db"
     assert default.startswith("sqlite:////")  # absolute path
-    assert resolve_tracking_uri(tmp_path, "http://mlflow.example:5000") == "http://mlflow.example:5000"
+    assert (
+        resolve_tracking_uri(tmp_path, "http://mlflow.example:5000") == "http://mlflow.example:5000"
+    )
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://env.example:5000")
     assert resolve_tracking_uri(tmp_path, None) == "http://env.example:5000"
     assert resolve_tracking_uri(tmp_path, "sqlite:////x/y.db") == "sqlite:////x/y.db"
@@ -129,7 +135,9 @@ def test_fake_training_loop_is_tracked(results, uri, recipe, monkeypatch):
 
     def counting_log_batch(run_id, metrics=(), params=(), tags=(), synchronous=None):
         calls.append((len(metrics), len(params), len(tags)))
-        return real_log_batch(run_id, metrics=metrics, params=params, tags=tags, synchronous=synchronous)
+        return real_log_batch(
+            run_id, metrics=metrics, params=params, tags=tags, synchronous=synchronous
+        )
 
     monkeypatch.setattr(tracker.client, "log_batch", counting_log_batch)
     run_id = tracker.start(recipe, "se", 11, "smoke")
@@ -168,7 +176,9 @@ def test_fake_training_loop_is_tracked(results, uri, recipe, monkeypatch):
 
     exp = client.get_experiment(run.info.experiment_id)
     assert exp.name == f"{DOMAIN}/{AGENT}"
-    assert exp.artifact_location == (results.resolve() / "mlartifacts" / f"{DOMAIN}_{AGENT}").as_uri()
+    assert (
+        exp.artifact_location == (results.resolve() / "mlartifacts" / f"{DOMAIN}_{AGENT}").as_uri()
+    )
     assert "recipe.yaml" in [f.path for f in client.list_artifacts(run_id)]
     local = Path(client.download_artifacts(run_id, "recipe.yaml", str(results / "dl")))
     assert load_recipe(local, profile="paper") == recipe  # the fully resolved recipe, reloadable
@@ -308,12 +318,23 @@ def test_worker_processes_share_one_fresh_sqlite_file(tmp_path, recipe):
     import sys
 
     db_uri = f"sqlite:///{tmp_path / 'shared' / 'mlflow.db'}"
-    frozen = json.dumps({"domain": recipe.domain, "agent": recipe.agent, "params": recipe.flat_params(),
-                         "dump": recipe.model_dump(mode="json")})
+    frozen = json.dumps(
+        {
+            "domain": recipe.domain,
+            "agent": recipe.agent,
+            "params": recipe.flat_params(),
+            "dump": recipe.model_dump(mode="json"),
+        }
+    )
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     procs = [
-        subprocess.Popen([sys.executable, "-c", WORKER, db_uri, str(seed), frozen],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER, db_uri, str(seed), frozen],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         for seed in (1, 2)
     ]
     outputs = [p.communicate(timeout=120) for p in procs]
@@ -321,7 +342,9 @@ def test_worker_processes_share_one_fresh_sqlite_file(tmp_path, recipe):
     run_ids = [out.strip().splitlines()[-1] for out, _ in outputs]
     client = MlflowClient(db_uri)
     for run_id in run_ids:
-        assert sorted(m.step for m in client.get_metric_history(run_id, "score")) == list(range(1, 31))
+        assert sorted(m.step for m in client.get_metric_history(run_id, "score")) == list(
+            range(1, 31)
+        )
     assert len(client.search_experiments()) == 2  # Default + the one domain/agent, created once
 
 
@@ -343,7 +366,9 @@ def test_rerun_recording_reads_back(tmp_path):
                 rec.log_step(episode, step, frame, p, u, reward=-1.0, shaped_reward=-0.3)
                 logged += 1
         # A <s,p> variant: no utilities, no shaping; Pacman-style stacked channels-first frames.
-        rec.log_step(30, 0, rng.integers(0, 255, (9, 36, 100), dtype=np.uint8), np.ones(3), None, 0.0, None)
+        rec.log_step(
+            30, 0, rng.integers(0, 255, (9, 36, 100), dtype=np.uint8), np.ones(3), None, 0.0, None
+        )
         with pytest.raises(SerlfdError, match="2 values for 3 predicates"):
             rec.log_step(30, 1, None, np.ones(2), None, 0.0, None)
     assert path.is_file()
@@ -370,8 +395,15 @@ def test_two_recordings_in_one_process_do_not_mix(tmp_path):
     b.close()
     ca, cb = read_recording(tmp_path / "a.rrd"), read_recording(tmp_path / "b.rrd")
     assert ca.rows == {"predicates/x": 4, "reward/env": 4}
-    assert set(cb.entity_paths) == {"predicates/y", "predicates/z", "utilities/bar", "utilities/y",
-                                    "utilities/z", "reward/env", "reward/shaped"}
+    assert set(cb.entity_paths) == {
+        "predicates/y",
+        "predicates/z",
+        "utilities/bar",
+        "utilities/y",
+        "utilities/z",
+        "reward/env",
+        "reward/shaped",
+    }
     assert all(n == 2 for n in cb.rows.values())
     assert ca.recording_id != cb.recording_id
 
@@ -420,7 +452,11 @@ def test_runs_table_and_commands(results, uri, recipe, capsys, monkeypatch):
     assert rows.loc[done, "score_100"] == pytest.approx(fake_metrics(25)["score_100"])
     assert rows.loc[done, "success_rate_100"] == pytest.approx(fake_metrics(25)["success_rate_100"])
     assert rows.loc[partial, "score_100"] == pytest.approx(fake_metrics(4)["score_100"])
-    assert set(rows["domain"]) == {DOMAIN} and set(rows["agent"]) == {AGENT} and set(rows["profile"]) == {"smoke"}
+    assert (
+        set(rows["domain"]) == {DOMAIN}
+        and set(rows["agent"]) == {AGENT}
+        and set(rows["profile"]) == {"smoke"}
+    )
     assert rows.loc[done, "parent_run_id"] == parent
     assert str(rows.loc[done, "start_time"].tz) == "UTC"
     assert parent in set(runs_table(uri, include_parents=True)["run_id"])

@@ -28,7 +28,11 @@ def _one_thread():
 
 
 def smoke(domain="robot-push-simple", agent="td3", *overrides):
-    return load_recipe(recipe_path(domain, agent), profile="smoke", overrides=["tracking.rerun_every=0", *overrides])
+    return load_recipe(
+        recipe_path(domain, agent),
+        profile="smoke",
+        overrides=["tracking.rerun_every=0", *overrides],
+    )
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
@@ -36,8 +40,13 @@ def smoke(domain="robot-push-simple", agent="td3", *overrides):
 def test_smoke_training_finishes(tmp_path, domain, agent, variant):
     recipe = smoke(domain, agent)
     trainer_metrics = []
-    summary = train(recipe, get_variant(variant), seed=3, run_dir=tmp_path,
-                    progress=lambda ep, m: trainer_metrics.append((ep, m)))
+    summary = train(
+        recipe,
+        get_variant(variant),
+        seed=3,
+        run_dir=tmp_path,
+        progress=lambda ep, m: trainer_metrics.append((ep, m)),
+    )
     assert summary["episodes"] == recipe.train.episodes
     assert [ep for ep, _ in trainer_metrics] == list(range(1, recipe.train.episodes + 1))
     for _, metrics in trainer_metrics:
@@ -55,11 +64,29 @@ def _history(rows):
 def test_same_seed_same_numbers(tmp_path):
     recipe = smoke()
     a, b = [], []
-    train(recipe, get_variant("se"), seed=11, run_dir=tmp_path / "a", progress=lambda e, m: a.append((e, m)))
-    train(recipe, get_variant("se"), seed=11, run_dir=tmp_path / "b", progress=lambda e, m: b.append((e, m)))
+    train(
+        recipe,
+        get_variant("se"),
+        seed=11,
+        run_dir=tmp_path / "a",
+        progress=lambda e, m: a.append((e, m)),
+    )
+    train(
+        recipe,
+        get_variant("se"),
+        seed=11,
+        run_dir=tmp_path / "b",
+        progress=lambda e, m: b.append((e, m)),
+    )
     assert _history(a) == _history(b)
     c = []
-    train(recipe, get_variant("se"), seed=12, run_dir=tmp_path / "c", progress=lambda e, m: c.append((e, m)))
+    train(
+        recipe,
+        get_variant("se"),
+        seed=12,
+        run_dir=tmp_path / "c",
+        progress=lambda e, m: c.append((e, m)),
+    )
     assert _history(a) != _history(c)
 
 
@@ -90,21 +117,46 @@ def test_rlfd_state_and_reward_have_no_utilities(tmp_path):
 
 def test_cli_train_smoke_and_bad_recipe(tmp_path):
     ok = subprocess.run(
-        CLI + ["train", "--domain", "robot-push-simple", "--agent", "td3", "--variant", "rlfd",
-               "--profile", "smoke", "--results", str(tmp_path), "--seed", "1", "--no-track"],
-        capture_output=True, text=True, timeout=300,
+        CLI
+        + [
+            "train",
+            "--domain",
+            "robot-push-simple",
+            "--agent",
+            "td3",
+            "--variant",
+            "rlfd",
+            "--profile",
+            "smoke",
+            "--results",
+            str(tmp_path),
+            "--seed",
+            "1",
+            "--no-track",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert ok.returncode == 0, ok.stderr
     assert "final 100-episode score" in ok.stderr
     bad = tmp_path / "bad.yaml"
-    bad.write_text(recipe_path("robot-push", "td3").read_text().replace("  batch_size: 64", "  batch_size: lots"))
+    bad.write_text(
+        recipe_path("robot-push", "td3")
+        .read_text()
+        .replace("  batch_size: 64", "  batch_size: lots")
+    )
     err = subprocess.run(
         CLI + ["train", "--domain", "robot-push", "--recipe", str(bad), "--profile", "paper"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert err.returncode == 2
     lines = err.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and "train.batch_size" in lines[0]
-    unknown = subprocess.run(CLI + ["train", "--domain", "atari"], capture_output=True, text=True, timeout=120)
+    unknown = subprocess.run(
+        CLI + ["train", "--domain", "atari"], capture_output=True, text=True, timeout=120
+    )
     assert unknown.returncode == 2 and "unknown domain 'atari'" in unknown.stderr
     assert "Traceback" not in err.stderr + unknown.stderr

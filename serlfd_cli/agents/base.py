@@ -113,7 +113,11 @@ def make_adam(
 
 def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
     """True when ``adam_step`` may call the fused kernel itself (see there)."""
-    if type(opt) is not torch.optim.Adam or opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks:
+    if (
+        type(opt) is not torch.optim.Adam
+        or opt._optimizer_step_pre_hooks
+        or opt._optimizer_step_post_hooks
+    ):
         return False
     from torch.optim import optimizer as _optimizer
 
@@ -125,11 +129,19 @@ def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
     for group in opt.param_groups:
         if not group.get("fused") or group["amsgrad"] or group["maximize"] or group["capturable"]:
             return False
-        if group["differentiable"] or group.get("decoupled_weight_decay") or isinstance(group["lr"], torch.Tensor):
+        if (
+            group["differentiable"]
+            or group.get("decoupled_weight_decay")
+            or isinstance(group["lr"], torch.Tensor)
+        ):
             return False
         for p in group["params"]:
-            if p.grad is not None and (p.device.type != "cpu" or not state.get(p) or p.grad.is_sparse):
-                return False  # first step (Adam creates the state) or anything unusual: the stock path
+            if p.grad is not None and (
+                p.device.type != "cpu" or not state.get(p) or p.grad.is_sparse
+            ):
+                return (
+                    False  # first step (Adam creates the state) or anything unusual: the stock path
+                )
     return True
 
 
@@ -164,10 +176,21 @@ def adam_step(opt: torch.optim.Optimizer) -> None:
             beta1, beta2 = group["betas"]
             torch._foreach_add_(steps, 1)
             torch._fused_adam_(
-                params, grads, exp_avgs, exp_avg_sqs, [], steps,
-                amsgrad=False, lr=group["lr"], beta1=float(beta1), beta2=float(beta2),
-                weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
-                grad_scale=None, found_inf=None,
+                params,
+                grads,
+                exp_avgs,
+                exp_avg_sqs,
+                [],
+                steps,
+                amsgrad=False,
+                lr=group["lr"],
+                beta1=float(beta1),
+                beta2=float(beta2),
+                weight_decay=group["weight_decay"],
+                eps=group["eps"],
+                maximize=False,
+                grad_scale=None,
+                found_inf=None,
             )
 
 

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import gymnasium
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 from torch import nn
 
 from serlfd_cli.agents.base import (
@@ -49,7 +49,7 @@ class SACConfig(BaseModel):
     lr_alpha: float = Field(
         3e-4, gt=0, description="Adam learning rate of log(alpha) (automatic entropy tuning)."
     )
-    hidden: tuple[int, ...] = Field(
+    hidden: tuple[PositiveInt, ...] = Field(
         (256, 256), description="Hidden layer sizes of the actor and of each critic (ReLU MLPs)."
     )
     gamma: float = Field(

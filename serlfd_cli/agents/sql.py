@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, model_validator
 
 from serlfd_cli.agents.base import (
     AgentBase,
@@ -42,12 +42,14 @@ class SQLConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    channels: tuple[int, ...] = Field(
+    channels: tuple[PositiveInt, ...] = Field(
         CNN_CHANNELS, description="CNN output channels per conv layer (frames only)."
     )
-    kernels: tuple[int, ...] = Field(CNN_KERNELS, description="CNN kernel sizes per conv layer.")
-    strides: tuple[int, ...] = Field(CNN_STRIDES, description="CNN strides per conv layer.")
-    hidden: tuple[int, ...] = Field(
+    kernels: tuple[PositiveInt, ...] = Field(
+        CNN_KERNELS, description="CNN kernel sizes per conv layer."
+    )
+    strides: tuple[PositiveInt, ...] = Field(CNN_STRIDES, description="CNN strides per conv layer.")
+    hidden: tuple[PositiveInt, ...] = Field(
         (512, 512),
         description="Hidden layer sizes of the MLP after the CNN (p and u are concatenated to its input).",
     )
@@ -108,6 +110,14 @@ class SQLConfig(BaseModel):
         gt=0,
         description="Gradient-norm clip of the Q network; none if unset (as the authors).",
     )
+
+    @model_validator(mode="after")
+    def _one_entry_per_conv_layer(self) -> SQLConfig:
+        if not (len(self.channels) == len(self.kernels) == len(self.strides)):
+            raise ValueError(
+                "channels, kernels and strides must have the same length (one per conv layer)"
+            )
+        return self
 
 
 class SQLfD(AgentBase):

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import gymnasium
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 
 from serlfd_cli.agents.base import (
     AgentBase,
@@ -38,7 +38,7 @@ class TD3Config(BaseModel):
 
     lr_actor: float = Field(3e-4, gt=0, description="Adam learning rate of the actor.")
     lr_critic: float = Field(3e-4, gt=0, description="Adam learning rate of the twin critics.")
-    hidden: tuple[int, ...] = Field(
+    hidden: tuple[PositiveInt, ...] = Field(
         (400, 300), description="Hidden layer sizes of the actor and of each critic (ReLU MLPs)."
     )
     gamma: float = Field(

@@ -10,7 +10,10 @@ from serlfd_cli.errors import SerlfdError
 ENV_SPECS: dict[str, tuple[str, dict]] = {  # id -> (entry point, kwargs)
     "serlfd/RobotPushSimple-v0": ("serlfd_cli.envs.robot_env:RobotEnv", {"task": "push-simple"}),
     "serlfd/RobotPush-v0": ("serlfd_cli.envs.robot_env:RobotEnv", {"task": "push"}),
-    "serlfd/RobotRemoveAndPush-v0": ("serlfd_cli.envs.robot_env:RobotEnv", {"task": "remove-and-push"}),
+    "serlfd/RobotRemoveAndPush-v0": (
+        "serlfd_cli.envs.robot_env:RobotEnv",
+        {"task": "remove-and-push"},
+    ),
     "serlfd/Pacman-v0": ("serlfd_cli.envs.pacman:PacmanEnv", {}),
 }
 ENV_IDS: list[str] = list(ENV_SPECS)

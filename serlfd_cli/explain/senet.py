@@ -142,7 +142,9 @@ class SENet(nn.Module):
         self.head = mlp(features, config.hidden, self.n_predicates)
         init_from_generator_(self, generator)
         # the head's layers as a plain tuple: ``forward`` calls them without nn.Module.__call__
-        self._linears: tuple[nn.Linear, ...] = tuple(m for m in self.head if isinstance(m, nn.Linear))
+        self._linears: tuple[nn.Linear, ...] = tuple(
+            m for m in self.head if isinstance(m, nn.Linear)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, *x_shape) -> (B, N)``. Frames are scaled by 1/255 here.

@@ -58,7 +58,9 @@ _EXPLAIN_RE = re.compile(r"(?:^|/)episode_(\d+)\.npz$")
 
 ProfileOption = Annotated[
     str | None,
-    typer.Option("--profile", help="Only runs of this recipe profile (smoke, quick, paper); default: all."),
+    typer.Option(
+        "--profile", help="Only runs of this recipe profile (smoke, quick, paper); default: all."
+    ),
 ]
 LogToMlflowOption = Annotated[
     bool,
@@ -100,7 +102,10 @@ def _histories(uri: str, profile: str | None):
     df = load_histories(uri, profile=profile)
     if df.empty:
         which = f" with profile {profile!r}" if profile is not None else ""
-        raise SerlfdError(f"no finished seed runs{which} in {uri} (see `serlfd runs`)", field="--profile" if profile else None)
+        raise SerlfdError(
+            f"no finished seed runs{which} in {uri} (see `serlfd runs`)",
+            field="--profile" if profile else None,
+        )
     return df
 
 
@@ -185,14 +190,23 @@ def curves_command(
     tracking_uri: TrackingUriOption = None,
     profile: ProfileOption = None,
     minmax: Annotated[
-        bool, typer.Option("--minmax/--no-minmax", help="Band = min..max over seeds instead of mean ± std.")
+        bool,
+        typer.Option(
+            "--minmax/--no-minmax", help="Band = min..max over seeds instead of mean ± std."
+        ),
     ] = False,
     smooth: Annotated[
-        int, typer.Option("--smooth", min=1, help="Trailing moving average over this many episodes (1 = none).")
+        int,
+        typer.Option(
+            "--smooth", min=1, help="Trailing moving average over this many episodes (1 = none)."
+        ),
     ] = 1,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Output stem: writes <out>.png and <out>.pdf (default: <results>/figures/curves[.minmax])."),
+        typer.Option(
+            "--out",
+            help="Output stem: writes <out>.png and <out>.pdf (default: <results>/figures/curves[.minmax]).",
+        ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,
 ) -> None:
@@ -205,7 +219,11 @@ def curves_command(
         from serlfd_cli.plots.curves import plot_curves, save_figure
         from serlfd_cli.plots.data import panel_keys
 
-        stem = out if out is not None else Path(results) / FIGURES_DIR / ("curves.minmax" if minmax else "curves")
+        stem = (
+            out
+            if out is not None
+            else Path(results) / FIGURES_DIR / ("curves.minmax" if minmax else "curves")
+        )
         paths = save_figure(plot_curves(df, minmax=minmax, smooth=smooth), stem)
         for path in paths:
             typer.echo(str(path))
@@ -219,7 +237,10 @@ def table_command(
     profile: ProfileOption = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Output stem: writes <out>.md and <out>.csv (default: <results>/tables/final_scores)."),
+        typer.Option(
+            "--out",
+            help="Output stem: writes <out>.md and <out>.csv (default: <results>/tables/final_scores).",
+        ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,
 ) -> None:
@@ -241,14 +262,22 @@ def table_command(
 
 
 def explain_command(
-    run: Annotated[str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")],
+    run: Annotated[
+        str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")
+    ],
     episode: Annotated[
-        int, typer.Option("--episode", help="Episode K of the run's record explain/episode_<K>.npz, as recorded.")
+        int,
+        typer.Option(
+            "--episode", help="Episode K of the run's record explain/episode_<K>.npz, as recorded."
+        ),
     ],
     results: ResultsOption = Path("results"),
     tracking_uri: TrackingUriOption = None,
     max_steps: Annotated[
-        int, typer.Option("--max-steps", min=1, help="Steps shown (evenly spread, first and last included).")
+        int,
+        typer.Option(
+            "--max-steps", min=1, help="Steps shown (evenly spread, first and last included)."
+        ),
     ] = 8,
     out: Annotated[
         Path | None,
@@ -281,13 +310,17 @@ def explain_command(
                 if available
                 else "it has no explain/ records (written every tracking.rerun_every episodes by variants with an SE-Net)"
             )
-            raise SerlfdError(f"run {run_id} ({run_name}) has no {wanted}; {have}", field="--episode")
+            raise SerlfdError(
+                f"run {run_id} ({run_name}) has no {wanted}; {have}", field="--episode"
+            )
         with tempfile.TemporaryDirectory(prefix="serlfd-explain-") as tmp:
             local = with_retry(client.download_artifacts, run_id, wanted, tmp)
             try:
                 record = load_explanation(local)
             except SerlfdError as err:  # name the artifact, not the temporary copy
-                raise SerlfdError(err.message, path=f"run {run_id}: {wanted}", field=err.field) from None
+                raise SerlfdError(
+                    err.message, path=f"run {run_id}: {wanted}", field=err.field
+                ) from None
         tags = found.data.tags
         meta = record.meta
         if out is None:

@@ -81,7 +81,6 @@ def store_uri(tracking_uri: str | Path) -> str:
     return uri
 
 
-
 def _quoted(value: str, field: str) -> str:
     """``'value'`` for an MLflow search filter; quotes and backslashes are refused."""
     text = str(value)

@@ -21,9 +21,11 @@ its sessions, but SQLite still answers "database is locked" at once when a reade
 transaction has to be upgraded to a writer while another process writes, and the first
 processes to open a fresh file race to create the schema (two of them running the
 migrations at once fails). So every store call goes through :func:`with_retry` (exponential
-backoff with jitter on "database is locked"), and the first open of a SQLite file is done
-under an exclusive ``flock`` on ``<db>.lock``. Retrying ``log_batch`` is idempotent: a metric
-with the same key, step, timestamp and value is de-duplicated by the store.
+backoff with jitter on "database is locked"), and a new SQLite file is created under an
+exclusive ``flock`` on ``<db>.lock``, aside and renamed into place (a process killed during
+MLflow's migrations would otherwise leave a half-made schema no later open accepts).
+Retrying ``log_batch`` is idempotent: a metric with the same key, step, timestamp and value is
+de-duplicated by the store.
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ def sqlite_path(uri: str) -> Path | None:
     """The database file of a ``sqlite:///`` URI (``None`` for other stores and ``:memory:``)."""
     if not uri.startswith("sqlite:///"):
         return None
-    raw = unquote(uri[len("sqlite:///"):].split("?", 1)[0])
+    raw = unquote(uri[len("sqlite:///") :].split("?", 1)[0])
     if not raw or raw == ":memory:":
         return None
     return Path(raw)
@@ -136,7 +138,9 @@ def _is_locked_error(exc: BaseException) -> bool:
 _jitter = random.Random()  # its own generator: never touch the global random state of a run
 
 
-def with_retry(fn: Callable[..., T], *args: Any, attempts: int = 8, base_delay: float = 0.05, **kwargs: Any) -> T:
+def with_retry(
+    fn: Callable[..., T], *args: Any, attempts: int = 8, base_delay: float = 0.05, **kwargs: Any
+) -> T:
     """Call ``fn``; on SQLite "database is locked" wait (0.05 s doubling, jittered) and retry.
 
     Other errors are raised at once; the last locked error is raised after ``attempts`` tries
@@ -168,29 +172,54 @@ def _file_lock(path: Path) -> Iterator[None]:
 
 
 def open_client(tracking_uri: str) -> MlflowClient:
-    """An ``MlflowClient`` for the URI. For SQLite the first open (which creates the schema)
-    is serialized across processes with a file lock next to the database."""
+    """An ``MlflowClient`` for the URI. For SQLite the creation of a new store (its schema) is
+    serialized across processes with a file lock next to the database and atomic (see
+    :func:`_create_sqlite_store`); opening a store that exists takes no lock, so the workers of
+    a grid do not wait for each other's (seconds-long) client start-up."""
     db = sqlite_path(tracking_uri)
     try:
         if db is None:
             return MlflowClient(tracking_uri=tracking_uri)
         db.parent.mkdir(parents=True, exist_ok=True)
         _check_sqlite_file(db)
-        with _file_lock(db.with_name(db.name + ".lock")):
-            return with_retry(MlflowClient, tracking_uri=tracking_uri)
+        if not db.exists():  # only a creation needs the lock: a store that exists is complete
+            with _file_lock(db.with_name(db.name + ".lock")):
+                if not db.exists():
+                    _create_sqlite_store(db)
+        return with_retry(MlflowClient, tracking_uri=tracking_uri)
     except SerlfdError:
         raise
-    except Exception as exc:  # an unknown scheme, an unwritable or corrupt file, a full disk: one line
-        raise SerlfdError(f"cannot open the MLflow tracking store ({_first_line(exc)})", path=tracking_uri) from None
+    except (
+        Exception
+    ) as exc:  # an unknown scheme, an unwritable or corrupt file, a full disk: one line
+        raise SerlfdError(
+            f"cannot open the MLflow tracking store ({_first_line(exc)})", path=tracking_uri
+        ) from None
 
 
 SQLITE_HEADER = b"SQLite format 3\x00"
 
 
+def _create_sqlite_store(db: Path) -> None:
+    """Create MLflow's schema in a hidden file beside ``db``, then rename it into place.
+
+    MLflow's migrations are not one transaction on SQLite: a process killed while they run leaves
+    a half-made schema that every later open refuses ("table _alembic_tmp_... already exists").
+    Built aside and renamed, a store is either complete or absent; a leftover of a killed
+    creation is removed by the next one. (Called under the store's file lock.)"""
+    tmp = db.with_name(f".{db.name}.creating")
+    for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
+        leftover.unlink(missing_ok=True)
+    with_retry(MlflowClient, tracking_uri=f"sqlite:///{tmp}")
+    with tmp.open("rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, db)
+
+
 def _check_sqlite_file(db: Path) -> None:
     """Refuse at once a store SQLite cannot use: MLflow itself retries opening it for ~100 s,
-    printing a warning each time. The folder must take a new file (not full, not read-only) and
-    an existing store must be an SQLite file."""
+    printing a warning each time. An existing store must be an SQLite file; for a new one the
+    folder must take a file (not full, not read-only)."""
     if db.exists():
         if not db.is_file():
             raise SerlfdError("the MLflow store is not a file", path=db)
@@ -198,11 +227,14 @@ def _check_sqlite_file(db: Path) -> None:
             head = fh.read(len(SQLITE_HEADER))
         if head and head != SQLITE_HEADER:
             raise SerlfdError("not an SQLite database (a corrupt MLflow store?)", path=db)
+        return
     probe = db.with_name(f".{db.name}.probe")
     try:
         probe.write_bytes(b"0" * 4096)
     except OSError as exc:
-        raise SerlfdError(f"cannot write the MLflow store's folder ({exc.strerror or exc})", path=db.parent) from None
+        raise SerlfdError(
+            f"cannot write the MLflow store's folder ({exc.strerror or exc})", path=db.parent
+        ) from None
     finally:
         probe.unlink(missing_ok=True)
 
@@ -225,7 +257,12 @@ def git_state() -> tuple[str, str]:
     root = Path(serlfd_cli.__file__).resolve().parents[1]
     try:
         commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5, check=True
+            ["git", "rev-parse", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown", "unknown"
@@ -234,7 +271,11 @@ def git_state() -> tuple[str, str]:
     try:
         status = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root, capture_output=True, text=True, timeout=10, check=True,
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
         ).stdout.strip()
         dirty = "true" if status else "false"
     except (OSError, subprocess.SubprocessError):
@@ -413,8 +454,10 @@ class MlflowTracker:
                 # Another worker created it between our lookup and our create.
                 exp = with_retry(self.client.get_experiment_by_name, name)
                 if exp is None:
-                    raise SerlfdError(f"cannot create MLflow experiment {name!r}: {exc.message}",
-                                      path=self.tracking_uri) from None
+                    raise SerlfdError(
+                        f"cannot create MLflow experiment {name!r}: {exc.message}",
+                        path=self.tracking_uri,
+                    ) from None
                 exp_id = exp.experiment_id
         else:
             exp_id = exp.experiment_id
@@ -447,7 +490,9 @@ class MlflowTracker:
         try:
             run = with_retry(self.client.get_run, run_id)
         except MlflowException:
-            raise SerlfdError(f"no MLflow run {run_id!r} in {self.tracking_uri}", field=field) from None
+            raise SerlfdError(
+                f"no MLflow run {run_id!r} in {self.tracking_uri}", field=field
+            ) from None
         if run.info.lifecycle_stage == "deleted":
             raise SerlfdError(f"MLflow run {run_id!r} is deleted", field=field)
         return run
@@ -481,7 +526,12 @@ class MlflowTracker:
             entities = [Param(k, _param_value(v)) for k, v in params.items()]
             for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
                 with_retry(self.client.log_batch, run_id, params=chunk, synchronous=True)
-            with_retry(self.client.log_text, run_id, recipe_yaml(recipe, variant_name, seed, profile), "recipe.yaml")
+            with_retry(
+                self.client.log_text,
+                run_id,
+                recipe_yaml(recipe, variant_name, seed, profile),
+                "recipe.yaml",
+            )
         except BaseException:
             with contextlib.suppress(Exception):
                 self.client.set_terminated(run_id, "FAILED")
@@ -531,7 +581,9 @@ class MlflowTracker:
             try:
                 number = float(value)
             except (TypeError, ValueError):
-                raise SerlfdError(f"metric value {value!r} at episode {step} is not a number", field=key) from None
+                raise SerlfdError(
+                    f"metric value {value!r} at episode {step} is not a number", field=key
+                ) from None
             append(Metric(key, number, timestamp, step))
 
     @property
@@ -556,7 +608,9 @@ class MlflowTracker:
     # -- tags, artifacts, end ------------------------------------------------------------
 
     def set_tag(self, key: str, value: Any, run_id: str | None = None) -> None:
-        with_retry(self.client.set_tag, run_id or self._current(), key, _tag_value(value), synchronous=True)
+        with_retry(
+            self.client.set_tag, run_id or self._current(), key, _tag_value(value), synchronous=True
+        )
 
     def set_tags(self, tags: Mapping[str, Any], run_id: str | None = None) -> None:
         entities = [RunTag(k, _tag_value(v)) for k, v in tags.items()]
@@ -564,7 +618,9 @@ class MlflowTracker:
         for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
             with_retry(self.client.log_batch, target, tags=chunk, synchronous=True)
 
-    def log_artifact(self, path: Path | str, artifact_path: str | None = None, run_id: str | None = None) -> None:
+    def log_artifact(
+        self, path: Path | str, artifact_path: str | None = None, run_id: str | None = None
+    ) -> None:
         """Upload a file (or a folder) to the run's artifacts, under ``artifact_path``."""
         path = Path(path)
         if not path.exists():
@@ -579,7 +635,9 @@ class MlflowTracker:
         """End a run: ``"FINISHED" | "FAILED" | "KILLED"``. Ending the current run flushes it
         first (a failing flush still ends the run, then raises)."""
         if status not in TERMINAL_STATUSES:
-            raise SerlfdError(f"unknown run status {status!r}; use {', '.join(TERMINAL_STATUSES)}", field="status")
+            raise SerlfdError(
+                f"unknown run status {status!r}; use {', '.join(TERMINAL_STATUSES)}", field="status"
+            )
         target = run_id or self._current()
         error: BaseException | None = None
         if target == self.run_id:
@@ -606,4 +664,3 @@ class MlflowTracker:
             status = "KILLED" if issubclass(exc_type, KeyboardInterrupt) else "FAILED"
             with contextlib.suppress(Exception):
                 self.set_terminated(status)
-

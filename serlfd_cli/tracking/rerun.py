@@ -63,14 +63,20 @@ def _to_image(frame: np.ndarray) -> tuple[np.ndarray, str]:
     if a.ndim == 2:
         return a, "L"
     if a.ndim != 3:
-        raise SerlfdError(f"camera frame has shape {a.shape}; expected H x W, H x W x C or C x H x W", field="frame")
+        raise SerlfdError(
+            f"camera frame has shape {a.shape}; expected H x W, H x W x C or C x H x W",
+            field="frame",
+        )
     if a.shape[-1] not in (1, 3, 4):
         if a.shape[0] in (1, 3, 4):
             a = np.moveaxis(a, 0, -1)
         elif a.shape[0] % 3 == 0:
             a = np.moveaxis(a[-3:], 0, -1)
         else:
-            raise SerlfdError(f"camera frame has shape {a.shape}; expected H x W, H x W x C or C x H x W", field="frame")
+            raise SerlfdError(
+                f"camera frame has shape {a.shape}; expected H x W, H x W x C or C x H x W",
+                field="frame",
+            )
     channels = a.shape[-1]
     if channels == 1:
         return a[..., 0], "L"
@@ -95,7 +101,9 @@ class RerunRecorder:
         self.path = Path(path).expanduser().resolve()
         self.predicate_names = tuple(str(n) for n in predicate_names)
         if len(set(self.predicate_names)) != len(self.predicate_names):
-            raise SerlfdError(f"predicate names repeat: {self.predicate_names}", field="predicate_names")
+            raise SerlfdError(
+                f"predicate names repeat: {self.predicate_names}", field="predicate_names"
+            )
         parts = [rr.escape_entity_path_part(n) for n in self.predicate_names]
         if "bar" in parts:  # utilities/bar is the bar chart
             raise SerlfdError("a predicate may not be named 'bar'", field="predicate_names")
@@ -113,7 +121,9 @@ class RerunRecorder:
 
     def _log_series_names(self) -> None:
         rec = self._rec
-        for name, p_path, u_path in zip(self.predicate_names, self._predicate_paths, self._utility_paths, strict=True):
+        for name, p_path, u_path in zip(
+            self.predicate_names, self._predicate_paths, self._utility_paths, strict=True
+        ):
             rec.log(p_path, rr.SeriesLines(names=name), static=True)
             rec.log(u_path, rr.SeriesLines(names=f"u({name})"), static=True)
         rec.log(REWARD_ENV, rr.SeriesLines(names="env reward"), static=True)
@@ -123,7 +133,8 @@ class RerunRecorder:
         v = np.asarray(values, dtype=np.float64).reshape(-1)
         if v.shape[0] != len(self.predicate_names):
             raise SerlfdError(
-                f"{what} has {v.shape[0]} values for {len(self.predicate_names)} predicates", field=what
+                f"{what} has {v.shape[0]} values for {len(self.predicate_names)} predicates",
+                field=what,
             )
         return v
 
@@ -213,7 +224,9 @@ def read_recording(path: Path | str) -> RecordingContents:
         raise SerlfdError(f"not a readable Rerun recording ({exc})", path=path) from None
     if not stores:
         raise SerlfdError("file holds no Rerun recording", path=path)
-    contents = RecordingContents(application_id=stores[0].application_id, recording_id=stores[0].recording_id)
+    contents = RecordingContents(
+        application_id=stores[0].application_id, recording_id=stores[0].recording_id
+    )
     for chunk in reader.stream(store=stores[0]):
         entity = chunk.entity_path.lstrip("/")
         if entity.startswith("__"):

@@ -1,0 +1,233 @@
+"""The hot-path shortcuts give bit-identical results to the plain PyTorch / numpy code they replace.
+
+Each shortcut (scripts/bench.py measures what it saves) is checked against the stock path it
+stands for: the fused-Adam fast step, critic weights frozen during the actor loss, the MLP and
+SE-Net forwards that bypass ``nn.Module.__call__``, the twin critic's shared input, and replay
+state dicts handed out as memory-sharing tensors.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+from serlfd_cli.agents import AgentBatch, SACConfig, SACfD, TD3Config, TD3fD
+from serlfd_cli.agents.base import _fast_adam_ok, adam_step, frozen_copy, no_param_grads, zero_grads
+from serlfd_cli.agents.networks import MLP, TwinCritic
+from serlfd_cli.explain.senet import SENet, SENetConfig
+from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay, ReplayConfig
+
+torch.set_num_threads(1)
+BOX = gymnasium.spaces.Box(-1.0, 1.0, (4,), np.float32)
+
+
+def _mlps(seed: int = 0) -> tuple[torch.nn.Module, torch.nn.Module]:
+    torch.manual_seed(seed)
+    a = torch.nn.Sequential(MLP(7, 3, (16, 8)), MLP(3, 2, (5,)))
+    return a, copy.deepcopy(a)
+
+
+def test_adam_step_is_bitwise_the_stock_fused_step():
+    a, b = _mlps()
+    opt_a = torch.optim.Adam(a.parameters(), lr=1e-2, weight_decay=1e-5, fused=True)
+    opt_b = torch.optim.Adam(b.parameters(), lr=1e-2, weight_decay=1e-5, fused=True)
+    g = torch.Generator().manual_seed(1)
+    for step in range(6):
+        x = torch.randn(32, 7, generator=g)
+        for net, opt in ((a, opt_a), (b, opt_b)):
+            opt.zero_grad(set_to_none=True) if net is a else zero_grads(opt)
+            net(x).pow(2).mean().backward()
+        assert _fast_adam_ok(opt_b) == (step > 0)  # the first step creates the state: stock path
+        opt_a.step()
+        adam_step(opt_b)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(p, q)
+    sa, sb = opt_a.state_dict(), opt_b.state_dict()
+    for k in sa["state"]:
+        for name in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(sa["state"][k][name], sb["state"][k][name])
+
+
+def test_adam_step_falls_back_to_the_stock_step_when_it_must():
+    a, _ = _mlps()
+    opt = torch.optim.Adam(a.parameters(), lr=1e-2, fused=True)
+    a(torch.randn(4, 7)).sum().backward()
+    adam_step(opt)
+    calls = []
+    opt.register_step_post_hook(lambda *args: calls.append(1))
+    assert not _fast_adam_ok(opt)
+    adam_step(opt)
+    assert calls == [1]
+    assert not _fast_adam_ok(torch.optim.Adam(a.parameters(), lr=1e-2, amsgrad=True))
+    assert not _fast_adam_ok(torch.optim.SGD(a.parameters(), lr=1e-2))
+
+
+def test_no_param_grads_gives_the_same_actor_gradient_and_restores_requires_grad():
+    torch.manual_seed(0)
+    critic, actor = MLP(6, 1, (16,)), MLP(4, 2, (8,))
+    x = torch.randn(10, 4)
+    grads = []
+    for freeze in (False, True):
+        actor.zero_grad(set_to_none=True)
+        critic.zero_grad(set_to_none=True)
+        params = list(critic.parameters())
+        if freeze:
+            with no_param_grads(params):
+                critic(torch.cat([x, actor(x)], 1)).mean().backward()
+            assert all(p.grad is None for p in params)
+        else:
+            critic(torch.cat([x, actor(x)], 1)).mean().backward()
+        grads.append([p.grad.clone() for p in actor.parameters()])
+    for g1, g2 in zip(*grads, strict=True):
+        assert torch.equal(g1, g2)
+    assert all(p.requires_grad for p in critic.parameters())
+    with pytest.raises(RuntimeError), no_param_grads(list(critic.parameters())):
+        raise RuntimeError("boom")
+    assert all(p.requires_grad for p in critic.parameters())
+
+
+def test_mlp_forward_equals_its_sequential_and_copies_use_their_own_layers():
+    torch.manual_seed(0)
+    mlp = MLP(5, 2, (7, 3))
+    x = torch.randn(9, 5)
+    assert torch.equal(mlp(x), mlp.net(x))
+    target = frozen_copy(mlp)
+    assert target._linears[0] is target.net[0] and target._linears[0] is not mlp.net[0]
+    with torch.no_grad():
+        target.net[0].weight.add_(1.0)
+    assert torch.equal(target(x), target.net(x))
+    assert not torch.equal(target(x), mlp(x))
+
+
+def test_twin_critic_shared_input_equals_the_two_heads_called_alone():
+    torch.manual_seed(0)
+    twin = TwinCritic((6,), 3, 2, (16, 8))
+    x, z, a = torch.randn(5, 6), torch.randn(5, 3), torch.randn(5, 2)
+    q1, q2 = twin(x, z, a)
+    assert torch.equal(q1, twin.q1(x, z, a)) and torch.equal(q2, twin.q2(x, z, a))
+
+
+def test_senet_forward_equals_its_head():
+    net = SENet((12,), 4, SENetConfig(hidden=(16, 8)), torch.Generator().manual_seed(0))
+    x = torch.randn(7, 12)
+    assert torch.equal(net(x), net.head(x))
+
+
+@pytest.mark.parametrize(
+    "cls, cfg", [(TD3fD, TD3Config(hidden=(32, 16))), (SACfD, SACConfig(hidden=(32, 16)))]
+)
+def test_agent_checkpoint_round_trip_after_fast_updates(cls, cfg):
+    rng = np.random.default_rng(0)
+
+    def batch() -> AgentBatch:
+        B = 16
+        return AgentBatch.from_numpy(
+            {
+                "x": rng.normal(size=(B, 6)).astype(np.float32),
+                "z": rng.normal(size=(B, 2)).astype(np.float32),
+                "a": rng.uniform(-1, 1, (B, 4)).astype(np.float32),
+                "r1": rng.normal(size=B),
+                "x1": rng.normal(size=(B, 6)).astype(np.float32),
+                "z1": rng.normal(size=(B, 2)).astype(np.float32),
+                "done1": np.zeros(B, np.float32),
+                "rn": rng.normal(size=B),
+                "xn": rng.normal(size=(B, 6)).astype(np.float32),
+                "zn": rng.normal(size=(B, 2)).astype(np.float32),
+                "donen": np.zeros(B, np.float32),
+                "gamma_n": np.full(B, 0.95),
+                "weights": np.ones(B),
+                "is_demo": np.zeros(B, bool),
+            }
+        )
+
+    a = cls(cfg, (6,), 2, BOX, "cpu", torch.Generator().manual_seed(3))
+    for _ in range(5):
+        a.update(batch())
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    b = cls(cfg, (6,), 2, BOX, "cpu", torch.Generator().manual_seed(99))
+    b.load_state_dict(torch.load(buf, weights_only=False))
+    for _ in range(4):
+        bt = batch()
+        (ma, pa), (mb, pb) = a.update(bt), b.update(bt)
+        assert ma == mb and np.array_equal(pa, pb)
+
+
+def _replay(capacity: int = 300) -> PrioritizedReplay:
+    rb = PrioritizedReplay(
+        ReplayConfig(capacity=capacity, n_step=3),
+        (5,),
+        np.float32,
+        2,
+        (4,),
+        np.float32,
+        rng=np.random.default_rng(0),
+    )
+    g = np.random.default_rng(1)
+    for _ in range(4):
+        T = 20
+        rb.add_episode(
+            x=g.normal(size=(T, 5)),
+            p=np.ones((T, 2)),
+            a=g.uniform(-1, 1, (T, 4)),
+            r=g.normal(size=T),
+            x2=g.normal(size=(T, 5)),
+            p2=np.ones((T, 2)),
+            terminated=np.zeros(T, bool),
+        )
+    s = rb.sample(8)
+    rb.update_priorities(s.idx, g.random(8))
+    return rb
+
+
+def test_replay_state_dict_shares_memory_and_round_trips_through_torch_save():
+    a = _replay()
+    state = a.state_dict()
+    assert isinstance(state["arrays"]["x"], torch.Tensor)
+    assert np.shares_memory(np.asarray(state["arrays"]["x"]), a.x)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    b = _replay()
+    b.load_state_dict(torch.load(buf, weights_only=False))
+    np.testing.assert_array_equal(a.tree._sum, b.tree._sum)
+    a.rng, b.rng = np.random.default_rng(5), np.random.default_rng(5)
+    sa, sb = a.sample(16), b.sample(16)
+    np.testing.assert_array_equal(sa.idx, sb.idx)
+    np.testing.assert_array_equal(sa.weights, sb.weights)
+    # a state made of numpy arrays (checkpoints written before) still loads
+    old = {
+        **state,
+        "priorities": np.asarray(state["priorities"]).copy(),
+        "arrays": {k: np.asarray(v).copy() for k, v in state["arrays"].items()},
+    }
+    c = _replay()
+    c.load_state_dict(old)
+    np.testing.assert_array_equal(c.x, a.x)
+
+
+def test_outcome_state_dict_is_tensors_and_round_trips():
+    a = OutcomeBuffer(50, (3,), np.float32, 2, (4,), np.float32, rng=np.random.default_rng(0))
+    a.add_episode(
+        np.ones((10, 3)),
+        np.ones((10, 2)),
+        np.zeros((10, 4)),
+        np.zeros(10),
+        np.ones((10, 3)),
+        np.ones((10, 2)),
+    )
+    state = a.state_dict()
+    assert all(isinstance(v, torch.Tensor) for v in state["arrays"].values())
+    b = OutcomeBuffer(50, (3,), np.float32, 2, (4,), np.float32, rng=np.random.default_rng(0))
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    b.load_state_dict(torch.load(buf, weights_only=False))
+    assert len(b) == 10
+    np.testing.assert_array_equal(b.x, a.x)
