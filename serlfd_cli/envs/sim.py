@@ -128,6 +128,17 @@ class PyBulletSim:
             rgbaColor=list(rgba),
             physicsClientId=self.cid,
         )
+        return self._body(col, vis, mass, position, lateral_friction)
+
+    def _body(
+        self,
+        col: int,
+        vis: int,
+        mass: float,
+        position: Sequence[float],
+        lateral_friction: float | None,
+    ) -> int:
+        """One rigid body from a collision and a visual shape (the create_* methods share it)."""
         body = pb.createMultiBody(
             baseMass=mass,
             baseCollisionShapeIndex=col,
@@ -159,16 +170,7 @@ class PyBulletSim:
             rgbaColor=list(rgba),
             physicsClientId=self.cid,
         )
-        body = pb.createMultiBody(
-            baseMass=mass,
-            baseCollisionShapeIndex=col,
-            baseVisualShapeIndex=vis,
-            basePosition=list(position),
-            physicsClientId=self.cid,
-        )
-        if lateral_friction is not None:
-            self.set_friction(body, lateral_friction)
-        return body
+        return self._body(col, vis, mass, position, lateral_friction)
 
     def create_ring(
         self,
@@ -218,16 +220,7 @@ class PyBulletSim:
             rgbaColors=[list(rgba)] * n,
             physicsClientId=self.cid,
         )
-        body = pb.createMultiBody(
-            baseMass=mass,
-            baseCollisionShapeIndex=col,
-            baseVisualShapeIndex=vis,
-            basePosition=list(position),
-            physicsClientId=self.cid,
-        )
-        if lateral_friction is not None:
-            self.set_friction(body, lateral_friction)
-        return body
+        return self._body(col, vis, mass, position, lateral_friction)
 
     def set_friction(self, body: int, lateral: float, link: int = -1) -> None:
         pb.changeDynamics(body, link, lateralFriction=float(lateral), physicsClientId=self.cid)
