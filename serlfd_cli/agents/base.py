@@ -100,6 +100,25 @@ class Agent(Protocol):
     def to(self, device: str | torch.device) -> Agent: ...
 
 
+def one_and_n_step_targets(
+    target, batch: AgentBatch, gamma: float, *extra
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(y1, yn): the 1-step and n-step TD targets from one batched forward of ``target``.
+
+    ``target(r, x', z', done, discount, *extra)`` computes ``r + discount * (1 - done) * V(s')``;
+    the 1-step half discounts by ``gamma``, the n-step half by the batch's ``gamma_n``.
+    """
+    b = batch
+    return target(
+        torch.cat([b.r1, b.rn]),
+        torch.cat([b.x1, b.xn]),
+        torch.cat([b.z1, b.zn]),
+        torch.cat([b.done1, b.donen]),
+        torch.cat([torch.full_like(b.gamma_n, gamma), b.gamma_n]),
+        *extra,
+    ).chunk(2)
+
+
 def make_adam(
     params: Iterable[nn.Parameter], lr: float, weight_decay: float = 0.0, eps: float = 1e-8
 ) -> torch.optim.Adam:

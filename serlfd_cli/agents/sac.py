@@ -30,6 +30,7 @@ from serlfd_cli.agents.base import (
     frozen_copy,
     make_adam,
     no_param_grads,
+    one_and_n_step_targets,
     polyak_update,
     zero_grads,
 )
@@ -204,14 +205,7 @@ class SACfD(AgentBase):
         self.n_updates += 1
         alpha = self.alpha
         # 1-step and n-step targets in one batched forward of the actor and the target critics
-        y1, yn = self._target(
-            torch.cat([b.r1, b.rn]),
-            torch.cat([b.x1, b.xn]),
-            torch.cat([b.z1, b.zn]),
-            torch.cat([b.done1, b.donen]),
-            torch.cat([torch.full_like(b.gamma_n, c.gamma), b.gamma_n]),
-            alpha,
-        ).chunk(2)
+        y1, yn = one_and_n_step_targets(self._target, b, c.gamma, alpha)
 
         q1, q2 = self.critic(b.x, b.z, b.a)
         td1 = q1 - y1

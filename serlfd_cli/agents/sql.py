@@ -26,6 +26,7 @@ from serlfd_cli.agents.base import (
     clip_grads,
     frozen_copy,
     make_adam,
+    one_and_n_step_targets,
     polyak_update,
 )
 from serlfd_cli.agents.networks import (
@@ -188,13 +189,7 @@ class SQLfD(AgentBase):
         c, b = self.config, batch
         self.n_updates += 1
         # 1-step and n-step targets in one batched forward of the target network
-        y1, yn = self._target(
-            torch.cat([b.r1, b.rn]),
-            torch.cat([b.x1, b.xn]),
-            torch.cat([b.z1, b.zn]),
-            torch.cat([b.done1, b.donen]),
-            torch.cat([torch.full_like(b.gamma_n, c.gamma), b.gamma_n]),
-        ).chunk(2)
+        y1, yn = one_and_n_step_targets(self._target, b, c.gamma)
 
         q_all = self.q(b.x, b.z)
         a = b.a.long().reshape(-1, 1)

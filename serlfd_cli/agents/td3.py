@@ -25,6 +25,7 @@ from serlfd_cli.agents.base import (
     frozen_copy,
     make_adam,
     no_param_grads,
+    one_and_n_step_targets,
     polyak_update,
     zero_grads,
 )
@@ -200,13 +201,7 @@ class TD3fD(AgentBase):
         c, b = self.config, batch
         self.n_updates += 1
         # 1-step and n-step targets in one batched forward of the target networks
-        y1, yn = self._target(
-            torch.cat([b.r1, b.rn]),
-            torch.cat([b.x1, b.xn]),
-            torch.cat([b.z1, b.zn]),
-            torch.cat([b.done1, b.donen]),
-            torch.cat([torch.full_like(b.gamma_n, c.gamma), b.gamma_n]),
-        ).chunk(2)
+        y1, yn = one_and_n_step_targets(self._target, b, c.gamma)
 
         q1, q2 = self.critic(b.x, b.z, b.a)
         td1 = q1 - y1
