@@ -49,11 +49,9 @@ profiles:
     senet.failure_capacity: 1000
     senet.batch_size: 16
   quick:
-    # A 2-core CPU budget (about 50 minutes for the whole quick grid): fewer episodes and one
-    # update per env step instead of two, the same for every variant.
-    train.episodes: 300
-    train.updates_per_step: 1
-    train.initial_random_steps: 2000
-    tracking.rerun_every: 50
+    # Claim 1 on a 2-core CPU (make reproduce-paper): 1,000 episodes at the paper's settings
+    # (2 updates per env step, 5,000 random steps), where TD3fD and TD3fD+SE separate.
+    train.episodes: 1000
+    tracking.rerun_every: 100
     tracking.checkpoint_every: 50
   paper: {}

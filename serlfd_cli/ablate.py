@@ -37,6 +37,7 @@ class Job:
     resume: str | None  # a run folder to continue, or None for a fresh run
     device: str
     threads: int
+    label: str | None = None
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -56,6 +57,7 @@ def run_job(job: Job) -> dict[str, Any]:
         resume=job.resume,
         parent_run_id=job.parent_run_id,
         quiet=True,
+        label=job.label,
     )
     return {"variant": job.variant, "seed": job.seed, **summary}
 
@@ -96,6 +98,8 @@ def plan(
     tracking_uri: str | None,
     workers: int,
     device: str,
+    label: str | None = None,
+    threads: int | None = None,
 ) -> tuple[list[Job], list[tuple[str, int, str]], str]:
     """Find the parent run and decide, per cell, skip / resume / fresh. Returns (jobs, skipped, parent)."""
     from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
@@ -104,7 +108,7 @@ def plan(
 
     tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
     digest = recipe.digest()
-    parent_name = f"ablation {profile} {digest[:8]}"
+    parent_name = f"ablation {profile} {digest[:8]}" + (f" {label}" if label else "")
     experiment = experiment_name(recipe.domain, recipe.agent)
     exp_id = tracker.experiment_id(recipe.domain, recipe.agent)
     parents = with_retry(
@@ -119,12 +123,20 @@ def plan(
         parent_id = tracker.start_parent(recipe.domain, recipe.agent, profile, parent_name)
         tracker.set_tags({ABLATION_TAG: digest, RECIPE_DIGEST_TAG: digest}, run_id=parent_id)
 
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = threads or max(1, (os.cpu_count() or 1) // workers)
     jobs, skipped = [], []
     for variant in variants:
+        run_label = label_for(label, variant)
         for seed in seeds:
             run = find_run(
-                tracker.client, experiment, recipe.domain, recipe.agent, variant, seed, profile
+                tracker.client,
+                experiment,
+                recipe.domain,
+                recipe.agent,
+                variant,
+                seed,
+                profile,
+                label=run_label,
             )
             resume = None
             if run is not None and run.data.tags.get(RECIPE_DIGEST_TAG) == digest:
@@ -148,9 +160,15 @@ def plan(
                     resume,
                     device,
                     threads,
+                    run_label,
                 )
             )
     return jobs, skipped, parent_id
+
+
+def label_for(label: str | None, variant: str) -> str:
+    """A run's label from ``--label``: the variant's name when none, ``{variant}`` filled in."""
+    return variant if not label else label.replace("{variant}", variant)
 
 
 def execute(
@@ -221,8 +239,13 @@ def ablate(
     overrides: tuple[str, ...] = (),
     device: str = "cpu",
     on_done=None,
+    label: str | None = None,
+    threads: int | None = None,
 ) -> dict[str, Any]:
-    """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}."""
+    """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}.
+
+    ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
+    several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
     from serlfd_cli.runner import resolve_device
     from serlfd_cli.train import check_writable
 
@@ -234,10 +257,23 @@ def ablate(
     if executor not in EXECUTORS:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
     names, seed_list = parse_variants(variants), parse_seeds(seeds)
+    if label and len(names) > 1 and "{variant}" not in label:
+        raise SerlfdError(
+            f"one label {label!r} for {len(names)} variants; put {{variant}} in it", field="--label"
+        )
     resolve_device(device)
     check_writable(Path(results))
     jobs, skipped, parent = plan(
-        recipe, names, seed_list, profile, Path(results), tracking_uri, workers, device
+        recipe,
+        names,
+        seed_list,
+        profile,
+        Path(results),
+        tracking_uri,
+        workers,
+        device,
+        label,
+        threads,
     )
     ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
     from serlfd_cli.tracking.mlflow import MlflowTracker

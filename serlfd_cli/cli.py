@@ -66,6 +66,9 @@ def train(
         None,
         help="Continue a killed run: its MLflow run id (or prefix, or name) or its run folder.",
     ),
+    label: str | None = typer.Option(
+        None, help="Group the run under this name instead of the variant's (e.g. se-frozen)."
+    ),
 ) -> None:
     """Train one seed of one variant (Algorithm 1) with a live progress bar."""
     from serlfd_cli.recipes import load_recipe, recipe_path
@@ -87,7 +90,7 @@ def train(
             path=path,
             field="domain",
         )
-    run_training(loaded, get_variant(variant), seed, profile, results, **common)
+    run_training(loaded, get_variant(variant), seed, profile, results, label=label, **common)
 
 
 def _register_tracking() -> None:
@@ -106,7 +109,12 @@ _register_tracking()
 
 
 def _register_plots() -> None:
-    from serlfd_cli.plots.cli import curves_command, explain_command, table_command
+    from serlfd_cli.plots.cli import (
+        curves_command,
+        diagnostics_command,
+        explain_command,
+        table_command,
+    )
 
     plot = typer.Typer(
         help="Regenerate the paper's figures and table from tracked runs.", no_args_is_help=True
@@ -115,6 +123,10 @@ def _register_plots() -> None:
         "curves",
         help="Learning curves: one panel per (domain, agent), one curve per variant, mean and std (or --minmax) over seeds.",
     )(curves_command)
+    plot.command(
+        "diagnostics",
+        help="SE-Net diagnostics over episodes (held-out discriminator, logit parts, shaping, |u|, explanation accuracy): one figure per (domain, agent), mean and std over seeds per group of runs.",
+    )(diagnostics_command)
     plot.command(
         "table",
         help="Final scores per (domain, agent, variant): mean, std, IQM, 95% bootstrap CI, beside the paper's.",
@@ -154,6 +166,12 @@ def ablate(
         [], "--set", help="Override a recipe field for every run of the grid (repeatable)."
     ),
     device: str = typer.Option("cpu", help="Torch device for every run."),
+    label: str | None = typer.Option(
+        None,
+        help="Group the runs under this name instead of the variant's (figures, tables, resume): "
+        "e.g. --variants se --set senet.updates_per_episode=0 --label se-frozen; with several "
+        "variants put {variant} in it.",
+    ),
 ) -> None:
     """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent."""
     from rich.console import Console
@@ -185,6 +203,7 @@ def ablate(
         tuple(set_),
         device,
         on_done=on_done,
+        label=label,
     )
     for variant, seed, run_id in out["skipped"]:
         console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")

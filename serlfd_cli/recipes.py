@@ -55,6 +55,16 @@ class TrainConfig(BaseModel):
         ge=0,
         description="Environment steps of uniformly random actions rolled out before training (the K random episodes of Algorithm 1).",
     )
+    updates_during_random: bool = Field(
+        False,
+        description="Also update the agent (updates_per_step per env step) during the initial "
+        "random rollouts; Algorithm 1 only rolls them out.",
+    )
+    step_cost: float = Field(
+        0.0,
+        description="A constant added to the agent's reward every step (a control for the "
+        "shaping's mean; the score never includes it). 0: none, as in the paper.",
+    )
     score_window: int = Field(
         100, ge=1, description="Episodes averaged for the reported score (the curves' y value)."
     )

@@ -741,6 +741,14 @@ class OutcomeBuffer:
         A = self._arrays
         return OutcomeBatch(idx=idx, **{k: A[k][idx] for k in self.FIELDS})
 
+    def newest(self, n: int) -> OutcomeBatch:
+        """The ``n`` most recently added transitions (all of them when fewer), oldest first; no
+        random draw, so evaluating on them leaves the run's generator alone."""
+        n = min(int(n), self._size)
+        idx = (self._ptr - n + np.arange(n)) % self.capacity
+        A = self._arrays
+        return OutcomeBatch(idx=idx, **{k: A[k][idx] for k in self.FIELDS})
+
     def state_dict(self) -> dict[str, Any]:
         """Rows, size and pointer; array entries are tensors sharing the buffer's memory
         (``_shared``), serialize them before the next write."""

@@ -30,10 +30,11 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def new_run_dir(results: Path, recipe: Recipe, variant: Variant, seed: int, profile: str) -> Path:
-    name = (
-        f"{recipe.domain}_{recipe.agent}_{variant.name}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
-    )
+def new_run_dir(
+    results: Path, recipe: Recipe, variant: Variant, seed: int, profile: str, label: str | None = None
+) -> Path:
+    group = label or variant.name
+    name = f"{recipe.domain}_{recipe.agent}_{group}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
     return Path(results) / "runs" / name
 
 
@@ -114,6 +115,7 @@ def run_training(
     resume: str | None = None,
     parent_run_id: str | None = None,
     quiet: bool = False,
+    label: str | None = None,
 ) -> dict[str, float]:
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
     from serlfd_cli.train import (
@@ -147,7 +149,7 @@ def run_training(
                 run_dir
             )  # killed before its first checkpoint: the one-line refusal, now
     else:
-        run_dir = new_run_dir(results, recipe, variant, seed, profile)
+        run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
 
     console = Console(stderr=True, quiet=quiet)
     console.print(
@@ -188,6 +190,7 @@ def run_training(
             parent_run_id=parent_run_id,
             resume=resume is not None,
             progress=progress,
+            label=label,
         )
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
     console.print(

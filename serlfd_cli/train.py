@@ -31,14 +31,20 @@ from serlfd_cli.agents.sql import SQLfD
 from serlfd_cli.agents.td3 import TD3fD
 from serlfd_cli.demos import Trajectory, load_demos
 from serlfd_cli.envs import make_env, split_observation
+from serlfd_cli.envs.predicates import EXPLANATION_KEYS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, airl_reward
-from serlfd_cli.explain.shaping import potential, shaping_term
+from serlfd_cli.explain.shaping import shaping_term
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
 from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RERUN_PATH_TAG, RUN_DIR_TAG
 from serlfd_cli.variants import Variant
+
+
+HELDOUT_CAPACITY = 20_000  # transitions per class kept in the SE-Net's held-out slice
+HELDOUT_EVAL = 512  # the newest this many held-out transitions per class are evaluated
+SWAPPED_LAYOUT = "yellow_on_L1"  # the demonstrations are all blue_on_L1
 
 
 @dataclass
@@ -135,13 +141,39 @@ class Trainer:
         if variant.uses_se:
             mode = "imitation" if variant.reward == "discriminator" else "outcome"
             self.explainer = SelfExplainer(
-                self.x_shape, n_pred, recipe.senet, self.rng.torch, mode=mode, device=device
+                self.x_shape,
+                n_pred,
+                recipe.senet,
+                self.rng.torch,
+                mode=mode,
+                predicate_names=self.predicate_names,
+                device=device,
             )
 
         buf = (self.x_shape, self.x_dtype, n_pred, a_shape, a_dtype)
         self.replay = PrioritizedReplay(recipe.replay, *buf, rng=self.rng.np)
         self.success_buf = OutcomeBuffer(recipe.senet.success_capacity, *buf, rng=self.rng.np)
         self.failure_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
+        # The SE-Net's held-out slice: every k-th episode of each class (never sampled).
+        self.holdout_every = recipe.senet.holdout_every if self.explainer is not None else 0
+        self.heldout = {"success": None, "failure": None}
+        if self.holdout_every:
+            self.heldout = {
+                k: OutcomeBuffer(HELDOUT_CAPACITY, *buf, rng=self.rng.np) for k in self.heldout
+            }
+        self.filed = {"success": 0, "failure": 0}
+        # The task's true predicates and their distractors (None for Pacman).
+        keys = EXPLANATION_KEYS.get(recipe.domain)
+        index = {name: i for i, name in enumerate(self.predicate_names)}
+        self.goal_predicates = None if keys is None else [index[t] for t, _ in keys]
+        self.explanation_pairs = (
+            None if keys is None else [(index[t], index[d]) for t, ds in keys for d in ds]
+        )
+        self.probe_x = None
+        if self.explainer is not None and keys is not None:
+            from serlfd_cli.envs.robot_expert import expert_probe_states
+
+            self.probe_x = self._tensor(expert_probe_states(recipe.domain)[0])
 
         self.demos = load_demos(
             demos if demos is not None else recipe.domain, expected_domain=recipe.domain
@@ -162,6 +194,7 @@ class Trainer:
             self.demo_buf = OutcomeBuffer(sum(len(d.r) for d in self.demos), *buf, rng=self.rng.np)
         self.scores: deque[float] = deque(maxlen=tc.score_window)
         self.successes: deque[float] = deque(maxlen=tc.score_window)
+        self.one_objects: deque[float] = deque(maxlen=tc.score_window)
         self.episode = 0
         self.env_steps = 0
         self.shaping_on = False
@@ -171,13 +204,15 @@ class Trainer:
         return torch.as_tensor(a, device=self.device)
 
     def _utilities(self, x: torch.Tensor) -> torch.Tensor | None:
+        """The SE-Net's raw output (N utilities, or 2N + 1 one-hot), without gradient."""
         if self.explainer is None:
             return None
         return self.explainer.utilities(x)
 
     def _z(self, p: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
+        """The agent's extra state: ``p``, or ``[p, u]`` with ``u`` as ``senet.u_in_state`` says."""
         if self.variant.utilities_in_state:
-            return torch.cat([p, u], dim=-1)
+            return torch.cat([p, self.explainer.state_utilities(u, p)], dim=-1)
         return p
 
     def act(
@@ -218,12 +253,15 @@ class Trainer:
 
         p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
         p_next[rows, nsteps - 1] = p_last
-        r_step = r_win
+        r_step = r_win + self.recipe.train.step_cost if self.recipe.train.step_cost else r_win
+        self.last_shaping = None
         if self.variant.reward == "shaped" and self.shaping_on:
-            h_s, h_next = potential(u_win, p_win), potential(u_next, p_next)
-            r_step = r_win + shaping_term(h_s, h_next, self.recipe.shaping)
+            h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
+            shaping = shaping_term(h_s, h_next, self.recipe.shaping)
+            self.last_shaping = float((shaping * mask).sum() / mask.sum())
+            r_step = r_step + shaping
         elif self.variant.reward == "discriminator":
-            h_s, h_next = potential(u_win, p_win), potential(u_next, p_next)
+            h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
             z_win = self._z(p_win, u_win).reshape(B * n, -1)
             log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
                 B, n
@@ -255,6 +293,8 @@ class Trainer:
     def update_agent(self) -> dict[str, float]:
         batch, idx = self.agent_batch(self.recipe.train.batch_size)
         metrics, priorities = self.agent.update(batch)
+        if self.last_shaping is not None:
+            metrics["shaping_batch"] = self.last_shaping
         # A diverged update stops the run here, naming the loss, before the NaN reaches the replay.
         when = (
             f"episode {self.episode + 1}" if self.shaping_on else "pretraining (before episode 1)"
@@ -296,14 +336,22 @@ class Trainer:
         return self.agent.log_q(x, self._z(p, u), a)
 
     # ---- rollouts -------------------------------------------------------------------------
-    def rollout(self, policy: str, record: bool = False) -> tuple[Episode, dict[str, float]]:
-        """One episode. policy: "random" or "agent" (with exploration and interleaved updates).
+    def rollout(
+        self,
+        policy: str,
+        record: bool = False,
+        update: bool | None = None,
+        options: dict | None = None,
+    ) -> tuple[Episode, dict[str, float]]:
+        """One episode. policy: "random", "agent" (with exploration) or "greedy" (without).
 
-        ``record`` keeps the frames, predicates, utilities and shaped rewards of every state for
-        the Rerun recording and the explanation figure.
+        ``update`` interleaves agent updates (default: for "agent"). ``record`` keeps the frames,
+        predicates, utilities and shaped rewards of every state for the Rerun recording and the
+        explanation figure. ``options`` go to the env's reset (``colour_layout``).
         """
         n_pred = len(self.predicate_names)
-        obs, info = self.env.reset(seed=self.rng.env_seed())
+        update = policy == "agent" if update is None else update
+        obs, info = self.env.reset(seed=self.rng.env_seed(), options=options)
         x, p = split_observation(obs, n_pred)
         ep = Episode()
         sums: dict[str, float] = {}
@@ -318,7 +366,7 @@ class Trainer:
                     )
                 u = None
             else:
-                action, u = self.act(x, p, explore=True)
+                action, u = self.act(x, p, explore=policy == "agent")
             if record:
                 ep.frames.append(self.env.render())
                 ep.utilities.append(u)
@@ -336,7 +384,7 @@ class Trainer:
             ep.terminated.append(bool(terminated))
             ep.truncated.append(bool(truncated))
             self.env_steps += 1
-            if policy == "agent":
+            if update:
                 for _ in range(self.recipe.train.updates_per_step):
                     for key, value in self.update_agent().items():
                         sums[key] = sums.get(key, 0.0) + value
@@ -358,16 +406,26 @@ class Trainer:
             return None
         u = torch.as_tensor(np.stack(ep.utilities))
         p = torch.as_tensor(np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])]))
-        h = potential(u, p)
+        h = self.explainer.h(u, p)
         return (torch.as_tensor(ep.r) + shaping_term(h[:-1], h[1:], self.recipe.shaping)).numpy()
 
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
         self.replay.add_episode(**arrays)
         outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
-        (self.success_buf if ep.success else self.failure_buf).add_episode(**outcome)
+        self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
             self.agent_buf.add_episode(**outcome)
+
+    def file_outcome(self, success: bool, outcome: dict[str, np.ndarray]) -> None:
+        """Into D_success or D_failure, or every ``holdout_every``-th of each into its held-out slice."""
+        key = "success" if success else "failure"
+        count, self.filed[key] = self.filed[key], self.filed[key] + 1
+        k = self.holdout_every
+        if k and count % k == k - 1:
+            self.heldout[key].add_episode(**outcome)
+        else:
+            (self.success_buf if success else self.failure_buf).add_episode(**outcome)
 
     # ---- checkpoints ------------------------------------------------------------------------
     def buffers(self) -> dict[str, PrioritizedReplay | OutcomeBuffer | None]:
@@ -377,6 +435,8 @@ class Trainer:
             "failure": self.failure_buf,
             "agent_samples": self.agent_buf,
             "demo_samples": self.demo_buf,
+            "heldout_success": self.heldout["success"],
+            "heldout_failure": self.heldout["failure"],
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -386,6 +446,8 @@ class Trainer:
             "env_steps": self.env_steps,
             "scores": list(self.scores),
             "successes": list(self.successes),
+            "one_objects": list(self.one_objects),
+            "filed": dict(self.filed),
             "shaping_on": self.shaping_on,
             "rng": self.rng.state(),
             "agent": self.agent.state_dict(),
@@ -399,13 +461,15 @@ class Trainer:
         self.episode, self.env_steps = int(state["episode"]), int(state["env_steps"])
         self.scores.extend(state["scores"])
         self.successes.extend(state["successes"])
+        self.one_objects.extend(state.get("one_objects", []))
+        self.filed.update(state.get("filed", {}))
         self.shaping_on = bool(state["shaping_on"])
         self.rng.load_state(state["rng"])
         self.agent.load_state_dict(state["agent"])
         if self.explainer is not None:
             self.explainer.load_state_dict(state["explainer"])
         for key, buf in self.buffers().items():
-            if buf is not None:
+            if buf is not None and state["buffers"].get(key) is not None:
                 buf.load_state_dict(state["buffers"][key])
 
     # ---- Algorithm 1 ----------------------------------------------------------------------
@@ -416,7 +480,7 @@ class Trainer:
             arrays = _demo_arrays(demo)
             self.replay.add_demos(**arrays)
             outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
-            self.success_buf.add_episode(**outcome)
+            self.file_outcome(True, outcome)
             if self.demo_buf is not None:
                 self.demo_buf.add_episode(**outcome)
 
@@ -427,7 +491,7 @@ class Trainer:
 
         steps = 0
         while steps < tc.initial_random_steps:
-            ep, _ = self.rollout("random")
+            ep, _ = self.rollout("random", update=tc.updates_during_random)
             self.file_episode(ep)
             steps += len(ep.r)
 
@@ -442,18 +506,58 @@ class Trainer:
         self.episode += 1
         self.scores.append(ep.score)
         self.successes.append(float(ep.success))
+        outcome: dict[str, float] = {}
+        if self.goal_predicates is not None:
+            one = float(np.any(np.asarray(ep.p2[-1])[self.goal_predicates] > 0))
+            self.one_objects.append(one)
+            outcome = {"one_object": one, "one_object_rate_100": float(np.mean(self.one_objects))}
         dt = time.perf_counter() - t0
         return {
             "score": ep.score,
             "score_100": float(np.mean(self.scores)),
             "success": float(ep.success),
             "success_rate_100": float(np.mean(self.successes)),
+            **outcome,
             "length": float(len(ep.r)),
             "env_steps": float(self.env_steps),
             "steps_per_second": (self.env_steps - steps0) / dt if dt > 0 else 0.0,
             **agent_metrics,
             **se_metrics,
+            **self.diagnostics(),
         }, ep
+
+    def diagnostics(self) -> dict[str, float]:
+        """The SE-Net on data it never trained on: the newest ``HELDOUT_EVAL`` held-out
+        transitions of each class (no random draw), and the explanation accuracy on the fixed
+        probe states."""
+        if self.explainer is None:
+            return {}
+        out: dict[str, float] = {}
+        held = self.heldout
+        if held["success"] is not None and len(held["success"]) and len(held["failure"]):
+            pos, neg = held["success"].newest(HELDOUT_EVAL), held["failure"].newest(HELDOUT_EVAL)
+            out.update(
+                self.explainer.evaluate(
+                    self._outcome_batch(pos),
+                    self._outcome_batch(neg),
+                    self._log_q,
+                    self.recipe.shaping if self.variant.reward == "shaped" else None,
+                )
+            )
+        if self.probe_x is not None:
+            signed, by_abs = self.explainer.explanation_accuracy(
+                self.probe_x, self.explanation_pairs
+            )
+            out["se_explanation_accuracy"], out["se_explanation_accuracy_abs"] = signed, by_abs
+        return out
+
+    def swapped_layout_episode(self) -> Episode | None:
+        """One greedy episode, recorded, in the colour layout the demonstrations never show (the
+        explanation figures' test); None outside the robot domains or without an SE-Net."""
+        if self.explainer is None or self.goal_predicates is None:
+            return None
+        ep, _ = self.rollout("greedy", record=True, options={"colour_layout": SWAPPED_LAYOUT})
+        return ep
 
 
 CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt", "run.json"
@@ -548,10 +652,12 @@ def train(
     resume: bool = False,
     demos: str | Path | None = None,
     progress=None,
+    label: str | None = None,
 ) -> dict[str, float]:
     """Algorithm 1 for one seed, tracked. Returns the summary of the run.
 
-    ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``demos``: a folder of
+    ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``label``: the group the run
+    is compared in (default: the variant's name; e.g. ``se-frozen`` for a configuration of it). ``demos``: a folder of
     demonstrations (default ``demos/<domain>``). ``resume``: continue from the
     run folder's checkpoint; episodes already in the tracker are rerun but not logged again, so
     the history has neither gaps nor duplicates and equals an uninterrupted run.
@@ -571,7 +677,9 @@ def train(
         trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=demos)
         run_id = None
         if tracker is not None:
-            run_id = tracker.start(recipe, variant.name, seed, profile, parent_run_id=parent_run_id)
+            run_id = tracker.start(
+                recipe, variant.name, seed, profile, parent_run_id=parent_run_id, label=label
+            )
             tracker.set_tags(
                 {RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()}
             )
@@ -580,6 +688,7 @@ def train(
                 {
                     "run_id": run_id,
                     "variant": variant.name,
+                    "label": label or variant.name,
                     "seed": seed,
                     "profile": profile,
                     "demos": None if demos is None else str(Path(demos).resolve()),
@@ -622,6 +731,8 @@ def train(
             check_finite(metrics, episode, run_dir)
             if tracker is not None and fresh:
                 tracker.log_episode(episode, metrics)
+            if recorder is not None and fresh:
+                recorder.log_diagnostics(episode, diagnostic_metrics(metrics))
             if record:
                 log_recorded_episode(trainer, ep, episode, recorder, tracker, run_dir)
             if tracker is not None and episode % trk.log_every == 0:
@@ -647,6 +758,9 @@ def train(
                 weights,
             )
             tracker.log_artifact(weights, "checkpoints")
+            swapped = trainer.swapped_layout_episode()
+            if swapped is not None:
+                log_explanation(trainer, swapped, trainer.episode, tracker, run_dir, swapped=True)
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
@@ -672,14 +786,14 @@ def log_recorded_episode(
     trainer: Trainer, ep: Episode, episode: int, recorder, tracker, run_dir: Path
 ) -> None:
     """Every K-th episode: the Rerun recording and the explanation record (an MLflow artifact)."""
-    from serlfd_cli.plots.explain import artifact_path, save_explanation
 
     p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
     rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
     shaped = trainer.shaped_rewards(ep)
     shaped_at = None if shaped is None else np.concatenate([[0.0], shaped])
+    utilities = explained_utilities(trainer, ep)
     for t, frame in enumerate(ep.frames):
-        u = ep.utilities[t]
+        u = None if utilities is None else utilities[t]
         recorder.log_step(
             episode,
             t,
@@ -691,19 +805,49 @@ def log_recorded_episode(
         )
     if trainer.explainer is None or tracker is None:
         return
-    path = run_dir / artifact_path(episode)
+    log_explanation(trainer, ep, episode, tracker, run_dir)
+
+
+def explained_utilities(trainer: Trainer, ep: Episode) -> np.ndarray | None:
+    """Per state, one utility per predicate as the figures show it (``SelfExplainer.per_predicate``)."""
+    if trainer.explainer is None:
+        return None
+    raw = torch.as_tensor(np.stack(ep.utilities))
+    return trainer.explainer.per_predicate(raw).numpy()
+
+
+def log_explanation(
+    trainer: Trainer, ep: Episode, episode: int, tracker, run_dir: Path, swapped: bool = False
+) -> None:
+    """The explanation record of a recorded episode, as an MLflow artifact (``explain/``)."""
+    from serlfd_cli.plots.explain import artifact_path, save_explanation
+
+    name = artifact_path(episode, swapped=swapped)
+    layout = getattr(trainer.env.unwrapped, "colour_layout", None)
+    layout = {"layout": str(layout)} if layout else {}
+    path = run_dir / name
     path.parent.mkdir(parents=True, exist_ok=True)
     save_explanation(
         path,
         np.stack(ep.frames),
-        p_states,
-        np.stack(ep.utilities),
+        np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])]),
+        explained_utilities(trainer, ep),
         trainer.predicate_names,
-        rewards=rewards,
+        rewards=np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)]),
         domain=trainer.recipe.domain,
         agent=trainer.recipe.agent,
         variant=trainer.variant.name,
         seed=trainer.seed,
         episode=episode,
+        **layout,
     )
-    tracker.log_artifact(path, str(Path(artifact_path(episode)).parent))
+    tracker.log_artifact(path, str(Path(name).parent))
+
+
+DIAGNOSTIC_PREFIXES = ("se_heldout", "se_delta_h", "se_logit_r", "se_explanation", "se_u_abs", "shaping")
+
+
+def diagnostic_metrics(metrics: dict[str, float]) -> dict[str, float]:
+    """The metrics the Rerun recording gets every episode: outcomes and the SE-Net's diagnostics."""
+    keep = {"score_100", "success_rate_100", "one_object_rate_100"}
+    return {k: v for k, v in metrics.items() if k in keep or k.startswith(DIAGNOSTIC_PREFIXES)}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Literal
 
 import gymnasium
 import numpy as np
@@ -61,6 +62,11 @@ class TD3Config(BaseModel):
         ge=0,
         description="Std of the target policy smoothing noise (fraction of the action half-range).",
     )
+    target_noise_schedule: Literal["constant", "exploration"] = Field(
+        "constant",
+        description="constant: target_noise throughout (TD3's usual 0.2; the paper is silent); "
+        "exploration: the exploration noise's schedule (the authors' code: 0.1 decaying to 0.005).",
+    )
     target_noise_clip: float = Field(
         0.5,
         ge=0,
@@ -94,6 +100,12 @@ class TD3Config(BaseModel):
     )
     grad_clip: float | None = Field(
         None, gt=0, description="Gradient-norm clip of actor and critic; none if unset."
+    )
+    log_q: Literal["constant", "gaussian"] = Field(
+        "constant",
+        description="q(a|s) of the deterministic policy inside the discriminator: constant, "
+        "log q = log_q_constant (the authors' code); gaussian, the density of the exploration "
+        "noise around the actor's action, N(a; pi(s), sigma^2) with the current sigma.",
     )
     log_q_constant: float = Field(
         math.log(0.1),
@@ -173,9 +185,22 @@ class TD3fD(AgentBase):
             a = torch.clamp(a + noise, self.low, self.high)
         return a.cpu().numpy()
 
+    @property
+    def target_sigma(self) -> float:
+        c = self.config
+        return self.exploration_sigma if c.target_noise_schedule == "exploration" else c.target_noise
+
     @torch.no_grad()
     def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return torch.full((x.shape[0],), self.config.log_q_constant, device=x.device)
+        """log q(a|s): the recipe's constant, or the exploration noise's Gaussian log-density of
+        the stored action around pi(s) (actions at the bounds are not corrected for clipping)."""
+        if self.config.log_q == "constant":
+            return torch.full((x.shape[0],), self.config.log_q_constant, device=x.device)
+        mean = self._policy(self.actor, x, z)
+        sigma = max(self.exploration_sigma, 1e-3) * self.scale
+        a = a.reshape(mean.shape).to(mean.dtype)
+        log_density = -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+        return log_density.sum(-1)
 
     @torch.no_grad()
     def _target(
@@ -190,7 +215,7 @@ class TD3fD(AgentBase):
         c = self.config
         noise = (
             torch.randn((x.shape[0], self.scale.numel()), generator=self.gen, device=self.device)
-            * c.target_noise
+            * self.target_sigma
         )
         noise = noise.clamp(-c.target_noise_clip, c.target_noise_clip) * self.scale
         a_next = torch.clamp(self._policy(self.actor_target, x, z) + noise, self.low, self.high)

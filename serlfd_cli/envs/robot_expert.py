@@ -191,3 +191,36 @@ def robot_expert_key(env) -> str:
     if key is not None:
         return key
     return "r"
+
+
+def expert_probe_states(
+    domain: str, seeds: tuple[int, ...] = (0, 1, 2), max_steps: int = 40
+) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed probe set for explanation metrics: every state of the scripted demonstrator's
+    episodes from env seeds ``seeds`` in *each* colour layout (both, even where training keeps
+    one), at most ``max_steps`` steps each. Returns ``(x, p)``; it depends on nothing but its
+    arguments, so every run of a domain probes the same states."""
+    from serlfd_cli.envs import make_env, split_observation
+    from serlfd_cli.envs.robot_env import ROBOT_KEYMAP
+    from serlfd_cli.envs.robot_tasks import LAYOUTS
+
+    env = make_env(domain)
+    n_pred = len(env.unwrapped.predicate_names)
+    xs, ps = [], []
+    try:
+        for layout in LAYOUTS:
+            for seed in seeds:
+                obs, _ = env.reset(seed=seed, options={"colour_layout": layout})
+                for _ in range(max_steps):
+                    x, p = split_observation(obs, n_pred)
+                    xs.append(x)
+                    ps.append(p)
+                    obs, _, terminated, truncated, _ = env.step(ROBOT_KEYMAP[robot_expert_key(env)])
+                    if terminated or truncated:
+                        break
+                x, p = split_observation(obs, n_pred)
+                xs.append(x)
+                ps.append(p)
+    finally:
+        env.close()
+    return np.stack(xs).astype(np.float32), np.stack(ps).astype(np.float32)

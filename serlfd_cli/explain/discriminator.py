@@ -48,7 +48,15 @@ import torch
 import torch.nn.functional as F
 
 from serlfd_cli.explain.senet import SENet, SENetConfig
-from serlfd_cli.explain.shaping import potential
+from serlfd_cli.explain.shaping import (
+    ShapingConfig,
+    active_utilities,
+    encode,
+    n_utilities,
+    per_predicate,
+    potential,
+    shaping_term,
+)
 
 Mode = Literal["outcome", "imitation"]
 MODES: tuple[str, ...] = ("outcome", "imitation")
@@ -61,11 +69,18 @@ LogQFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], "torch.Tensor | fl
 
 
 def reward_estimate(
-    h_s: torch.Tensor, h_s2: torch.Tensor, r: torch.Tensor | None = None
+    h_s: torch.Tensor,
+    h_s2: torch.Tensor,
+    r: torch.Tensor | None = None,
+    reward_weight: float = 1.0,
+    clamp: float | None = None,
 ) -> torch.Tensor:
-    """``f = r + h(s', u') - h(s, u)`` (Eq. 5, lambda = 1); ``r = None`` for imitation (no env reward)."""
+    """``f = w r + h(s', u') - h(s, u)`` (Eq. 5, lambda = 1, w = 1 in the paper), clamped above at
+    ``clamp`` when given (the authors' MAX_ENERGY); ``r = None`` for imitation (no env reward)."""
     f = h_s2 - h_s
-    return f if r is None else r + f
+    if r is not None:
+        f = f + (r if reward_weight == 1.0 else reward_weight * r)
+    return f if clamp is None else torch.clamp(f, max=clamp)
 
 
 def discriminator_logit(f: torch.Tensor, log_q: torch.Tensor | float) -> torch.Tensor:
@@ -100,6 +115,14 @@ def se_loss(logit_success: torch.Tensor, logit_failure: torch.Tensor) -> SELoss:
         acc_s = (logit_success > 0).float().mean().item()
         acc_f = (logit_failure < 0).float().mean().item()
     return SELoss(loss, 0.5 * (acc_s + acc_f), acc_s, acc_f)
+
+
+def auc(score_positive: torch.Tensor, score_negative: torch.Tensor) -> float:
+    """The area under the ROC curve: P(a positive scores above a negative), ties one half
+    (the Mann-Whitney U statistic over the two samples)."""
+    a = score_positive.reshape(-1, 1)
+    b = score_negative.reshape(1, -1)
+    return ((a > b).float() + 0.5 * (a == b).float()).mean().item()
 
 
 # --- batches ------------------------------------------------------------------------------------
@@ -195,7 +218,10 @@ class SelfExplainer:
         self.mode: Mode = mode
         self.utilities_in_state = bool(utilities_in_state)
         self.device = torch.device(device)
-        self.net = SENet(x_shape, n_predicates, config, generator).to(self.device)
+        self.n_predicates = int(n_predicates)
+        self.encoding = config.encoding
+        n_out = n_utilities(self.n_predicates, self.encoding)
+        self.net = SENet(x_shape, n_out, config, generator).to(self.device)
         names = tuple(predicate_names) if predicate_names is not None else None
         if names is not None and len(names) != n_predicates:
             raise ValueError(f"{len(names)} predicate names for {n_predicates} predicates")
@@ -203,6 +229,28 @@ class SelfExplainer:
         self.optimizer = torch.optim.Adam(
             self.net.parameters(), lr=config.lr, weight_decay=config.weight_decay
         )
+
+    # -- the predicate encoding: h, what the agent sees, what the figures rank --
+
+    def h(self, u: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """The potential ``h(s, u)`` of Eq. 4 over the recipe's predicate encoding."""
+        return potential(u, encode(p, self.encoding))
+
+    def per_predicate(self, u: torch.Tensor) -> torch.Tensor:
+        """``(..., N)``: how much each predicate raises h when it becomes true (``shaping.per_predicate``)."""
+        return per_predicate(u, self.n_predicates, self.encoding)
+
+    def state_utilities(self, u: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """The ``u`` of the agent's state ``<s,p,u>``: each predicate's active utility, then raw,
+        clipped or normalised (``senet.u_in_state``)."""
+        v = active_utilities(u, p, self.encoding)
+        how = self.config.u_in_state
+        if how == "clip":
+            return torch.clamp(v, -self.config.u_clip, self.config.u_clip)
+        if how == "normalise":
+            norm = v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+            return v / norm * (v.shape[-1] ** 0.5)
+        return v
 
     # -- inference (no gradient) for the trainer --
 
@@ -226,7 +274,7 @@ class SelfExplainer:
         u, u2 = self.utilities(x), self.utilities(x2)
         p = torch.as_tensor(p, dtype=torch.float32, device=self.device)
         p2 = torch.as_tensor(p2, dtype=torch.float32, device=self.device)
-        return potential(u, p), potential(u2, p2), u, u2
+        return self.h(u, p), self.h(u2, p2), u, u2
 
     @torch.no_grad()
     def imitation_reward(self, batch: Any, log_q_fn: LogQFn) -> torch.Tensor:
@@ -240,7 +288,9 @@ class SelfExplainer:
     # -- training --
 
     def _z(self, p: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return torch.cat([p, u], dim=-1) if self.utilities_in_state else p
+        if not self.utilities_in_state:
+            return p
+        return torch.cat([p, self.state_utilities(u, p)], dim=-1)
 
     @torch.no_grad()
     def _log_q(self, log_q_fn: LogQFn, b: SEBatch, u: torch.Tensor) -> torch.Tensor:
@@ -250,7 +300,10 @@ class SelfExplainer:
         r = b.r if self.mode == "outcome" else None
         if self.mode == "outcome" and r is None:
             raise ValueError("outcome mode needs the environment reward r in every batch")
-        return reward_estimate(potential(u, b.p), potential(u2, b.p2), r)
+        c = self.config
+        return reward_estimate(
+            self.h(u, b.p), self.h(u2, b.p2), r, reward_weight=c.reward_weight, clamp=c.log_p_clamp
+        )
 
     def update(self, success_batch: Any, failure_batch: Any, log_q_fn: LogQFn) -> dict[str, float]:
         """One gradient step on Eq. 6; returns metrics.
@@ -288,10 +341,78 @@ class SelfExplainer:
             "se_logit_failure": logit_neg.mean().item(),
             "se_grad_norm": float(grad_norm),
         }
-        u_mean = u_pos.detach().mean(0)  # over the success batch's states s
+        u_mean = self.per_predicate(u_pos.detach()).mean(0)  # over the success batch's states s
         for name, value in zip(self.predicate_names, u_mean.tolist(), strict=True):
             metrics[f"se_u/{name}"] = value
         return metrics
+
+    # -- diagnostics (no gradient, nothing updated) --
+
+    @torch.no_grad()
+    def evaluate(
+        self,
+        success_batch: Any,
+        failure_batch: Any,
+        log_q_fn: LogQFn,
+        shaping: ShapingConfig | None = None,
+    ) -> dict[str, float]:
+        """How well the discriminator separates transitions it has not trained on.
+
+        Returns, with the prefix ``se_heldout_``: the loss of Eq. 6 (chance: 2 ln 2), the balanced
+        accuracy and each class's, the AUC of the logits (chance 0.5); the parts of the mean logit
+        per class: ``se_delta_h_*`` (h(s') - h(s)), ``se_logit_r_*`` (the weighted reward),
+        ``se_log_q`` (mean log q, subtracted); ``se_u_abs_mean`` and ``se_u_abs_max`` over the
+        states; and with ``shaping``, ``shaping_success`` / ``shaping_failure``, the agent's
+        shaping term on each class.
+        """
+        pos, neg = as_batch(success_batch, self.device), as_batch(failure_batch, self.device)
+        if pos is None or neg is None:
+            return {}
+        out: dict[str, float] = {}
+        logits, u_abs = {}, []
+        for name, b in (("success", pos), ("failure", neg)):
+            u, u2 = self.net(b.x), self.net(b.x2)
+            h_s, h_s2 = self.h(u, b.p), self.h(u2, b.p2)
+            log_q = self._log_q(log_q_fn, b, u)
+            logits[name] = discriminator_logit(self._f(b, u, u2), log_q)
+            out[f"se_delta_h_{name}"] = (h_s2 - h_s).mean().item()
+            outcome = self.mode == "outcome"
+            r_part = self.config.reward_weight * b.r.mean().item() if outcome else 0.0
+            out[f"se_logit_r_{name}"] = float(r_part)
+            out[f"se_log_q_{name}"] = log_q.mean().item()
+            if shaping is not None:
+                out[f"shaping_{name}"] = shaping_term(h_s, h_s2, shaping).mean().item()
+            u_abs.append(u.abs())
+        loss = se_loss(logits["success"], logits["failure"])
+        u_abs_all = torch.cat(u_abs)
+        out.update(
+            {
+                "se_heldout_loss": loss.loss.item(),
+                "se_heldout_acc": loss.acc,
+                "se_heldout_acc_success": loss.acc_success,
+                "se_heldout_acc_failure": loss.acc_failure,
+                "se_heldout_auc": auc(logits["success"], logits["failure"]),
+                "se_u_abs_mean": u_abs_all.mean().item(),
+                "se_u_abs_max": u_abs_all.max().item(),
+            }
+        )
+        return out
+
+    @torch.no_grad()
+    def explanation_accuracy(
+        self, x: torch.Tensor, pairs: Sequence[tuple[int, int]]
+    ) -> tuple[float, float]:
+        """The share of (true predicate, distractor) pairs the utilities rank right, averaged
+        over the probe states ``x``: by signed utility (the true one raises h more) and by |u|.
+        Ties count one half, so an explainer that cannot tell them apart scores 0.5."""
+        v = self.per_predicate(self.net(torch.as_tensor(x, device=self.device)))
+        true = torch.as_tensor([t for t, _ in pairs], device=v.device)
+        other = torch.as_tensor([d for _, d in pairs], device=v.device)
+
+        def share(a: torch.Tensor, b: torch.Tensor) -> float:
+            return ((a > b).float() + 0.5 * (a == b).float()).mean().item()
+
+        return share(v[:, true], v[:, other]), share(v[:, true].abs(), v[:, other].abs())
 
     # -- checkpoints --
 

@@ -24,6 +24,8 @@ from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt
 from torch import nn
 
@@ -58,6 +60,37 @@ class SENetConfig(BaseModel):
     )
     failure_capacity: int = Field(
         200_000, ge=1, description="Capacity of the failure buffer D_failure (transitions)."
+    )
+    holdout_every: int = Field(
+        5,
+        ge=0,
+        description="Every k-th episode filed into D_success or D_failure (demonstrations included) "
+        "goes to a held-out buffer the SE-Net never trains on, for its diagnostics; 0: none.",
+    )
+    encoding: Literal["signed", "onehot"] = Field(
+        "signed",
+        description="Predicate vector inside h: signed, p in {-1,+1} with one utility each (the "
+        "paper); onehot, [p false, p true] per predicate plus a constant 1, so 2N+1 utilities "
+        "(the authors' code).",
+    )
+    reward_weight: float = Field(
+        1.0,
+        ge=0,
+        description="Weight of the environment reward r inside the discriminator's logit: the "
+        "paper's Eq. 5 and the authors' code put r in with weight 1; 0 leaves only h.",
+    )
+    log_p_clamp: float | None = Field(
+        None,
+        description="Upper clamp of f = log p inside the logit; null: none (the paper); the "
+        "authors' code clamps at 50 (MAX_ENERGY).",
+    )
+    u_in_state: Literal["raw", "clip", "normalise"] = Field(
+        "raw",
+        description="How u enters the agent's state <s,p,u>: raw (the paper), clip to "
+        "+-u_clip (the authors' code, 100), or normalise (u over its L2 norm, times sqrt(N)).",
+    )
+    u_clip: float = Field(
+        100.0, gt=0, description="The bound of u_in_state: clip (the authors' 100)."
     )
 
 

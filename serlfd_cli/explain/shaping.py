@@ -55,8 +55,41 @@ class ShapingConfig(BaseModel):
     )
 
 
+def n_utilities(n_predicates: int, encoding: str) -> int:
+    """How many utilities the SE-Net outputs: N (signed) or 2N + 1 (one-hot with a bias)."""
+    return n_predicates if encoding == "signed" else 2 * n_predicates + 1
+
+
+def encode(p: torch.Tensor, encoding: str) -> torch.Tensor:
+    """The predicate vector h is taken over: ``p`` itself (signed, {-1,+1}), or, one-hot,
+    ``[p_1 false .. p_N false, p_1 true .. p_N true, 1]`` (the authors' code, SPEC section 11)."""
+    if encoding == "signed":
+        return p
+    true = (p > 0).to(p.dtype)
+    return torch.cat([1.0 - true, true, torch.ones_like(p[..., :1])], dim=-1)
+
+
+def per_predicate(u: torch.Tensor, n_predicates: int, encoding: str) -> torch.Tensor:
+    """One number per predicate, "how much h rises when it becomes true" up to a factor: ``u``
+    (signed: h rises by 2u) or ``u_true - u_false`` (one-hot). The explanation metrics and
+    figures rank by it."""
+    if encoding == "signed":
+        return u
+    n = n_predicates
+    return u[..., n : 2 * n] - u[..., :n]
+
+
+def active_utilities(u: torch.Tensor, p: torch.Tensor, encoding: str) -> torch.Tensor:
+    """Per predicate, the utility of the entry that is active in ``p`` (what the agent sees)."""
+    if encoding == "signed":
+        return u
+    n = p.shape[-1]
+    return torch.where(p > 0, u[..., n : 2 * n], u[..., :n])
+
+
 def potential(u: Array, p: Array) -> Array:
-    """``h(s, u) = sum_i u_i p_i`` over the last axis (Eq. 4): ``(..., N), (..., N) -> (...)``."""
+    """``h(s, u) = sum_i u_i p_i`` over the last axis (Eq. 4): ``(..., N), (..., N) -> (...)``;
+    ``p`` is the encoded predicate vector (``encode``)."""
     return (u * p).sum(-1)
 
 

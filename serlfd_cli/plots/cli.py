@@ -1,9 +1,9 @@
-"""`serlfd plot curves|table|explain`: figures and tables from the tracked runs.
+"""`serlfd plot curves|diagnostics|table|explain`: figures and tables from the tracked runs.
 
 The command functions use ``Annotated`` typer options (as ``serlfd_cli.runs`` does), so they can be
 registered as they are (``plot_app.command("curves")(curves_command)``) and called directly.
 
-Store. All three read the MLflow store the trainer writes: ``--tracking-uri`` if given, else
+Store. All four read the MLflow store the trainer writes: ``--tracking-uri`` if given, else
 ``$MLFLOW_TRACKING_URI``, else ``sqlite:///<results>/mlflow.db``
 (``serlfd_cli.tracking.mlflow.resolve_tracking_uri``); a bare path to an ``.db`` file works too. A
 missing SQLite store, an unknown run, no matching runs or a missing explanation record is a
@@ -11,14 +11,15 @@ missing SQLite store, an unknown run, no matching runs or a missing explanation 
 
 Outputs go to files first (printed), then, unless ``--no-log-to-mlflow``, to MLflow:
 
-- ``curves``/``table``: the files are logged as artifacts of a **figures run** in every plotted
-  experiment ``"<domain>/<agent>"``: a parent run (``serlfd.kind = "parent"``, so
-  ``load_histories`` and the seed listings skip it) named ``figures`` and tagged
+- ``curves``/``diagnostics``/``table``: the files are logged as artifacts of a **figures run**
+  in every plotted experiment ``"<domain>/<agent>"``: a parent run (``serlfd.kind = "parent"``,
+  so ``load_histories`` and the seed listings skip it) named ``figures`` and tagged
   ``serlfd.profile = <--profile>`` (``all`` when no profile was given). It is created once
   (``MlflowTracker.start_parent``, then ended FINISHED) and reused by name, kind and profile
   afterwards; logging the same file name again replaces that artifact. Figures go under
-  ``figures/``, the table files under ``tables/``. The figure shows every plotted experiment,
-  so each experiment's figures run holds the whole figure.
+  ``figures/``, the table files under ``tables/``. The curves figure and the table show every
+  plotted experiment, so each experiment's figures run holds the whole file; ``diagnostics``
+  makes one figure per (domain, agent), logged to that experiment's figures run only.
 - ``explain``: the figure is logged back to the explained run itself, under ``figures/``.
 """
 
@@ -55,6 +56,7 @@ ALL_PROFILES = "all"  # the profile tag of a figures run made without --profile
 FIGURES_DIR = "figures"
 TABLES_DIR = "tables"
 _EXPLAIN_RE = re.compile(r"(?:^|/)episode_(\d+)\.npz$")
+_SWAPPED_RE = re.compile(r"(?:^|/)swapped_(\d+)\.npz$")
 
 ProfileOption = Annotated[
     str | None,
@@ -162,15 +164,16 @@ def log_to_figures_runs(
     return run_ids
 
 
-def recorded_episodes(client: MlflowClient, run_id: str) -> list[int]:
-    """The episodes K of the run's ``explain/episode_<K>.npz`` artifacts, sorted."""
+def recorded_episodes(client: MlflowClient, run_id: str, swapped: bool = False) -> list[int]:
+    """The episodes K of the run's ``explain/episode_<K>.npz`` artifacts (``swapped_<K>.npz``
+    with ``swapped``), sorted."""
     from serlfd_cli.plots.explain import ARTIFACT_DIR
     from serlfd_cli.tracking.mlflow import with_retry
 
     listing = with_retry(client.list_artifacts, run_id, ARTIFACT_DIR)
     found = set()
     for info in listing:
-        match = _EXPLAIN_RE.search(info.path)
+        match = (_SWAPPED_RE if swapped else _EXPLAIN_RE).search(info.path)
         if match and not info.is_dir:
             found.add(int(match.group(1)))
     return sorted(found)
@@ -231,6 +234,108 @@ def curves_command(
             log_to_figures_runs(results, uri, panel_keys(df), profile, paths, FIGURES_DIR)
 
 
+def _comma_list(value: str | None, option: str) -> list[str] | None:
+    if value is None:
+        return None
+    items = [v.strip() for v in value.split(",") if v.strip()]
+    if not items:
+        raise SerlfdError("expected a comma-separated list, got nothing", field=option)
+    return items
+
+
+def _filter_runs(df, domain, agent, labels, variants):
+    """The rows of the chosen runs; a filter that matches nothing names what there is.
+
+    ``--variant`` matches the run's variant (``base_variant`` where the frame has it: its
+    ``variant`` column is then the run's label), ``--label`` its group (``run_labels``)."""
+    from serlfd_cli.plots.diagnostics import run_labels
+
+    base = "base_variant" if "base_variant" in df.columns else "variant"
+    checks = [
+        ("--domain", df["domain"].astype(str), None if domain is None else [domain]),
+        ("--agent", df["agent"].astype(str), None if agent is None else [agent]),
+        ("--variant", df[base].astype(str), variants),
+        ("--label", run_labels(df), labels),
+    ]
+    for option, column, wanted in checks:
+        if wanted is None:
+            continue
+        keep = column.isin(wanted)
+        if not keep.any():
+            have = ", ".join(sorted(set(column))) or "none"
+            raise SerlfdError(f"no runs match {', '.join(wanted)} (tracked: {have})", field=option)
+        df = df[keep]
+    return df
+
+
+def diagnostics_command(
+    results: ResultsOption = Path("results"),
+    tracking_uri: TrackingUriOption = None,
+    profile: ProfileOption = None,
+    domain: Annotated[
+        str | None, typer.Option("--domain", help="Only this domain (e.g. robot-push).")
+    ] = None,
+    agent: Annotated[
+        str | None, typer.Option("--agent", help="Only this agent (td3, sac, sql).")
+    ] = None,
+    label: Annotated[
+        str | None,
+        typer.Option(
+            "--label",
+            help="Only these groups (comma list); a run's group is its serlfd.label tag, else its variant.",
+        ),
+    ] = None,
+    variant: Annotated[
+        str | None, typer.Option("--variant", help="Only these variants (comma list).")
+    ] = None,
+    smooth: Annotated[
+        int,
+        typer.Option(
+            "--smooth", min=1, help="Trailing moving average over this many episodes (1 = none)."
+        ),
+    ] = 20,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Output stem: writes <out>.png and <out>.pdf, suffixed _<domain>_<agent> when several are plotted (default: <results>/figures/diagnostics).",
+        ),
+    ] = None,
+    log_to_mlflow: LogToMlflowOption = True,
+) -> None:
+    """SE-Net diagnostics over episodes (held-out discriminator, logit parts, shaping, |u|,
+    explanation accuracy, outcomes), mean ± std over seeds per group of runs.
+
+    One figure per (domain, agent) left after the filters: written to ``<out>.png|pdf`` when
+    there is one, to ``<out>_<domain>_<agent>.png|pdf`` each when there are several. Each figure
+    is logged to its own experiment's figures run (``figures/``).
+    """
+    if smooth < 1:
+        raise SerlfdError(f"must be >= 1, got {smooth}", field="--smooth")
+    labels = _comma_list(label, "--label")
+    variants = _comma_list(variant, "--variant")
+    uri = _store(results, tracking_uri)
+    with _mlflow_errors(uri):
+        df = _histories(uri, profile)
+        from serlfd_cli.plots.curves import save_figure
+        from serlfd_cli.plots.data import panel_keys
+        from serlfd_cli.plots.diagnostics import plot_diagnostics
+
+        df = _filter_runs(df, domain, agent, labels, variants)
+        stem = Path(out) if out is not None else Path(results) / FIGURES_DIR / "diagnostics"
+        pairs = panel_keys(df)
+        for d, a in pairs:
+            rows = df[(df["domain"] == d) & (df["agent"] == a)]
+            target = (
+                stem if len(pairs) == 1 else stem.with_name(f"{stem.name}_{_slug(d)}_{_slug(a)}")
+            )
+            paths = save_figure(plot_diagnostics(rows, smooth=smooth), target)
+            for path in paths:
+                typer.echo(str(path))
+            if log_to_mlflow:
+                log_to_figures_runs(results, uri, [(d, a)], profile, paths, FIGURES_DIR)
+
+
 def table_command(
     results: ResultsOption = Path("results"),
     tracking_uri: TrackingUriOption = None,
@@ -266,11 +371,12 @@ def explain_command(
         str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")
     ],
     episode: Annotated[
-        int,
+        int | None,
         typer.Option(
-            "--episode", help="Episode K of the run's record explain/episode_<K>.npz, as recorded."
+            "--episode",
+            help="Episode K of the run's record explain/episode_<K>.npz, as recorded (default: the last).",
         ),
-    ],
+    ] = None,
     results: ResultsOption = Path("results"),
     tracking_uri: TrackingUriOption = None,
     max_steps: Annotated[
@@ -287,6 +393,13 @@ def explain_command(
         ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,
+    swapped: Annotated[
+        bool,
+        typer.Option(
+            "--swapped",
+            help="The greedy episode in the colour layout the demonstrations never show, recorded at the end of a run (explain/swapped_<K>.npz).",
+        ),
+    ] = False,
 ) -> None:
     """Self-explanations of one recorded episode (the paper's Figs. 5-6): frames, predicates, utilities."""
     if max_steps < 1:
@@ -302,9 +415,11 @@ def explain_command(
         client = open_client(uri)
         found = find_tracked_run(client, run)
         run_id, run_name = found.info.run_id, found.info.run_name
-        wanted = artifact_path(episode)
-        available = recorded_episodes(client, run_id)
-        if int(episode) not in available:
+        available = recorded_episodes(client, run_id, swapped=swapped)
+        if episode is None and available:
+            episode = available[-1]
+        wanted = artifact_path(episode or 0, swapped=swapped)
+        if episode is None or int(episode) not in available:
             have = (
                 f"recorded episodes: {', '.join(map(str, available))}"
                 if available
@@ -329,7 +444,7 @@ def explain_command(
                 _slug(tags.get(AGENT_TAG) or meta.get("agent")),
                 _slug(tags.get(VARIANT_TAG) or meta.get("variant")),
                 f"seed{_slug(tags.get(SEED_TAG) or meta.get('seed'))}",
-                f"ep{int(episode)}",
+                f"{'swapped' if swapped else 'ep'}{int(episode)}",
             ]
             out = Path(results) / FIGURES_DIR / ("explain_" + "_".join(parts))
         paths = save_figure(plot_explanation(record, max_steps=max_steps), out)
@@ -344,6 +459,7 @@ def explain_command(
 
 __all__ = [
     "curves_command",
+    "diagnostics_command",
     "explain_command",
     "figures_run_id",
     "recorded_episodes",

@@ -8,7 +8,11 @@ the tag names are the constants of ``serlfd_cli.tracking``):
   ``serlfd.domain``, ``serlfd.agent``, ``serlfd.variant``, ``serlfd.seed``, ``serlfd.profile``
   (``DOMAIN_TAG`` ... ``PROFILE_TAG``);
 - per-episode metrics ``score``, ``score_100``, ``success`` and ``success_rate_100`` with
-  ``step = episode``.
+  ``step = episode``, and the diagnostics of ``DIAGNOSTIC_METRICS`` where logged.
+
+The ``variant`` column is the run's *label* (``serlfd.label``: the variant's name, or the name
+of a configuration of it such as ``se-frozen``), so figures and tables group by it;
+``base_variant`` is the variant itself.
 
 Only seed runs are read: parent runs (``serlfd.kind = "parent"``: an ablation, a group of seeds,
 the ``figures`` run of ``serlfd plot``), runs without a ``serlfd.kind`` tag (not made by serlfd)
@@ -32,21 +36,46 @@ from serlfd_cli.tracking import (
     DOMAIN_TAG,
     KIND_SEED,
     KIND_TAG,
+    LABEL_TAG,
     PROFILE_TAG,
     SEED_TAG,
     VARIANT_TAG,
 )
 
 METRICS: tuple[str, ...] = ("score", "score_100", "success", "success_rate_100")
+# The SE-Net's diagnostics and the outcome rates beside the success rate (``serlfd plot
+# diagnostics``); read too, NaN where a run did not log them.
+DIAGNOSTIC_METRICS: tuple[str, ...] = (
+    "one_object",
+    "one_object_rate_100",
+    "se_heldout_loss",
+    "se_heldout_auc",
+    "se_heldout_acc",
+    "se_heldout_acc_success",
+    "se_heldout_acc_failure",
+    "se_delta_h_success",
+    "se_delta_h_failure",
+    "se_logit_r_success",
+    "se_logit_r_failure",
+    "shaping_success",
+    "shaping_failure",
+    "shaping_batch",
+    "se_u_abs_mean",
+    "se_u_abs_max",
+    "se_explanation_accuracy",
+    "se_explanation_accuracy_abs",
+)
+ALL_METRICS: tuple[str, ...] = METRICS + DIAGNOSTIC_METRICS
 HISTORY_COLUMNS: list[str] = [
     "domain",
     "agent",
     "variant",
+    "base_variant",
     "seed",
     "profile",
     "run_id",
     "episode",
-    *METRICS,
+    *ALL_METRICS,
 ]
 GROUP_KEYS: list[str] = ["domain", "agent", "variant"]
 
@@ -193,7 +222,7 @@ def _experiments(client) -> list:
 def _dtype(column: str) -> str:
     if column in ("seed", "episode"):
         return "int64"
-    if column in METRICS:
+    if column in ALL_METRICS:
         return "float64"
     return "object"
 
@@ -211,7 +240,7 @@ def _run_history(client, run) -> pd.DataFrame | None:
             f"run {run_id}: tag value {tags[SEED_TAG]!r} is not an integer", field=SEED_TAG
         ) from None
     series = {}
-    for key in METRICS:
+    for key in ALL_METRICS:
         history = with_retry(client.get_metric_history, run_id, key)
         if not history:
             continue
@@ -222,7 +251,7 @@ def _run_history(client, run) -> pd.DataFrame | None:
         return None
     frame = pd.DataFrame(series).sort_index()
     frame.index.name = "episode"
-    frame = frame.reindex(columns=list(METRICS)).reset_index()
+    frame = frame.reindex(columns=list(ALL_METRICS)).reset_index()
     domain, agent = tags.get(DOMAIN_TAG), tags.get(AGENT_TAG)
     if domain is None or agent is None:  # fall back on the experiment name "<domain>/<agent>"
         exp = with_retry(client.get_experiment, run.info.experiment_id).name
@@ -230,7 +259,8 @@ def _run_history(client, run) -> pd.DataFrame | None:
     frame.insert(0, "run_id", run_id)
     frame.insert(0, "profile", tags.get(PROFILE_TAG, ""))
     frame.insert(0, "seed", seed)
-    frame.insert(0, "variant", tags.get(VARIANT_TAG, ""))
+    frame.insert(0, "base_variant", tags.get(VARIANT_TAG, ""))
+    frame.insert(0, "variant", tags.get(LABEL_TAG) or tags.get(VARIANT_TAG, ""))
     frame.insert(0, "agent", agent if agent is not None else exp_agent)
     frame.insert(0, "domain", domain if domain is not None else exp_domain)
     frame["episode"] = frame["episode"].astype("int64")

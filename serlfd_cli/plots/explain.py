@@ -61,13 +61,15 @@ ARTIFACT_DIR = "explain"
 TRUE_COLOUR = "#E03C31"  # p = +1 (and the top of the u scale)
 FALSE_COLOUR = "#FFFFFF"  # p = -1 (and u = 0)
 U_CMAP = LinearSegmentedColormap.from_list("serlfd_u", [FALSE_COLOUR, TRUE_COLOUR])
-_META_STR = ("domain", "agent", "variant")
+_META_STR = ("domain", "agent", "variant", "layout")
 _META_INT = ("seed", "episode")
 
 
-def artifact_path(episode: int) -> str:
-    """The artifact path the trainer logs a record under: ``explain/episode_<K>.npz``."""
-    return f"{ARTIFACT_DIR}/episode_{int(episode)}.npz"
+def artifact_path(episode: int, swapped: bool = False) -> str:
+    """The artifact path the trainer logs a record under: ``explain/episode_<K>.npz``, or
+    ``explain/swapped_<K>.npz`` for the greedy episode in the demonstrations' unseen colour
+    layout that ends a run of K episodes."""
+    return f"{ARTIFACT_DIR}/{'swapped' if swapped else 'episode'}_{int(episode)}.npz"
 
 
 @dataclass(frozen=True)
@@ -284,6 +286,8 @@ def _title(record: ExplanationRecord) -> str:
         parts.append(f"seed {meta['seed']}")
     if "episode" in meta:
         parts.append(f"episode {meta['episode']}")
+    if meta.get("layout"):
+        parts.append(f"layout {meta['layout']}")
     return "Self-explanations" + (": " + ", ".join(parts) if parts else "")
 
 

@@ -8,6 +8,8 @@ Tag names (on every MLflow run the project creates):
 
 - ``serlfd.kind``: ``"seed"`` (one training run) or ``"parent"`` (a group, e.g. an ablation)
 - ``serlfd.domain``, ``serlfd.agent``, ``serlfd.variant``, ``serlfd.seed``, ``serlfd.profile``
+- ``serlfd.label``: the group the run is compared in (the variant's name unless ``--label``
+  names a configuration of it, e.g. ``se-frozen``); figures and tables group by it
 - ``serlfd.version`` (``serlfd_cli.__version__``), ``serlfd.git_commit`` (also written to
   MLflow's own ``mlflow.source.git.commit``), ``serlfd.git_dirty``
 - ``serlfd.rerun_path``: the run's ``.rrd`` recording, set by the trainer (absolute path)
@@ -22,6 +24,7 @@ KIND_TAG = "serlfd.kind"
 DOMAIN_TAG = "serlfd.domain"
 AGENT_TAG = "serlfd.agent"
 VARIANT_TAG = "serlfd.variant"
+LABEL_TAG = "serlfd.label"  # the group a run is plotted in: its variant, or a name like se-frozen
 SEED_TAG = "serlfd.seed"
 PROFILE_TAG = "serlfd.profile"
 VERSION_TAG = "serlfd.version"
@@ -47,6 +50,7 @@ __all__ = [
     "KIND_PARENT",
     "KIND_SEED",
     "KIND_TAG",
+    "LABEL_TAG",
     "MLFLOW_GIT_COMMIT_TAG",
     "MLFLOW_PARENT_TAG",
     "MlflowTracker",

@@ -58,6 +58,7 @@ from serlfd_cli.tracking import (
     KIND_PARENT,
     KIND_SEED,
     KIND_TAG,
+    LABEL_TAG,
     MLFLOW_GIT_COMMIT_TAG,
     MLFLOW_PARENT_TAG,
     PROFILE_TAG,
@@ -366,8 +367,10 @@ def find_run(
     variant: str,
     seed: int,
     profile: str,
+    label: str | None = None,
 ) -> Run | None:
-    """The newest (by start time) non-deleted seed run with these tags in ``experiment`` (a
+    """The newest (by start time) non-deleted seed run with these tags (``label`` defaults to
+    the variant) in ``experiment`` (a
     name such as ``"robot-push/td3"``, an id or an Experiment), or ``None``. The caller decides
     what its status means (FINISHED: skip it; RUNNING/FAILED/KILLED: resume or redo)."""
     exp = _get_experiment(client, experiment)
@@ -382,6 +385,7 @@ def find_run(
             (VARIANT_TAG, variant),
             (SEED_TAG, int(seed)),
             (PROFILE_TAG, profile),
+            (LABEL_TAG, label or variant),
         )
     )
     runs = with_retry(
@@ -505,6 +509,7 @@ class MlflowTracker:
         profile: str,
         parent_run_id: str | None = None,
         run_name: str | None = None,
+        label: str | None = None,
     ) -> str:
         """Create the run of one seed (nested under ``parent_run_id`` when given), log the
         resolved recipe as params and as ``recipe.yaml``, tag it; it becomes the current run."""
@@ -515,11 +520,12 @@ class MlflowTracker:
         exp_id = self.experiment_id(recipe.domain, recipe.agent)
         tags = self._base_tags(recipe.domain, recipe.agent, profile, KIND_SEED)
         tags[VARIANT_TAG] = variant_name
+        tags[LABEL_TAG] = label or variant_name
         tags[SEED_TAG] = str(int(seed))
         if parent_run_id:
             self._require_run(parent_run_id, field="parent_run_id")
             tags[MLFLOW_PARENT_TAG] = parent_run_id
-        name = run_name or default_run_name(variant_name, seed, profile)
+        name = run_name or default_run_name(label or variant_name, seed, profile)
         run = with_retry(self.client.create_run, exp_id, tags=tags, run_name=name)
         run_id = run.info.run_id
         try:

@@ -17,6 +17,7 @@ Layout of one recording (timelines ``episode`` and ``step``, plus Rerun's own ``
     utilities/<name>     Scalars           u_i, one series per predicate
     reward/env           Scalars           environment reward
     reward/shaped        Scalars           shaped reward (when given)
+    diagnostics/<name>   Scalars           every episode: the SE-Net's diagnostics (episode timeline)
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ UTILITIES = "utilities"
 UTILITIES_BAR = "utilities/bar"
 REWARD_ENV = "reward/env"
 REWARD_SHAPED = "reward/shaped"
+DIAGNOSTICS = "diagnostics"
 EPISODE_TIMELINE = "episode"
 STEP_TIMELINE = "step"
 
@@ -173,6 +175,15 @@ class RerunRecorder:
         if shaped_reward is not None:
             rec.log(REWARD_SHAPED, rr.Scalars(float(shaped_reward)))
         self.steps_logged += 1
+
+    def log_diagnostics(self, episode: int, metrics: dict[str, float]) -> None:
+        """One point per metric on the ``episode`` timeline, under ``diagnostics/<name>``: the
+        SE-Net's held-out and explanation numbers, logged every episode (not only recorded ones)."""
+        rec = self._rec
+        rec.reset_time()  # no step time: these are per episode
+        rec.set_time(EPISODE_TIMELINE, sequence=int(episode))
+        for name, value in metrics.items():
+            rec.log(f"{DIAGNOSTICS}/{rr.escape_entity_path_part(name)}", rr.Scalars(float(value)))
 
     def flush(self) -> None:
         if not self._closed:

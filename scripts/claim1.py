@@ -1,0 +1,223 @@
+"""Claim 1 in the open: the pre-registered explainer search, its confirmation, and the controls.
+
+Every stage is a set of `serlfd ablate` grids (tracked, resumable: rerun a stage after a kill and
+finished runs are skipped), two runs at a time on this 2-core machine. The plan itself, written
+before any run, is in results/claim1/README.md; this file is that plan as data.
+
+    python scripts/claim1.py search      # the screen: every configuration on the search seed
+    python scripts/claim1.py pick        # the screen's table and the winner (results/claim1/)
+    python scripts/claim1.py confirm     # Push-Simple, seeds 777, 92, 450: rlfd, se (literal), chosen
+    python scripts/claim1.py controls    # frozen SE-Net, constant step cost
+    python scripts/claim1.py push        # Robot-Push: rlfd, literal, chosen
+    python scripts/claim1.py report      # table, curves, diagnostics, explanation figures
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from serlfd_cli.ablate import ablate
+
+OUT = Path("results/claim1")
+RESULTS = Path("results")
+DOMAIN, AGENT = "robot-push-simple", "td3"
+PROFILE = "quick"  # 1,000 episodes at the paper's settings
+
+SEARCH_SEEDS = "11"
+SEARCH_EPISODES = 300
+CONFIRM_SEEDS = "777,92,450"
+SCREEN_WINDOW = 50  # the screen's last episodes averaged by the pick rule
+
+# label -> recipe overrides of the SE-Net (and, where marked in AGENT_FIELDS, of the agent).
+CONFIGS: dict[str, list[str]] = {
+    "literal": [],
+    "r0": ["senet.reward_weight=0"],
+    "lq0": ["td3.log_q_constant=0"],
+    "r0-lq0": ["senet.reward_weight=0", "td3.log_q_constant=0"],
+    "r0-gauss": ["senet.reward_weight=0", "td3.log_q=gaussian"],
+    "r0-lq0-norm": ["senet.reward_weight=0", "td3.log_q_constant=0", "senet.u_in_state=normalise"],
+    "r0-onehot": ["senet.reward_weight=0", "senet.encoding=onehot"],
+    "authors": [
+        "senet.encoding=onehot",
+        "senet.log_p_clamp=50",
+        "senet.u_in_state=clip",
+        "td3.target_noise_schedule=exploration",
+    ],
+}
+# Fields that change the agent itself: a configuration using one also runs TD3fD with it.
+AGENT_FIELDS = ("td3.target_noise_schedule", "td3.target_noise", "train.updates_during_random")
+
+
+def agent_overrides(overrides: list[str]) -> list[str]:
+    return [o for o in overrides if o.split("=")[0] in AGENT_FIELDS]
+
+
+def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: int = 2) -> None:
+    """Each cell (domain, variant, label, overrides, seeds, profile) is one `serlfd ablate`; two at a time."""
+
+    def one(cell):
+        domain, variant, label, overrides, seeds, profile = cell
+        print(f"== {domain} {variant} as {label} seeds {seeds}: {' '.join(overrides) or '(recipe)'}", flush=True)
+        out = ablate(
+            domain,
+            AGENT,
+            variant,
+            seeds,
+            profile,
+            RESULTS,
+            workers=1,
+            overrides=tuple(overrides),
+            label=label,
+            threads=1,
+            on_done=lambda job, res, err: print(
+                f"   {label} seed {job.seed}: "
+                + (f"failed: {err}" if err else f"score100 {res['score_100']:.2f} ({res['wall_seconds']:.0f} s)"),
+                flush=True,
+            ),
+        )
+        print(f"   {label}: {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
+
+    # one seed per job: split multi-seed cells so two runs are always in flight
+    jobs = [(d, v, lab, o, s, p) for d, v, lab, o, seeds, p in cells for s in seeds.split(",")]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for future in [pool.submit(one, job) for job in jobs]:
+            future.result()
+
+
+def chosen() -> tuple[str, list[str]]:
+    path = OUT / "chosen.json"
+    if not path.exists():
+        sys.exit(f"{path}: run `python scripts/claim1.py pick` first")
+    data = json.loads(path.read_text())
+    return data["config"], data["overrides"]
+
+
+def histories(profile: str = PROFILE) -> pd.DataFrame:
+    from serlfd_cli.plots.data import load_histories
+    from serlfd_cli.tracking.mlflow import resolve_tracking_uri
+
+    return load_histories(resolve_tracking_uri(None, RESULTS), profile=profile)
+
+
+def search() -> None:
+    run_cells(
+        [
+            (DOMAIN, "se", f"search-{name}", [*o, f"train.episodes={SEARCH_EPISODES}"], SEARCH_SEEDS, PROFILE)
+            for name, o in CONFIGS.items()
+        ]
+    )
+
+
+def pick() -> None:
+    """The pre-registered rule: the highest mean, over the screen's last SCREEN_WINDOW episodes,
+    of (held-out AUC + explanation accuracy) / 2; within 0.02 of the best, the higher score_100."""
+    df = histories()
+    rows = []
+    for name in CONFIGS:
+        runs = df[df.variant == f"search-{name}"]
+        if runs.empty:
+            rows.append({"config": name, "status": "not run"})
+            continue
+        last = runs[runs.episode > runs.episode.max() - SCREEN_WINDOW]
+        auc, expl = last.se_heldout_auc.mean(), last.se_explanation_accuracy.mean()
+        rows.append(
+            {
+                "config": name,
+                "overrides": " ".join(CONFIGS[name]) or "(paper)",
+                "episodes": int(runs.episode.max()),
+                "heldout_auc": auc,
+                "heldout_acc": last.se_heldout_acc.mean(),
+                "heldout_loss": last.se_heldout_loss.mean(),
+                "explanation_accuracy": expl,
+                "explanation_accuracy_abs": last.se_explanation_accuracy_abs.mean(),
+                "delta_h_success": last.se_delta_h_success.mean(),
+                "delta_h_failure": last.se_delta_h_failure.mean(),
+                "shaping_batch": last.shaping_batch.mean(),
+                "u_abs_mean": last.se_u_abs_mean.mean(),
+                "score_100": float(runs.sort_values("episode").score_100.iloc[-1]),
+                "one_object_rate_100": float(runs.sort_values("episode").one_object_rate_100.iloc[-1]),
+                "screen": (auc + expl) / 2,
+            }
+        )
+    table = pd.DataFrame(rows)
+    OUT.mkdir(parents=True, exist_ok=True)
+    table.to_csv(OUT / "search.csv", index=False, float_format="%.4f")
+    done = table.dropna(subset=["screen"]) if "screen" in table else table.iloc[0:0]
+    if len(done) < len(CONFIGS):
+        print(table.to_string(index=False))
+        sys.exit(f"{len(CONFIGS) - len(done)} configurations not screened yet")
+    best = done.screen.max()
+    near = done[done.screen >= best - 0.02]
+    winner = near.sort_values("score_100", ascending=False).iloc[0].config
+    (OUT / "chosen.json").write_text(
+        json.dumps({"config": winner, "overrides": CONFIGS[winner]}, indent=2) + "\n"
+    )
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"chosen: {winner} ({' '.join(CONFIGS[winner]) or 'the paper'})")
+
+
+def confirm() -> None:
+    name, overrides = chosen()
+    cells = [
+        (DOMAIN, "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
+        (DOMAIN, "se", "se", [], CONFIRM_SEEDS, PROFILE),
+        (DOMAIN, "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
+    ]
+    if agent_overrides(overrides):
+        cells.append((DOMAIN, "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE))
+    run_cells(cells)
+
+
+def measured_shaping() -> float:
+    """The mean shaping term per agent update over every episode of the literal +SE runs."""
+    df = histories()
+    se = df[(df.domain == DOMAIN) & (df.variant == "se")]
+    if se.empty or se.shaping_batch.isna().all():
+        sys.exit("no finished literal +SE runs with shaping_batch yet: run `confirm` first")
+    return float(np.nanmean(se.shaping_batch))
+
+
+def controls() -> None:
+    cost = measured_shaping()
+    print(f"step cost = mean shaping of the literal +SE runs = {cost:.5f}")
+    run_cells(
+        [
+            (DOMAIN, "se", "se-frozen", ["senet.updates_per_episode=0"], CONFIRM_SEEDS, PROFILE),
+            (DOMAIN, "rlfd", "rlfd-stepcost", [f"train.step_cost={cost:.5f}"], CONFIRM_SEEDS, PROFILE),
+        ]
+    )
+
+
+def push() -> None:
+    name, overrides = chosen()
+    cells = [
+        ("robot-push", "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
+        ("robot-push", "se", "se", [], CONFIRM_SEEDS, PROFILE),
+        ("robot-push", "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
+    ]
+    if agent_overrides(overrides):
+        cells.append(("robot-push", "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE))
+    run_cells(cells)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stage", choices=["search", "pick", "confirm", "controls", "push", "report"])
+    args = parser.parse_args()
+    if args.stage == "report":
+        from claim1_report import report  # scripts/claim1_report.py
+
+        report()
+        return
+    globals()[args.stage]()
+
+
+if __name__ == "__main__":
+    main()
