@@ -64,7 +64,10 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
 
     def one(cell):
         domain, variant, label, overrides, seeds, profile = cell
-        print(f"== {domain} {variant} as {label} seeds {seeds}: {' '.join(overrides) or '(recipe)'}", flush=True)
+        print(
+            f"== {domain} {variant} as {label} seeds {seeds}: {' '.join(overrides) or '(recipe)'}",
+            flush=True,
+        )
         out = ablate(
             domain,
             AGENT,
@@ -78,7 +81,11 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
             threads=1,
             on_done=lambda job, res, err: print(
                 f"   {label} seed {job.seed}: "
-                + (f"failed: {err}" if err else f"score100 {res['score_100']:.2f} ({res['wall_seconds']:.0f} s)"),
+                + (
+                    f"failed: {err}"
+                    if err
+                    else f"score100 {res['score_100']:.2f} ({res['wall_seconds']:.0f} s)"
+                ),
                 flush=True,
             ),
         )
@@ -86,9 +93,14 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
 
     # one seed per job: split multi-seed cells so two runs are always in flight
     jobs = [(d, v, lab, o, s, p) for d, v, lab, o, seeds, p in cells for s in seeds.split(",")]
+    failures = []
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        for future in [pool.submit(one, job) for job in jobs]:
-            future.result()
+        futures = {pool.submit(one, job): job for job in jobs}
+        for future, job in futures.items():
+            if future.exception() is not None:
+                failures.append(f"{job[2]} seed {job[4]}: {future.exception()}")
+    if failures:
+        sys.exit("failed (rerun the stage: finished runs are skipped): " + " | ".join(failures))
 
 
 def chosen() -> tuple[str, list[str]]:
@@ -109,7 +121,14 @@ def histories(profile: str = PROFILE) -> pd.DataFrame:
 def search() -> None:
     run_cells(
         [
-            (DOMAIN, "se", f"search-{name}", [*o, f"train.episodes={SEARCH_EPISODES}"], SEARCH_SEEDS, PROFILE)
+            (
+                DOMAIN,
+                "se",
+                f"search-{name}",
+                [*o, f"train.episodes={SEARCH_EPISODES}"],
+                SEARCH_SEEDS,
+                PROFILE,
+            )
             for name, o in CONFIGS.items()
         ]
     )
@@ -142,7 +161,9 @@ def pick() -> None:
                 "shaping_batch": last.shaping_batch.mean(),
                 "u_abs_mean": last.se_u_abs_mean.mean(),
                 "score_100": float(runs.sort_values("episode").score_100.iloc[-1]),
-                "one_object_rate_100": float(runs.sort_values("episode").one_object_rate_100.iloc[-1]),
+                "one_object_rate_100": float(
+                    runs.sort_values("episode").one_object_rate_100.iloc[-1]
+                ),
                 "screen": (auc + expl) / 2,
             }
         )
@@ -171,7 +192,9 @@ def confirm() -> None:
         (DOMAIN, "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
     ]
     if agent_overrides(overrides):
-        cells.append((DOMAIN, "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE))
+        cells.append(
+            (DOMAIN, "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE)
+        )
     run_cells(cells)
 
 
@@ -190,7 +213,14 @@ def controls() -> None:
     run_cells(
         [
             (DOMAIN, "se", "se-frozen", ["senet.updates_per_episode=0"], CONFIRM_SEEDS, PROFILE),
-            (DOMAIN, "rlfd", "rlfd-stepcost", [f"train.step_cost={cost:.5f}"], CONFIRM_SEEDS, PROFILE),
+            (
+                DOMAIN,
+                "rlfd",
+                "rlfd-stepcost",
+                [f"train.step_cost={cost:.5f}"],
+                CONFIRM_SEEDS,
+                PROFILE,
+            ),
         ]
     )
 
@@ -203,13 +233,26 @@ def push() -> None:
         ("robot-push", "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
     ]
     if agent_overrides(overrides):
-        cells.append(("robot-push", "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE))
+        cells.append(
+            (
+                "robot-push",
+                "rlfd",
+                f"rlfd-{name}",
+                agent_overrides(overrides),
+                CONFIRM_SEEDS,
+                PROFILE,
+            )
+        )
     run_cells(cells)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("stage", choices=["search", "pick", "confirm", "controls", "push", "report"])
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "stage", choices=["search", "pick", "confirm", "controls", "push", "report"]
+    )
     args = parser.parse_args()
     if args.stage == "report":
         from claim1_report import report  # scripts/claim1_report.py

@@ -1,8 +1,10 @@
 """`make reproduce-paper`: every panel's ablation, then every figure and the table, into results/.
 
-PROFILE=quick (default): Robot-Push-Simple and Robot-Push with TD3, all five variants, 2 seeds.
+PROFILE=quick (default): the smallest grid that tests claim 1 on a 2-core machine: Robot-Push-Simple,
+TD3fD against TD3fD+SE, seeds 777, 92, 450, 1,000 episodes at the paper's 2 updates per step.
 PROFILE=paper: the paper's budget for every panel (TD3 on the three robot domains, SAC on
-Push-Simple and Push, SQL on Pacman), 3 seeds; its estimated time on this machine is printed first.
+Push-Simple and Push, SQL on Pacman), all five variants, 3 seeds; its estimated time on this
+machine is printed first.
 Rerunning is cheap: finished runs are skipped, unfinished ones resumed.
 """
 
@@ -26,7 +28,7 @@ from serlfd_cli.variants import VARIANTS
 
 PANELS = {
     "smoke": [("robot-push-simple", "td3"), ("robot-push", "td3")],
-    "quick": [("robot-push-simple", "td3"), ("robot-push", "td3")],
+    "quick": [("robot-push-simple", "td3")],
     "paper": [
         ("robot-push-simple", "td3"),
         ("robot-push", "td3"),
@@ -36,13 +38,16 @@ PANELS = {
         ("pacman", "sql"),
     ],
 }
-SEEDS = {"smoke": "777,92", "quick": "777,92", "paper": "777,92,450"}
+SEEDS = {"smoke": "777,92", "quick": "777,92,450", "paper": "777,92,450"}
+VARIANT_SETS = {"smoke": list(VARIANTS), "quick": ["rlfd", "se"], "paper": list(VARIANTS)}
 
 
 def best_explained_run(
     results: Path, domain: str, agent: str, profile: str
-) -> tuple[str, int] | None:
-    """The +SE run with the best final score that has an explanation record: (run id, episode)."""
+) -> tuple[str, int, bool] | None:
+    """The +SE run (label ``se``) with the best final score that has an explanation record:
+    (run id, episode, swapped). Its closing episode in the colour layout the demonstrations
+    never show comes first; else its last recorded training episode."""
     from serlfd_cli.runs import runs_table
 
     tracker = MlflowTracker(results=results)
@@ -50,18 +55,20 @@ def best_explained_run(
     rows = table[
         (table.domain == domain)
         & (table.agent == agent)
-        & (table.variant == "se")
+        & (table.label == "se")
         & (table.profile == profile)
+        & (table.status == "FINISHED")
     ]
     for _, row in rows.sort_values("score_100", ascending=False).iterrows():
-        episodes = recorded_episodes(tracker.client, row.run_id)
-        if episodes:
-            return row.run_id, episodes[-1]
+        for swapped in (True, False):
+            episodes = recorded_episodes(tracker.client, row.run_id, swapped=swapped)
+            if episodes:
+                return row.run_id, episodes[-1], swapped
     return None
 
 
 def write_readme(
-    results: Path, profile: str, command: str, wall: float, panels, seeds: str
+    results: Path, profile: str, command: str, wall: float, panels, seeds: str, variants
 ) -> None:
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
@@ -80,7 +87,7 @@ def write_readme(
         f"- machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}, "
         f"torch {torch.__version__}, CPU only",
         f"- wall time: {wall / 60:.1f} min",
-        f"- panels: {', '.join(f'{d} ({a})' for d, a in panels)}; variants: {', '.join(VARIANTS)}; seeds: {seeds}",
+        f"- panels: {', '.join(f'{d} ({a})' for d, a in panels)}; variants: {', '.join(variants)}; seeds: {seeds}",
         "",
         "## Final scores",
         "",
@@ -106,14 +113,15 @@ def main() -> None:
     parser.add_argument("--yes", action="store_true", help="do not ask before a long (paper) run")
     args = parser.parse_args()
     profile, results = args.profile, args.results
-    panels, seeds = PANELS[profile], SEEDS[profile]
+    panels, seeds, variants = PANELS[profile], SEEDS[profile], VARIANT_SETS[profile]
     n_seeds = len(seeds.split(","))
 
     print(
-        f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(VARIANTS)} variants x {n_seeds} seeds"
+        f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(variants)} variants "
+        f"({', '.join(variants)}) x {n_seeds} seeds"
     )
     estimate = estimate_grid(
-        panels, profile, n_variants=len(VARIANTS), n_seeds=n_seeds, workers=args.workers
+        panels, profile, n_variants=len(variants), n_seeds=n_seeds, workers=args.workers
     )
     print(estimate.describe())
     if profile == "paper" and not args.yes and sys.stdin.isatty():
@@ -126,7 +134,7 @@ def main() -> None:
         out = ablate(
             domain,
             agent,
-            "all",
+            ",".join(variants),
             seeds,
             profile,
             results,
@@ -151,16 +159,17 @@ def main() -> None:
     for domain, agent in panels:
         best = best_explained_run(results, domain, agent, profile)
         if best is not None:
-            run_id, episode = best
+            run_id, episode, swapped = best
             explain_command(
                 run=run_id,
                 episode=episode,
+                swapped=swapped,
                 results=results,
                 out=figures / f"explain_{domain}_{agent}_se",
             )
     wall = time.perf_counter() - t0
     command = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
-    write_readme(results, profile, command, wall, panels, seeds)
+    write_readme(results, profile, command, wall, panels, seeds, variants)
     print(f"reproduce-paper done in {wall / 60:.1f} min; see {results / 'README.md'}")
 
 

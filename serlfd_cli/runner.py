@@ -31,7 +31,12 @@ def resolve_device(device: str) -> str:
 
 
 def new_run_dir(
-    results: Path, recipe: Recipe, variant: Variant, seed: int, profile: str, label: str | None = None
+    results: Path,
+    recipe: Recipe,
+    variant: Variant,
+    seed: int,
+    profile: str,
+    label: str | None = None,
 ) -> Path:
     group = label or variant.name
     name = f"{recipe.domain}_{recipe.agent}_{group}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"

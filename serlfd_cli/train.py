@@ -41,7 +41,6 @@ from serlfd_cli.seeding import RunRNG
 from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RERUN_PATH_TAG, RUN_DIR_TAG
 from serlfd_cli.variants import Variant
 
-
 HELDOUT_CAPACITY = 20_000  # transitions per class kept in the SE-Net's held-out slice
 HELDOUT_EVAL = 512  # the newest this many held-out transitions per class are evaluated
 SWAPPED_LAYOUT = "yellow_on_L1"  # the demonstrations are all blue_on_L1
@@ -553,8 +552,9 @@ class Trainer:
 
     def swapped_layout_episode(self) -> Episode | None:
         """One greedy episode, recorded, in the colour layout the demonstrations never show (the
-        explanation figures' test); None outside the robot domains or without an SE-Net."""
-        if self.explainer is None or self.goal_predicates is None:
+        explanation figures' test); None outside the robot domains, without an SE-Net, or when
+        the env renders no frames (``tracking.rerun_every = 0``)."""
+        if self.explainer is None or self.goal_predicates is None or self.env.render_mode is None:
             return None
         ep, _ = self.rollout("greedy", record=True, options={"colour_layout": SWAPPED_LAYOUT})
         return ep
@@ -844,7 +844,14 @@ def log_explanation(
     tracker.log_artifact(path, str(Path(name).parent))
 
 
-DIAGNOSTIC_PREFIXES = ("se_heldout", "se_delta_h", "se_logit_r", "se_explanation", "se_u_abs", "shaping")
+DIAGNOSTIC_PREFIXES = (
+    "se_heldout",
+    "se_delta_h",
+    "se_logit_r",
+    "se_explanation",
+    "se_u_abs",
+    "shaping",
+)
 
 
 def diagnostic_metrics(metrics: dict[str, float]) -> dict[str, float]:

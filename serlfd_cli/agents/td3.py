@@ -188,7 +188,9 @@ class TD3fD(AgentBase):
     @property
     def target_sigma(self) -> float:
         c = self.config
-        return self.exploration_sigma if c.target_noise_schedule == "exploration" else c.target_noise
+        return (
+            self.exploration_sigma if c.target_noise_schedule == "exploration" else c.target_noise
+        )
 
     @torch.no_grad()
     def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -199,7 +201,9 @@ class TD3fD(AgentBase):
         mean = self._policy(self.actor, x, z)
         sigma = max(self.exploration_sigma, 1e-3) * self.scale
         a = a.reshape(mean.shape).to(mean.dtype)
-        log_density = -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+        log_density = (
+            -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+        )
         return log_density.sum(-1)
 
     @torch.no_grad()

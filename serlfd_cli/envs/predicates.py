@@ -65,7 +65,10 @@ EXPLANATION_KEYS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
         ("ring_at_blue", ("ring_at_yellow", "ring_at_L1", "ring_at_L2")),
     ),
     "robot-remove-and-push": (
-        ("is_cube_pushedTo_blue", ("is_cube_pushedTo_yellow", "is_cube_pushedTo_L1", "is_cube_pushedTo_L2")),
+        (
+            "is_cube_pushedTo_blue",
+            ("is_cube_pushedTo_yellow", "is_cube_pushedTo_L1", "is_cube_pushedTo_L2"),
+        ),
         (
             "is_cylinder_pushedTo_yellow",
             ("is_cylinder_pushedTo_blue", "is_cylinder_pushedTo_L1", "is_cylinder_pushedTo_L2"),

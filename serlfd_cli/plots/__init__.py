@@ -1,16 +1,19 @@
 """Figures and tables from tracked runs: learning curves, the results table, self-explanations.
 
-Plain functions for ``serlfd plot curves|table|explain``; imported lazily so that importing the
-package (and the CLI) does not pull in matplotlib or MLflow.
+Plain functions for ``serlfd plot curves|diagnostics|table|explain``; imported lazily so that
+importing the package (and the CLI) does not pull in matplotlib or MLflow.
 
 - ``load_histories(tracking_uri, experiments=None, profile=None, include_running=False)``
   (``plots.data``): per-episode metrics of every tracked seed as one DataFrame.
 - ``plot_curves(df, minmax=False, smooth=1)``, ``save_figure(fig, out_stem)`` (``plots.curves``).
+- ``plot_diagnostics(df, smooth=20)`` (``plots.diagnostics``): the SE-Net diagnostics of one
+  (domain, agent) over episodes, one colour per group of runs (label).
 - ``results_table(df)``, ``write_table(table, out_stem)``, ``PAPER_FINAL_SCORES`` (``plots.table``).
 - ``load_explanation(path)``, ``save_explanation(path, ...)``, ``plot_explanation(record, max_steps=8)``
   (``plots.explain``).
-- ``curves_command``, ``table_command``, ``explain_command`` (``plots.cli``): the typer command
-  functions of ``serlfd plot curves|table|explain`` (files, then MLflow artifacts).
+- ``curves_command``, ``diagnostics_command``, ``table_command``, ``explain_command``
+  (``plots.cli``): the typer command functions of ``serlfd plot curves|diagnostics|table|explain``
+  (files, then MLflow artifacts).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ _EXPORTS = {
     "HISTORY_COLUMNS": "data",
     "plot_curves": "curves",
     "save_figure": "curves",
+    "plot_diagnostics": "diagnostics",
     "results_table": "table",
     "write_table": "table",
     "PAPER_FINAL_SCORES": "table",

@@ -286,7 +286,8 @@ def diagnostics_command(
         ),
     ] = None,
     variant: Annotated[
-        str | None, typer.Option("--variant", help="Only these variants (comma list).")
+        str | None,
+        typer.Option("--variant", help="Only these variants (comma list; the serlfd.variant tag)."),
     ] = None,
     smooth: Annotated[
         int,

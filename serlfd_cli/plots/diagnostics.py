@@ -13,10 +13,14 @@ Groups. Runs are grouped by their label (``run_labels``): ``load_histories`` put
 column uses that where it is not empty. A group takes its variant's colour
 (``serlfd_cli.plots.data.variant_colour`` of the label, else of ``base_variant``) unless another
 group already has it (two labels of one variant) or the variant is unknown; those take the next
-tab10 colour not close to one already used. Within a panel, one group's series differ by line style: solid for success
-(or the panel's main series), dashed for failure, dash-dot / dotted for the others (each panel's
-small legend says which). The groups' colours are in one legend for the figure, in the grid's
-empty cells (or above the grid).
+tab10 colour not close to one already used. Within a panel, one group's series differ by line
+style: solid for success (or the panel's main series), dashed for failure, dash-dot / dotted for
+the others (each panel's small legend says which). The groups' colours are in one legend for
+the figure, in the grid's empty cells (or below the grid).
+
+Several (domain, agent). ``plot_diagnostics`` draws one of them and refuses a frame with more;
+``serlfd plot diagnostics`` makes one figure per (domain, agent) left after its filters, written
+to ``<out>.png|pdf`` when there is one and to ``<out>_<domain>_<agent>.png|pdf`` each otherwise.
 
 Missing data. A metric may be absent from the frame or NaN for some runs (a baseline without an
 SE-Net logs only the episode outcomes): a series with no data for a group is not drawn, a panel
@@ -37,7 +41,7 @@ from matplotlib import colormaps
 from matplotlib.colors import to_hex, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import FuncFormatter, MaxNLocator
+from matplotlib.ticker import FuncFormatter, LogFormatter, MaxNLocator
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.plots.curves import BAND_ALPHA, _episode_ticks
@@ -235,7 +239,7 @@ def diagnostic_groups(df: pd.DataFrame) -> list[Group]:
     return groups
 
 
-def _distinct(colour: str, used: list[tuple], min_distance: float = 0.3) -> bool:
+def _distinct(colour: str, used: list[tuple], min_distance: float = 0.45) -> bool:
     rgb = np.array(to_rgba(colour)[:3])
     return all(np.linalg.norm(rgb - np.array(u[:3])) >= min_distance for u in used)
 
@@ -279,8 +283,15 @@ def series_stats(runs: pd.DataFrame, metric: str, smooth: int = 1) -> pd.DataFra
     )
 
 
-def _has_data(df: pd.DataFrame, panel: Panel) -> bool:
-    return any(s.metric in df.columns and df[s.metric].notna().any() for s in panel.series)
+def _panel_curves(panel: Panel, groups: list[Group], smooth: int) -> list[tuple]:
+    """(group, series, stats) of every line the panel has data for."""
+    curves = []
+    for g in groups:
+        for s in panel.series:
+            stats = series_stats(g.runs, s.metric, smooth=smooth)
+            if not stats.empty:
+                curves.append((g, s, stats))
+    return curves
 
 
 def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
@@ -289,9 +300,8 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
     Args:
         df: per-episode histories (columns domain, agent, variant, run_id, episode, optional
             ``base_variant`` and ``label``, and any of ``PLOTTED_METRICS``, absent or NaN where
-            not logged) of **one** (domain, agent); a frame with
-            several is an error (``serlfd plot diagnostics`` makes one figure per pair, or takes
-            ``--domain``/``--agent``).
+            not logged) of **one** (domain, agent); a frame with several is an error
+            (``serlfd plot diagnostics`` makes one figure per pair).
         smooth: trailing moving-average window in episodes, per run (1 = none; see
             ``series_stats``).
 
@@ -306,7 +316,7 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
         or a chance line has a small legend of the series' styles and the chance level. The
         groups' colours and seed counts are in one legend (``group_legend(fig)``): that of the
         first empty grid cell (an Axes with gid ``"legend"``, axis off) when there is one, else a
-        figure legend above the grid. The suptitle names the (domain, agent), the band and the
+        figure legend below the grid. The suptitle names the (domain, agent), the band and the
         smoothing. Line style encodes the series, so a group's success and failure lines share
         its colour: solid success, dashed failure.
     """
@@ -321,14 +331,14 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
             field="--domain",
         )
     domain, agent = pairs[0]
-    panels = [p for p in PANELS if _has_data(df, p)]
+    groups = diagnostic_groups(df)
+    panels = [(p, c) for p in PANELS if (c := _panel_curves(p, groups, smooth))]
     if not panels:
         raise SerlfdError(
             "diagnostics: the runs logged none of the diagnostic metrics "
             f"({', '.join(PLOTTED_METRICS[:3])}, ...)",
             field="histories",
         )
-    groups = diagnostic_groups(df)
     ncols = min(MAX_COLUMNS, len(panels))
     nrows = math.ceil(len(panels) / ncols)
     spare = nrows * ncols - len(panels)
@@ -337,8 +347,8 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
     fig.get_layout_engine().set(h_pad=0.06, w_pad=0.06, hspace=0.05, wspace=0.04)
     axes = fig.subplots(nrows, ncols, squeeze=False)
     seeds: dict[str, set[int]] = {g.label: set() for g in groups}
-    for ax, panel in zip(axes.flat, panels, strict=False):
-        _draw_panel(ax, panel, groups, smooth, seeds)
+    for ax, (panel, curves) in zip(axes.flat, panels, strict=False):
+        _draw_panel(ax, panel, curves, seeds)
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_axis_off()
 
@@ -354,8 +364,9 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
         cell.set_gid(LEGEND_GID)
         cell.legend(handles, labels, loc="center", title="Runs", title_fontsize=9, **legend_kw)
     else:
+        # below the grid: "outside upper center" would collide with the suptitle
         fig.legend(
-            handles, labels, loc="outside upper center", ncols=min(4, len(labels)), **legend_kw
+            handles, labels, loc="outside lower center", ncols=min(4, len(labels)), **legend_kw
         )
     smooth_txt = f"{smooth}-episode moving average" if smooth > 1 else "no smoothing"
     fig.suptitle(
@@ -373,13 +384,14 @@ def group_legend(fig: Figure):
     return fig.legends[0] if fig.legends else None
 
 
-def _draw_panel(ax, panel: Panel, groups: list[Group], smooth: int, seeds: dict) -> None:
-    curves = []
-    for g in groups:
-        for s in panel.series:
-            stats = series_stats(g.runs, s.metric, smooth=smooth)
-            if not stats.empty:
-                curves.append((g, s, stats))
+class _PlainLogFormatter(LogFormatter):
+    """Log-axis tick labels as plain numbers (0.4, 1, 3), on the ticks LogFormatter labels."""
+
+    def __call__(self, x, pos=None):
+        return f"{x:g}" if super().__call__(x, pos) else ""
+
+
+def _draw_panel(ax, panel: Panel, curves: list[tuple], seeds: dict) -> None:
     log_y = panel.log_y and bool(curves) and all((c[2]["mean"] > 0).all() for c in curves)
     floor = min(float(c[2]["mean"].min()) for c in curves) / 3.0 if log_y else None
     drawn: list[Series] = []
@@ -408,7 +420,7 @@ def _draw_panel(ax, panel: Panel, groups: list[Group], smooth: int, seeds: dict)
             zorder=2,
         )
     items = []
-    if len(drawn) > 1:
+    if len(panel.series) > 1 and drawn:  # which series is which (even when only one has data)
         items = [(Line2D([], [], color="0.2", ls=s.style, lw=1.4), s.name) for s in drawn]
     if panel.chance is not None:
         style = {"color": CHANCE_COLOUR, "ls": (0, (4, 3)), "lw": 1.0}
@@ -417,6 +429,10 @@ def _draw_panel(ax, panel: Panel, groups: list[Group], smooth: int, seeds: dict)
         items.append((Line2D([], [], **style), text))
     if log_y:
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(_PlainLogFormatter(labelOnlyBase=False))
+        ax.yaxis.set_minor_formatter(
+            _PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.5))
+        )
         ax.set_ylabel(panel.ylabel)
     else:
         ax.set_ylabel(panel.ylabel.replace(" (log scale)", ""))
@@ -447,9 +463,9 @@ def _draw_panel(ax, panel: Panel, groups: list[Group], smooth: int, seeds: dict)
 __all__ = [
     "ACC_CHANCE",
     "DEFAULT_SMOOTH",
-    "PLOTTED_METRICS",
     "LOSS_CHANCE",
     "PANELS",
+    "PLOTTED_METRICS",
     "Panel",
     "Series",
     "diagnostic_groups",

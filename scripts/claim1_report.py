@@ -1,0 +1,136 @@
+"""`python scripts/claim1.py report`: claim 1's table, differences, curves, diagnostics and
+explanation figures, from the tracked runs, into results/claim1/.
+
+Labels in the outputs: ``rlfd`` (TD3fD), ``se`` (TD3fD+SE with the chosen explainer),
+``se-literal`` (TD3fD+SE as the paper writes it), ``se-frozen`` (SE-Net frozen at its initial
+weights), ``rlfd-stepcost`` (TD3fD with a constant step cost equal to the literal runs' mean
+shaping); ``rlfd-<config>`` where the chosen configuration also changes the agent.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from serlfd_cli.plots.table import BOOTSTRAP_SEED, results_table
+
+OUT = Path("results/claim1")
+RESULTS = Path("results")
+PROFILE = "quick"
+DOMAINS = ("robot-push-simple", "robot-push")
+
+
+def relabel(df: pd.DataFrame, chosen: str) -> pd.DataFrame:
+    """The claim-1 labels (see the module docstring); the search's runs are left out."""
+    df = df[~df.variant.str.startswith("search-")].copy()
+    mapping = {"se": "se-literal", f"se-{chosen}": "se"}
+    df["variant"] = df.variant.map(lambda v: mapping.get(v, v))
+    return df
+
+
+def final_rates(df: pd.DataFrame, episode: int, column: str) -> float:
+    at = df[df.episode == episode]
+    return (
+        float(at[column].mean()) if column in at and not at[column].isna().all() else float("nan")
+    )
+
+
+def difference_ci(
+    a: np.ndarray, b: np.ndarray, resamples: int = 10_000
+) -> tuple[float, float, float]:
+    """mean(a) - mean(b) and its 95% percentile-bootstrap CI, each group resampled on its own."""
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    da = a[rng.integers(0, a.size, size=(resamples, a.size))].mean(axis=1)
+    db = b[rng.integers(0, b.size, size=(resamples, b.size))].mean(axis=1)
+    low, high = np.percentile(da - db, [2.5, 97.5])
+    return float(a.mean() - b.mean()), float(low), float(high)
+
+
+def report() -> None:
+    from serlfd_cli.plots.curves import plot_curves, save_figure
+    from serlfd_cli.plots.data import load_histories
+    from serlfd_cli.tracking.mlflow import resolve_tracking_uri
+
+    chosen = json.loads((OUT / "chosen.json").read_text())["config"]
+    uri = resolve_tracking_uri(None, RESULTS)
+    df = relabel(load_histories(uri, profile=PROFILE), chosen)
+    df = df[df.domain.isin(DOMAINS)]
+
+    table = results_table(df)
+    extra = []
+    for _, row in table.iterrows():
+        group = df[
+            (df.domain == row.domain) & (df.agent == row.agent) & (df.variant == row.variant)
+        ]
+        extra.append(
+            {
+                "success_rate": final_rates(group, row.final_episode, "success_rate_100"),
+                "one_object_rate": final_rates(group, row.final_episode, "one_object_rate_100"),
+            }
+        )
+    table = pd.concat([table, pd.DataFrame(extra, index=table.index)], axis=1)
+    OUT.mkdir(parents=True, exist_ok=True)
+    table.to_csv(OUT / "final_scores.csv", index=False)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+
+    from serlfd_cli.plots.table import final_scores
+
+    diffs = []
+    for domain in DOMAINS:
+        base = df[(df.domain == domain) & (df.variant == "rlfd")]
+        if base.empty:
+            continue
+        _, base_scores = final_scores(base)
+        for label in sorted(set(df[df.domain == domain].variant) - {"rlfd"}):
+            _, scores = final_scores(df[(df.domain == domain) & (df.variant == label)])
+            if len(scores) < 2 or len(base_scores) < 2:
+                continue
+            d, low, high = difference_ci(scores.to_numpy(), base_scores.to_numpy())
+            diffs.append(
+                {
+                    "domain": domain,
+                    "label": label,
+                    "vs": "rlfd",
+                    "difference": d,
+                    "ci_low": low,
+                    "ci_high": high,
+                }
+            )
+    pd.DataFrame(diffs).to_csv(OUT / "differences.csv", index=False, float_format="%.3f")
+    print(pd.DataFrame(diffs).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+
+    save_figure(plot_curves(df, smooth=1), OUT / "curves")
+    from serlfd_cli.plots.diagnostics import plot_diagnostics
+
+    for domain in sorted(set(df.domain)):
+        save_figure(plot_diagnostics(df[df.domain == domain]), OUT / f"diagnostics_{domain}")
+    explanation_figures(uri, chosen)
+
+
+def explanation_figures(uri: str, chosen: str) -> None:
+    """The closing swapped-layout episode of the best run of each +SE label and domain."""
+    from serlfd_cli.plots.cli import explain_command, recorded_episodes
+    from serlfd_cli.runs import runs_table
+    from serlfd_cli.tracking.mlflow import open_client
+
+    client = open_client(uri)
+    runs = runs_table(uri)
+    runs = runs[(runs.profile == PROFILE) & (runs.status == "FINISHED")]
+    for domain in DOMAINS:
+        for label, name in (("se", "literal"), (f"se-{chosen}", "chosen"), ("se-frozen", "frozen")):
+            rows = runs[(runs.domain == domain) & (runs.label == label)]
+            for _, row in rows.sort_values("score_100", ascending=False).iterrows():
+                episodes = recorded_episodes(client, row.run_id, swapped=True)
+                if episodes:
+                    explain_command(
+                        run=row.run_id,
+                        episode=episodes[-1],
+                        swapped=True,
+                        results=RESULTS,
+                        out=OUT / f"explain_{domain}_{name}_swapped",
+                        log_to_mlflow=False,
+                    )
+                    break
