@@ -12,10 +12,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-from serlfd_cli.plots.table import BOOTSTRAP_SEED, results_table
+from serlfd_cli.plots.table import bootstrap_difference_ci, final_scores, results_table
 
 OUT = Path("results/claim1")
 RESULTS = Path("results")
@@ -36,17 +35,6 @@ def final_rates(df: pd.DataFrame, episode: int, column: str) -> float:
     return (
         float(at[column].mean()) if column in at and not at[column].isna().all() else float("nan")
     )
-
-
-def difference_ci(
-    a: np.ndarray, b: np.ndarray, resamples: int = 10_000
-) -> tuple[float, float, float]:
-    """mean(a) - mean(b) and its 95% percentile-bootstrap CI, each group resampled on its own."""
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
-    da = a[rng.integers(0, a.size, size=(resamples, a.size))].mean(axis=1)
-    db = b[rng.integers(0, b.size, size=(resamples, b.size))].mean(axis=1)
-    low, high = np.percentile(da - db, [2.5, 97.5])
-    return float(a.mean() - b.mean()), float(low), float(high)
 
 
 def report() -> None:
@@ -76,8 +64,6 @@ def report() -> None:
     table.to_csv(OUT / "final_scores.csv", index=False)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
 
-    from serlfd_cli.plots.table import final_scores
-
     diffs = []
     for domain in DOMAINS:
         base = df[(df.domain == domain) & (df.variant == "rlfd")]
@@ -88,7 +74,7 @@ def report() -> None:
             _, scores = final_scores(df[(df.domain == domain) & (df.variant == label)])
             if len(scores) < 2 or len(base_scores) < 2:
                 continue
-            d, low, high = difference_ci(scores.to_numpy(), base_scores.to_numpy())
+            d, low, high = bootstrap_difference_ci(scores.to_numpy(), base_scores.to_numpy())
             diffs.append(
                 {
                     "domain": domain,

@@ -67,6 +67,48 @@ def best_explained_run(
     return None
 
 
+def claim1_verdict(results: Path) -> list[str]:
+    """What the quick profile is for, what it was expected to show and what it showed."""
+    from serlfd_cli.plots.cli import _histories, _store
+    from serlfd_cli.plots.table import bootstrap_difference_ci, final_scores
+
+    df = _histories(_store(results, None), "quick")
+    df = df[(df.domain == "robot-push-simple") & (df.agent == "td3")]
+    scores = {}
+    for label in ("rlfd", "se"):
+        group = df[df.variant == label]
+        if group.empty:
+            return []
+        episode, finals = final_scores(group)
+        at = group[group.episode == episode]
+        scores[label] = (
+            finals.to_numpy(),
+            at.success_rate_100.mean(),
+            at.one_object_rate_100.mean(),
+        )
+    d, low, high = bootstrap_difference_ci(scores["se"][0], scores["rlfd"][0])
+    holds = low > 0
+    return [
+        "## Claim 1 on this machine",
+        "",
+        "Expected (the paper's Fig. 3, Push-Simple): TD3fD+SE well above TD3fD by episode ~600.",
+        "",
+        f"Showed, final 100-episode score at episode {episode}: TD3fD "
+        f"{scores['rlfd'][0].mean():.1f} (seeds {', '.join(f'{v:.1f}' for v in scores['rlfd'][0])}), "
+        f"TD3fD+SE {scores['se'][0].mean():.1f} (seeds {', '.join(f'{v:.1f}' for v in scores['se'][0])}); "
+        f"difference {d:+.1f}, 95% bootstrap CI [{low:.1f}, {high:.1f}]: "
+        + (
+            "SE is ahead on these seeds."
+            if holds
+            else "the interval holds 0: not shown on these seeds."
+        )
+        + f" Success rate {scores['rlfd'][1]:.0%} vs {scores['se'][1]:.0%}; one object in its"
+        f" region {scores['rlfd'][2]:.0%} vs {scores['se'][2]:.0%}. Why, with the controls:"
+        " [`claim1/README.md`](claim1/README.md).",
+        "",
+    ]
+
+
 def write_readme(
     results: Path, profile: str, command: str, wall: float, panels, seeds: str, variants
 ) -> None:
@@ -79,6 +121,7 @@ def write_readme(
         else ""
     )
     figures = sorted(p.name for p in (results / "figures").glob("*.png"))
+    verdict = claim1_verdict(results) if profile == "quick" else []
     lines = [
         f"# Results: `{profile}` profile",
         "",
@@ -89,6 +132,7 @@ def write_readme(
         f"- wall time: {wall / 60:.1f} min",
         f"- panels: {', '.join(f'{d} ({a})' for d, a in panels)}; variants: {', '.join(variants)}; seeds: {seeds}",
         "",
+        *verdict,
         "## Final scores",
         "",
         table,
@@ -153,9 +197,14 @@ def main() -> None:
         print(f"   {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
 
     figures = results / "figures"
-    curves_command(results=results, profile=profile, out=figures / "curves")
-    curves_command(results=results, profile=profile, minmax=True, out=figures / "curves.minmax")
-    table_command(results=results, profile=profile, out=results / "tables" / "final_scores")
+    labels = ",".join(variants)  # this grid's runs only, not other configurations of the store
+    curves_command(results=results, profile=profile, out=figures / "curves", label=labels)
+    curves_command(
+        results=results, profile=profile, minmax=True, out=figures / "curves.minmax", label=labels
+    )
+    table_command(
+        results=results, profile=profile, out=results / "tables" / "final_scores", label=labels
+    )
     for domain, agent in panels:
         best = best_explained_run(results, domain, agent, profile)
         if best is not None:

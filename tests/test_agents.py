@@ -555,3 +555,54 @@ def test_state_dict_round_trip_continues_identically(name):
     for (ma, pa), (mb, pb) in zip(mets_a, mets_b, strict=True):
         assert ma == mb
         np.testing.assert_array_equal(pa, pb)
+
+
+# --- SAC's q(a|s) at the action bounds (issue 16) ---------------------------------------------
+
+
+def _reference_log_prob(mean, std, a):
+    """The squashed Gaussian's log-density at a (|a| < 1), in 50-digit arithmetic."""
+    import mpmath
+
+    mpmath.mp.dps = 50
+    a, mean, std = mpmath.mpf(a), mpmath.mpf(mean), mpmath.mpf(std)
+    u = mpmath.atanh(a)
+    gauss = -(((u - mean) / std) ** 2) / 2 - mpmath.log(std) - mpmath.log(2 * mpmath.pi) / 2
+    return float(gauss - mpmath.log(1 - a**2))
+
+
+@pytest.mark.parametrize("action", [0.0, 0.5, -0.5, 0.999, -0.999, 1.0, -1.0])
+def test_sac_log_q_is_finite_and_exact_up_to_the_bounds(action):
+    import torch
+
+    from serlfd_cli.agents.sac import squashed_gaussian_log_prob
+
+    eps = 1e-3
+    mean, log_std = (
+        torch.tensor([[0.3]], dtype=torch.float64),
+        torch.tensor([[-0.2]], dtype=torch.float64),
+    )
+    clipped = max(-1 + eps, min(1 - eps, action))
+    got = squashed_gaussian_log_prob(mean, log_std, torch.tensor([[clipped]], dtype=torch.float64))
+    want = _reference_log_prob(0.3, float(np.exp(-0.2)), clipped)
+    assert np.isfinite(got.item())
+    assert got.item() == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
+def test_sac_log_q_of_a_keyboard_action_is_moderate():
+    """A +-1 demonstration action no longer scores far below an interior one (the blow-up)."""
+    import torch
+
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.train import Trainer
+    from serlfd_cli.variants import get_variant
+
+    recipe = load_recipe(recipe_path("robot-push-simple", "sac"), profile="smoke")
+    agent = Trainer(recipe, get_variant("se"), 0, run_dir="/tmp").agent
+    x = torch.zeros(2, agent.x_shape[0])
+    z = torch.zeros(2, agent.z_dim)
+    edge = torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
+    inside = torch.tensor([[0.5, 0.0, 0.0, 0.0], [0.0, -0.5, 0.0, 0.0]])
+    lq_edge, lq_inside = agent.log_q(x, z, edge), agent.log_q(x, z, inside)
+    assert torch.isfinite(lq_edge).all()
+    assert (lq_inside - lq_edge).max() < 8.0  # about 13 nats with the first build's 1e-6

@@ -707,3 +707,13 @@ def test_explain_command(store, plot_app, tmp_path):
     save_figure(
         plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test"
     )
+
+
+def test_bootstrap_difference_ci_brackets_the_difference():
+    from serlfd_cli.plots.table import bootstrap_difference_ci
+
+    d, low, high = bootstrap_difference_ci(np.array([30.0, 25.0, 35.0]), np.array([5.0, 7.0, 3.0]))
+    assert d == pytest.approx(25.0)
+    assert 15.0 < low < d < high < 35.0
+    same = bootstrap_difference_ci(np.array([1.0, 1.0]), np.array([1.0, 1.0]))
+    assert same == (0.0, 0.0, 0.0)

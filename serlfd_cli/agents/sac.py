@@ -8,7 +8,19 @@ actor / target updates; new priorities are the 1-step TD errors.
 
 ``log_q`` is the log-density of the *stored* action under the current policy, with the tanh (and
 action-scale) change of variables; the authors' code evaluated a freshly sampled action instead
-(SPEC section 7), which this does not copy.
+(SPEC section 7), which this does not copy. The squashed Gaussian has no density *at* the bounds
+(atanh(+-1) is infinite) and keyboard demonstrations are exactly +-1, so a stored action is first
+clipped ``log_q_epsilon`` inside them, then evaluated in float64 in the stable form
+
+.. math::
+
+    \\log q(a|s) = \\sum_i \\log \\mathcal N(\\operatorname{atanh} a_i; \\mu_i, \\sigma_i)
+                 - \\log(1 - a_i^2) - \\log \\text{scale}_i,
+    \\qquad \\operatorname{atanh} a = \\tfrac12(\\operatorname{log1p} a - \\operatorname{log1p}(-a)),
+    \\quad \\log(1 - a^2) = \\operatorname{log1p}(a) + \\operatorname{log1p}(-a).
+
+With ``log_q_epsilon = 1e-6`` (the first build) a +-1 action scored about -17 at the initial
+policy against -3.5 inside, and the discriminator's logit was all -log q.
 """
 
 from __future__ import annotations
@@ -36,8 +48,16 @@ from serlfd_cli.agents.base import (
 )
 from serlfd_cli.agents.networks import SquashedGaussianActor, TwinCritic, init_from_generator
 
-# Stored actions on the Box boundary (e.g. teleoperated +-1) have infinite atanh; clamp inside.
-_ATANH_CLAMP = 1.0 - 1e-6
+
+def squashed_gaussian_log_prob(
+    mean: torch.Tensor, log_std: torch.Tensor, a: torch.Tensor
+) -> torch.Tensor:
+    """log density of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std))``, for ``|a| < 1``, summed over
+    the last axis; stable up to the bounds (log1p forms, see the module docstring)."""
+    log1p_a, log1m_a = torch.log1p(a), torch.log1p(-a)
+    u = 0.5 * (log1p_a - log1m_a)
+    gauss = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    return (gauss - (log1p_a + log1m_a)).sum(dim=-1)
 
 
 class SACConfig(BaseModel):
@@ -74,6 +94,14 @@ class SACConfig(BaseModel):
         description="Target entropy of the policy; unset means -|A| (minus the action dimension).",
     )
     init_alpha: float = Field(1.0, gt=0, description="Initial entropy coefficient alpha.")
+    log_q_epsilon: float = Field(
+        1e-3,
+        gt=0,
+        lt=1,
+        description="Stored actions are clipped this far inside the bounds before their density "
+        "q(a|s) is taken for the discriminator (the squashed Gaussian has none at +-1); "
+        "1e-6 was the first build's choice.",
+    )
     weight_decay: float = Field(
         1e-5,
         ge=0,
@@ -179,11 +207,12 @@ class SACfD(AgentBase):
 
     @torch.no_grad()
     def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """log pi(a|s) of the stored action a: invert the squash, Gaussian density, Jacobian."""
-        mean, log_std = self.actor(x, z)
-        a_unit = ((a.float() - self.bias) / self.scale).clamp(-_ATANH_CLAMP, _ATANH_CLAMP)
-        u = torch.atanh(a_unit)
-        return self.actor.log_prob_pre_tanh(mean, log_std, u) - self.log_scale_sum
+        """log pi(a|s) of the stored action a, clipped ``log_q_epsilon`` inside the bounds (see
+        the module docstring), computed in float64."""
+        mean, log_std = (t.double() for t in self.actor(x, z))
+        bound = 1.0 - self.config.log_q_epsilon
+        a_unit = ((a.double() - self.bias.double()) / self.scale.double()).clamp(-bound, bound)
+        return squashed_gaussian_log_prob(mean, log_std, a_unit).float() - self.log_scale_sum
 
     @torch.no_grad()
     def _target(

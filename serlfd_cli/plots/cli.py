@@ -58,6 +58,13 @@ TABLES_DIR = "tables"
 _EXPLAIN_RE = re.compile(r"(?:^|/)episode_(\d+)\.npz$")
 _SWAPPED_RE = re.compile(r"(?:^|/)swapped_(\d+)\.npz$")
 
+LabelsOption = Annotated[
+    str | None,
+    typer.Option(
+        "--label",
+        help="Only these groups (comma list): a run's serlfd.label tag, else its variant.",
+    ),
+]
 ProfileOption = Annotated[
     str | None,
     typer.Option(
@@ -212,6 +219,7 @@ def curves_command(
         ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,
+    label: LabelsOption = None,
 ) -> None:
     """Learning curves of every tracked variant (the paper's Fig. 3): one panel per domain and agent."""
     if smooth < 1:
@@ -219,6 +227,7 @@ def curves_command(
     uri = _store(results, tracking_uri)
     with _mlflow_errors(uri):
         df = _histories(uri, profile)
+        df = _filter_runs(df, None, None, _comma_list(label, "--label"), None)
         from serlfd_cli.plots.curves import plot_curves, save_figure
         from serlfd_cli.plots.data import panel_keys
 
@@ -349,11 +358,13 @@ def table_command(
         ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,
+    label: LabelsOption = None,
 ) -> None:
     """Final scores per domain, agent and variant (mean ± std, IQM, bootstrap CI) beside the paper's."""
     uri = _store(results, tracking_uri)
     with _mlflow_errors(uri):
         df = _histories(uri, profile)
+        df = _filter_runs(df, None, None, _comma_list(label, "--label"), None)
         from serlfd_cli.plots.data import panel_keys
         from serlfd_cli.plots.table import results_table, write_table
 

@@ -112,6 +112,26 @@ def bootstrap_ci(
     return float(min(low, mean)), float(max(high, mean))
 
 
+def bootstrap_difference_ci(
+    a: np.ndarray,
+    b: np.ndarray,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    level: float = CI_LEVEL,
+    seed: int = BOOTSTRAP_SEED,
+) -> tuple[float, float, float]:
+    """``mean(a) - mean(b)`` and its percentile-bootstrap interval, each group resampled with
+    replacement on its own (the runs of two variants are independent)."""
+    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+    if a.size == 0 or b.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    da = a[rng.integers(0, a.size, size=(resamples, a.size))].mean(axis=1)
+    db = b[rng.integers(0, b.size, size=(resamples, b.size))].mean(axis=1)
+    tail = 100.0 * (1.0 - level) / 2.0
+    low, high = np.percentile(da - db, [tail, 100.0 - tail])
+    return float(a.mean() - b.mean()), float(low), float(high)
+
+
 def final_scores(group: pd.DataFrame) -> tuple[int, pd.Series]:
     """(final_episode, score_100 of each run there) for one group; see the module docstring."""
     wide = aligned(group, "score_100")
