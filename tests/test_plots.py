@@ -627,14 +627,16 @@ def test_plot_commands_bad_input(store, plot_app, tmp_path):
     assert "no tracked run matches 'no-such-run'" in text
     text = _serlfd_error(_invoke(plot_app, "explain", "x", "--episode", "3", "--results", empty))
     assert "tracking store not found" in text
-    usage = _invoke(plot_app, "explain", "x", "--results", store.results)  # --episode is required
-    assert usage.exit_code == 2 and "--episode" in usage.output
+    usage = _invoke(plot_app, "explain", "--episode", "3", "--results", store.results)
+    assert usage.exit_code == 2 and "Missing argument" in usage.output  # the run is required
 
 
-def _log_record(tmp_path, run_id: str, episode: int, results: Path, t: int = 10) -> Path:
+def _log_record(
+    tmp_path, run_id: str, episode: int, results: Path, t: int = 10, swapped: bool = False
+) -> Path:
     rng = np.random.default_rng(episode)
     path = save_explanation(
-        tmp_path / str(episode) / artifact_path(episode),
+        tmp_path / str(episode) / artifact_path(episode, swapped=swapped),
         rng.integers(0, 256, size=(t, 24, 24, 3), dtype=np.uint8),
         np.where(rng.random((t, 4)) < 0.5, 1.0, -1.0),
         rng.normal(0, 1, (t, 4)),
@@ -703,6 +705,28 @@ def test_explain_command(store, plot_app, tmp_path):
         _invoke(plot_app, "explain", bare, "--episode", "3", "--results", store.results)
     )
     assert bare in text and "no explain/ records" in text
+    # no --episode: the last recorded one; --swapped: the closing swapped-layout record
+    out = _ok(
+        _invoke(plot_app, "explain", run_id, "--no-log-to-mlflow", "--results", store.results)
+    )
+    assert "explain_robot-push_td3_se_seed777_ep10.png" in out
+    text = _serlfd_error(
+        _invoke(plot_app, "explain", run_id, "--swapped", "--results", store.results)
+    )
+    assert "explain/swapped_" in text and "no swapped" in text
+    _log_record(tmp_path, run_id, 12, store.results, swapped=True)
+    out = _ok(
+        _invoke(
+            plot_app,
+            "explain",
+            run_id,
+            "--swapped",
+            "--no-log-to-mlflow",
+            "--results",
+            store.results,
+        )
+    )
+    assert "explain_robot-push_td3_se_seed777_swapped12.png" in out
     PREVIEW.mkdir(parents=True, exist_ok=True)
     save_figure(
         plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test"

@@ -430,12 +430,21 @@ def explain_command(
         available = recorded_episodes(client, run_id, swapped=swapped)
         if episode is None and available:
             episode = available[-1]
-        wanted = artifact_path(episode or 0, swapped=swapped)
+        wanted = (
+            artifact_path(episode, swapped=swapped)
+            if episode is not None
+            else artifact_path(0, swapped=swapped).replace("_0.npz", "_<K>.npz")
+        )
         if episode is None or int(episode) not in available:
             have = (
                 f"recorded episodes: {', '.join(map(str, available))}"
                 if available
-                else "it has no explain/ records (written every tracking.rerun_every episodes by variants with an SE-Net)"
+                else (
+                    "it has no swapped-layout record (written at the end of a run of an SE variant "
+                    "on a robot domain with tracking.rerun_every > 0)"
+                    if swapped
+                    else "it has no explain/ records (written every tracking.rerun_every episodes by variants with an SE-Net)"
+                )
             )
             raise SerlfdError(
                 f"run {run_id} ({run_name}) has no {wanted}; {have}", field="--episode"
