@@ -8,7 +8,9 @@ before any run, is in results/claim1/README.md; this file is that plan as data.
     python scripts/claim1.py pick        # the screen's table and the winner (results/claim1/)
     python scripts/claim1.py confirm     # Push-Simple, seeds 777, 92, 450: rlfd, se (literal), chosen
     python scripts/claim1.py controls    # frozen SE-Net, constant step cost
+    python scripts/claim1.py claim1      # confirm and controls in one pool
     python scripts/claim1.py push        # Robot-Push: rlfd, literal, chosen
+    python scripts/claim1.py all         # confirm, controls and push in one pool
     python scripts/claim1.py report      # table, curves, diagnostics, explanation figures
 """
 
@@ -64,6 +66,7 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
 
     def one(cell):
         domain, variant, label, overrides, seeds, profile = cell
+        overrides = overrides() if callable(overrides) else overrides  # decided when it starts
         print(
             f"== {domain} {variant} as {label} seeds {seeds}: {' '.join(overrides) or '(recipe)'}",
             flush=True,
@@ -184,7 +187,7 @@ def pick() -> None:
     print(f"chosen: {winner} ({' '.join(CONFIGS[winner]) or 'the paper'})")
 
 
-def confirm() -> None:
+def confirm_cells() -> list:
     name, overrides = chosen()
     cells = [
         (DOMAIN, "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
@@ -195,7 +198,7 @@ def confirm() -> None:
         cells.append(
             (DOMAIN, "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE)
         )
-    run_cells(cells)
+    return cells
 
 
 def measured_shaping() -> float:
@@ -207,25 +210,32 @@ def measured_shaping() -> float:
     return float(np.nanmean(se.shaping_batch))
 
 
+def control_cells() -> list:
+    def step_cost() -> list[str]:
+        cost = measured_shaping()
+        print(f"step cost = mean shaping of the literal +SE runs = {cost:.5f}", flush=True)
+        return [f"train.step_cost={cost:.5f}"]
+
+    return [
+        (DOMAIN, "se", "se-frozen", ["senet.updates_per_episode=0"], CONFIRM_SEEDS, PROFILE),
+        (DOMAIN, "rlfd", "rlfd-stepcost", step_cost, CONFIRM_SEEDS, PROFILE),
+    ]
+
+
+def confirm() -> None:
+    run_cells(confirm_cells())
+
+
 def controls() -> None:
-    cost = measured_shaping()
-    print(f"step cost = mean shaping of the literal +SE runs = {cost:.5f}")
-    run_cells(
-        [
-            (DOMAIN, "se", "se-frozen", ["senet.updates_per_episode=0"], CONFIRM_SEEDS, PROFILE),
-            (
-                DOMAIN,
-                "rlfd",
-                "rlfd-stepcost",
-                [f"train.step_cost={cost:.5f}"],
-                CONFIRM_SEEDS,
-                PROFILE,
-            ),
-        ]
-    )
+    run_cells(control_cells())
 
 
-def push() -> None:
+def claim1() -> None:
+    """confirm, then the controls, in one pool (the step cost is measured when its runs start)."""
+    run_cells(confirm_cells() + control_cells())
+
+
+def push_cells() -> list:
     name, overrides = chosen()
     cells = [
         ("robot-push", "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
@@ -243,7 +253,16 @@ def push() -> None:
                 PROFILE,
             )
         )
-    run_cells(cells)
+    return cells
+
+
+def push() -> None:
+    run_cells(push_cells())
+
+
+def all_stages() -> None:
+    """Everything after the pick, in order of priority, in one pool of two."""
+    run_cells(confirm_cells() + control_cells() + push_cells())
 
 
 def main() -> None:
@@ -251,7 +270,8 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "stage", choices=["search", "pick", "confirm", "controls", "push", "report"]
+        "stage",
+        choices=["search", "pick", "confirm", "controls", "claim1", "push", "all", "report"],
     )
     args = parser.parse_args()
     if args.stage == "report":
@@ -259,7 +279,7 @@ def main() -> None:
 
         report()
         return
-    globals()[args.stage]()
+    {"all": all_stages}.get(args.stage, globals().get(args.stage))()
 
 
 if __name__ == "__main__":

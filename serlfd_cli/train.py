@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 import warnings
 from collections import deque
@@ -33,7 +34,7 @@ from serlfd_cli.demos import Trajectory, load_demos
 from serlfd_cli.envs import make_env, split_observation
 from serlfd_cli.envs.predicates import EXPLANATION_KEYS
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.explain.discriminator import SelfExplainer, airl_reward
+from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer, airl_reward
 from serlfd_cli.explain.shaping import shaping_term
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
@@ -194,6 +195,7 @@ class Trainer:
         self.scores: deque[float] = deque(maxlen=tc.score_window)
         self.successes: deque[float] = deque(maxlen=tc.score_window)
         self.one_objects: deque[float] = deque(maxlen=tc.score_window)
+        self.explosion_watch = ExplosionWatch()
         self.episode = 0
         self.env_steps = 0
         self.shaping_on = False
@@ -729,6 +731,9 @@ def train(
             record = bool(recorder is not None and fresh and episode % trk.rerun_every == 0)
             metrics, ep = trainer.train_episode(record=record)
             check_finite(metrics, episode, run_dir)
+            alarm = trainer.explosion_watch.check(episode, metrics)
+            if alarm is not None:
+                print(f"{run_dir.name}: {alarm}", file=sys.stderr, flush=True)
             if tracker is not None and fresh:
                 tracker.log_episode(episode, metrics)
             if recorder is not None and fresh:

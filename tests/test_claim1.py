@@ -254,3 +254,30 @@ def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path):
     assert (
         Trainer(smoke(), get_variant("rlfd"), 6, run_dir=tmp_path).swapped_layout_episode() is None
     )
+
+
+def test_explosion_watch_warns_once_after_patience():
+    from serlfd_cli.explain.discriminator import CHANCE_LOSS, ExplosionWatch
+
+    watch = ExplosionWatch(factor=10.0, patience=3)
+    big = {"se_heldout_loss": 11 * CHANCE_LOSS, "se_logit_success": 1760.0, "se_log_q_min": -16.8}
+    assert watch.check(1, big) is None and watch.check(2, {"se_heldout_loss": 1.0}) is None
+    lines = [watch.check(e, big) for e in range(3, 9)]
+    assert lines[:2] == [None, None] and "blown up at episode 5" in lines[2]
+    assert "1760.0" in lines[2] and "-16.8" in lines[2] and lines[3:] == [None] * 3
+
+
+def test_discriminator_guards_are_logged():
+    ex = _explainer(n_pred=2)
+    g = torch.Generator().manual_seed(2)
+    b = {
+        "x": torch.randn(4, 4, generator=g),
+        "p": torch.ones(4, 2),
+        "a": torch.zeros(4, 4),
+        "r": torch.tensor([0.0, 0.0, 100.0, 0.0]),
+        "x2": torch.randn(4, 4, generator=g),
+        "p2": torch.ones(4, 2),
+    }
+    m = ex.update(b, b, lambda x, z, a: torch.tensor([-1.0, -2.0, -3.0, -30.0]))
+    assert m["se_log_q_min"] == -30.0 and m["se_log_q_max"] == -1.0
+    assert m["se_logit_large_share"] == pytest.approx(0.5)  # r = 100 and -log q = 30, twice each

@@ -65,6 +65,7 @@ def test_tracked_smoke_run(tmp_path):
     assert [a.path for a in client.list_artifacts(run.info.run_id, "explain")] == [
         "explain/episode_2.npz",
         "explain/episode_4.npz",
+        "explain/swapped_4.npz",  # the closing greedy episode in the demos' unseen layout
     ]
 
     recording = read_recording(run.data.tags[RERUN_PATH_TAG])
@@ -75,6 +76,9 @@ def test_tracked_smoke_run(tmp_path):
         | {f"utilities/{n}" for n in names}
     )
     assert expected <= set(recording.entity_paths)
+    # the SE-Net's diagnostics, one point per episode on the episode timeline
+    assert recording.rows["diagnostics/se_explanation_accuracy"] == 4
+    assert recording.rows["diagnostics/one_object_rate_100"] == 4
     lengths = dict(history(client, run.info.run_id, "length"))
     assert (
         recording.rows["camera"] == lengths[2] + 1 + lengths[4] + 1

@@ -39,6 +39,7 @@ from the next state (reusing ``u`` for ``s'`` is another of the authors' bugs).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
@@ -123,6 +124,36 @@ def auc(score_positive: torch.Tensor, score_negative: torch.Tensor) -> float:
     a = score_positive.reshape(-1, 1)
     b = score_negative.reshape(1, -1)
     return ((a > b).float() + 0.5 * (a == b).float()).mean().item()
+
+
+LARGE_LOGIT = 20.0  # |logit D| beyond this: D is 0 or 1 to 9 digits, its gradient is gone
+CHANCE_LOSS = 2.0 * math.log(2.0)  # Eq. 6 at logit 0 for both classes
+
+
+class ExplosionWatch:
+    """Warns once, in one line, when the discriminator's loss stays above ``factor`` times chance
+    for ``patience`` episodes in a row (it does not stop the run). The count restarts on resume."""
+
+    def __init__(self, factor: float = 10.0, patience: int = 20):
+        self.factor, self.patience = factor, patience
+        self.streak, self.warned = 0, False
+
+    def check(self, episode: int, metrics: dict[str, float]) -> str | None:
+        loss = metrics.get("se_heldout_loss", metrics.get("se_loss"))
+        if loss is None:
+            return None
+        self.streak = self.streak + 1 if loss > self.factor * CHANCE_LOSS else 0
+        if self.warned or self.streak < self.patience:
+            return None
+        self.warned = True
+        return (
+            f"warning: the SE discriminator has blown up at episode {episode}: loss {loss:.1f} "
+            f"(chance {CHANCE_LOSS:.2f}) for {self.streak} episodes, logits "
+            f"{metrics.get('se_logit_success', float('nan')):.1f} on success and "
+            f"{metrics.get('se_logit_failure', float('nan')):.1f} on failure, log q in "
+            f"[{metrics.get('se_log_q_min', float('nan')):.1f}, "
+            f"{metrics.get('se_log_q_max', float('nan')):.1f}]; training goes on"
+        )
 
 
 # --- batches ------------------------------------------------------------------------------------
@@ -319,12 +350,9 @@ class SelfExplainer:
         # One forward pass over every state; u' comes from s' itself.
         u_all = self.net(torch.cat([pos.x, pos.x2, neg.x, neg.x2]))
         u_pos, u2_pos, u_neg, u2_neg = torch.split(u_all, [n_pos, n_pos, n_neg, n_neg])
-        logit_pos = discriminator_logit(
-            self._f(pos, u_pos, u2_pos), self._log_q(log_q_fn, pos, u_pos)
-        )
-        logit_neg = discriminator_logit(
-            self._f(neg, u_neg, u2_neg), self._log_q(log_q_fn, neg, u_neg)
-        )
+        lq_pos, lq_neg = self._log_q(log_q_fn, pos, u_pos), self._log_q(log_q_fn, neg, u_neg)
+        logit_pos = discriminator_logit(self._f(pos, u_pos, u2_pos), lq_pos)
+        logit_neg = discriminator_logit(self._f(neg, u_neg, u2_neg), lq_neg)
         out = se_loss(logit_pos, logit_neg)
         if not torch.isfinite(out.loss):
             return {"se_skipped": 1.0, "se_nonfinite": 1.0}
@@ -340,6 +368,12 @@ class SelfExplainer:
             "se_logit_success": logit_pos.mean().item(),
             "se_logit_failure": logit_neg.mean().item(),
             "se_grad_norm": float(grad_norm),
+            # guards: a discriminator whose logits run away, and the q(a|s) they are made of
+            "se_logit_large_share": float(
+                (torch.cat([logit_pos, logit_neg]).detach().abs() > LARGE_LOGIT).float().mean()
+            ),
+            "se_log_q_min": float(torch.minimum(lq_pos.min(), lq_neg.min())),
+            "se_log_q_max": float(torch.maximum(lq_pos.max(), lq_neg.max())),
         }
         u_mean = self.per_predicate(u_pos.detach()).mean(0)  # over the success batch's states s
         for name, value in zip(self.predicate_names, u_mean.tolist(), strict=True):
