@@ -65,8 +65,11 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
     """Each cell (domain, variant, label, overrides, seeds, profile) is one `serlfd ablate`; two at a time."""
 
     def one(cell):
+        cell = cell() if callable(cell) else cell  # a deferred cell is decided when it starts
+        if cell is None:
+            return
         domain, variant, label, overrides, seeds, profile = cell
-        overrides = overrides() if callable(overrides) else overrides  # decided when it starts
+        overrides = overrides() if callable(overrides) else overrides
         print(
             f"== {domain} {variant} as {label} seeds {seeds}: {' '.join(overrides) or '(recipe)'}",
             flush=True,
@@ -95,13 +98,19 @@ def run_cells(cells: list[tuple[str, str, str, list[str], str, str]], workers: i
         print(f"   {label}: {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
 
     # one seed per job: split multi-seed cells so two runs are always in flight
-    jobs = [(d, v, lab, o, s, p) for d, v, lab, o, seeds, p in cells for s in seeds.split(",")]
+    jobs = []
+    for cell in cells:
+        if callable(cell):
+            jobs.append(cell)
+            continue
+        d, v, lab, o, seeds, p = cell
+        jobs += [(d, v, lab, o, s, p) for s in seeds.split(",")]
     failures = []
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = {pool.submit(one, job): job for job in jobs}
         for future, job in futures.items():
             if future.exception() is not None:
-                failures.append(f"{job[2]} seed {job[4]}: {future.exception()}")
+                failures.append(f"{getattr(job, '__name__', job)}: {future.exception()!r}")
     if failures:
         sys.exit("failed (rerun the stage: finished runs are skipped): " + " | ".join(failures))
 
@@ -187,18 +196,36 @@ def pick() -> None:
     print(f"chosen: {winner} ({' '.join(CONFIGS[winner]) or 'the paper'})")
 
 
-def confirm_cells() -> list:
-    name, overrides = chosen()
-    cells = [
-        (DOMAIN, "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
-        (DOMAIN, "se", "se", [], CONFIRM_SEEDS, PROFILE),
-        (DOMAIN, "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
-    ]
-    if agent_overrides(overrides):
-        cells.append(
-            (DOMAIN, "rlfd", f"rlfd-{name}", agent_overrides(overrides), CONFIRM_SEEDS, PROFILE)
-        )
+def chosen_cells(domain: str) -> list:
+    """The chosen explainer's runs (and TD3fD with its agent fields, if it has any), deferred:
+    decided when each run starts, so a pool may be launched before the pick."""
+    cells: list = []
+    for seed in CONFIRM_SEEDS.split(","):
+
+        def chosen_se(seed=seed):
+            name, overrides = chosen()
+            return (domain, "se", f"se-{name}", overrides, seed, PROFILE)
+
+        cells.append(chosen_se)
+    for seed in CONFIRM_SEEDS.split(","):
+
+        def chosen_rlfd(seed=seed):
+            name, overrides = chosen()
+            if not agent_overrides(overrides):
+                return None  # TD3fD itself is the baseline
+            return (domain, "rlfd", f"rlfd-{name}", agent_overrides(overrides), seed, PROFILE)
+
+        cells.append(chosen_rlfd)
     return cells
+
+
+def confirm_cells() -> list:
+    """Literal TD3fD+SE and TD3fD (the quick grid), then the chosen explainer."""
+    return [
+        (DOMAIN, "se", "se", [], CONFIRM_SEEDS, PROFILE),
+        (DOMAIN, "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
+        *chosen_cells(DOMAIN),
+    ]
 
 
 def measured_shaping() -> float:
@@ -236,24 +263,11 @@ def claim1() -> None:
 
 
 def push_cells() -> list:
-    name, overrides = chosen()
-    cells = [
+    return [
         ("robot-push", "rlfd", "rlfd", [], CONFIRM_SEEDS, PROFILE),
         ("robot-push", "se", "se", [], CONFIRM_SEEDS, PROFILE),
-        ("robot-push", "se", f"se-{name}", overrides, CONFIRM_SEEDS, PROFILE),
+        *chosen_cells("robot-push"),
     ]
-    if agent_overrides(overrides):
-        cells.append(
-            (
-                "robot-push",
-                "rlfd",
-                f"rlfd-{name}",
-                agent_overrides(overrides),
-                CONFIRM_SEEDS,
-                PROFILE,
-            )
-        )
-    return cells
 
 
 def push() -> None:
