@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import threading
 import time
 import warnings
 from collections import deque
@@ -632,7 +633,7 @@ def check_writable(folder: Path) -> None:
     """Fail before training when the results folder cannot be written."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write-probe"
+        probe = folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"  # grids probe at once
         probe.write_bytes(b"0" * 4096)
         probe.unlink()
     except OSError as exc:

@@ -281,3 +281,14 @@ def test_discriminator_guards_are_logged():
     m = ex.update(b, b, lambda x, z, a: torch.tensor([-1.0, -2.0, -3.0, -30.0]))
     assert m["se_log_q_min"] == -30.0 and m["se_log_q_max"] == -1.0
     assert m["se_logit_large_share"] == pytest.approx(0.5)  # r = 100 and -log q = 30, twice each
+
+
+def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
+    """Two grids started at once (scripts/claim1.py runs two) each probe the folder."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from serlfd_cli.train import check_writable
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(lambda _: check_writable(tmp_path), range(200)))
+    assert list(tmp_path.iterdir()) == []
