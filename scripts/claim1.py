@@ -127,7 +127,7 @@ def histories(profile: str = PROFILE) -> pd.DataFrame:
     from serlfd_cli.plots.data import load_histories
     from serlfd_cli.tracking.mlflow import resolve_tracking_uri
 
-    return load_histories(resolve_tracking_uri(None, RESULTS), profile=profile)
+    return load_histories(resolve_tracking_uri(RESULTS), profile=profile)
 
 
 def search() -> None:

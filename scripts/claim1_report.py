@@ -43,7 +43,7 @@ def report() -> None:
     from serlfd_cli.tracking.mlflow import resolve_tracking_uri
 
     chosen = json.loads((OUT / "chosen.json").read_text())["config"]
-    uri = resolve_tracking_uri(None, RESULTS)
+    uri = resolve_tracking_uri(RESULTS)
     df = relabel(load_histories(uri, profile=PROFILE), chosen)
     df = df[df.domain.isin(DOMAINS)]
 
