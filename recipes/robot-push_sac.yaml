@@ -42,6 +42,8 @@ profiles:
     senet.failure_capacity: 1000
     senet.batch_size: 16
   quick:
-    train.episodes: 300
-    train.initial_random_steps: 2000
+    # Claims 1 and 3 on a 2-core CPU: 1,000 episodes at the paper's settings, as for TD3.
+    train.episodes: 1000
+    tracking.rerun_every: 100
+    tracking.checkpoint_every: 50
   paper: {}

@@ -1,0 +1,42 @@
+"""Claim 3 for SAC (issue 16): SACfD against SACfD+SE once SAC's q(a|s) is sound at the bounds.
+
+On Push-Simple and Push, seeds 777, 92, 450, the quick profile (1,000 episodes at the paper's
+settings), three groups per domain, two runs at a time, every run tracked and resumable:
+
+- ``rlfd``: SACfD (it never evaluates q, so the fix cannot touch it);
+- ``se``: SACfD+SE with stored actions clipped 1e-3 inside the bounds (``sac.log_q_epsilon``,
+  the default);
+- ``se-q1e-6``: SACfD+SE as the first build ran it (clipped 1e-6 inside: log q of a keyboard
+  action about -17), the blown-up discriminator of issue 16.
+
+    python scripts/claim3_sac.py run       # the grid (rerun after a kill: finished runs skip)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import claim1  # scripts/claim1.py: run_cells
+
+SEEDS = "777,92,450"
+CELLS = [
+    (domain, variant, label, overrides, SEEDS, "quick")
+    for domain in ("robot-push-simple", "robot-push")
+    for variant, label, overrides in (
+        ("rlfd", "rlfd", []),
+        ("se", "se", []),
+        ("se", "se-q1e-6", ["sac.log_q_epsilon=1e-6"]),
+    )
+]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("stage", choices=["run"])
+    parser.parse_args()
+    claim1.AGENT = "sac"
+    claim1.run_cells(CELLS)
+
+
+if __name__ == "__main__":
+    main()
