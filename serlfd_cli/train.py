@@ -559,7 +559,9 @@ class Trainer:
         the env renders no frames (``tracking.rerun_every = 0``)."""
         if self.explainer is None or self.goal_predicates is None or self.env.render_mode is None:
             return None
+        steps = self.env_steps  # an evaluation, not training: the step count stays
         ep, _ = self.rollout("greedy", record=True, options={"colour_layout": SWAPPED_LAYOUT})
+        self.env_steps = steps
         return ep
 
 
@@ -633,7 +635,9 @@ def check_writable(folder: Path) -> None:
     """Fail before training when the results folder cannot be written."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"  # grids probe at once
+        probe = (
+            folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"
+        )  # grids probe at once
         probe.write_bytes(b"0" * 4096)
         probe.unlink()
     except OSError as exc:
@@ -660,8 +664,8 @@ def train(
     """Algorithm 1 for one seed, tracked. Returns the summary of the run.
 
     ``tracker``: an ``MlflowTracker`` (or None: nothing is logged). ``label``: the group the run
-    is compared in (default: the variant's name; e.g. ``se-frozen`` for a configuration of it). ``demos``: a folder of
-    demonstrations (default ``demos/<domain>``). ``resume``: continue from the
+    is compared in (default: the variant's name; e.g. ``se-frozen`` for a configuration of it).
+    ``demos``: a folder of demonstrations (default ``demos/<domain>``). ``resume``: continue from the
     run folder's checkpoint; episodes already in the tracker are rerun but not logged again, so
     the history has neither gaps nor duplicates and equals an uninterrupted run.
     """
@@ -792,7 +796,6 @@ def log_recorded_episode(
     trainer: Trainer, ep: Episode, episode: int, recorder, tracker, run_dir: Path
 ) -> None:
     """Every K-th episode: the Rerun recording and the explanation record (an MLflow artifact)."""
-
     p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
     rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
     shaped = trainer.shaped_rewards(ep)
