@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from serlfd_cli.ablate import ablate
@@ -74,39 +75,67 @@ def claim1_verdict(results: Path) -> list[str]:
 
     df = _histories(_store(results, None), "quick")
     df = df[(df.domain == "robot-push-simple") & (df.agent == "td3")]
-    scores = {}
+    finals, rates = {}, {}
     for label in ("rlfd", "se"):
         group = df[df.variant == label]
         if group.empty:
             return []
-        episode, finals = final_scores(group)
+        episode, by_run = final_scores(group)
+        seed_of = group.groupby("run_id").seed.first()
+        finals[label] = {int(seed_of[run]): float(v) for run, v in by_run.items()}
         at = group[group.episode == episode]
-        scores[label] = (
-            finals.to_numpy(),
-            at.success_rate_100.mean(),
-            at.one_object_rate_100.mean(),
-        )
-    d, low, high = bootstrap_difference_ci(scores["se"][0], scores["rlfd"][0])
-    holds = low > 0
+        rates[label] = (at.success_rate_100.mean(), at.one_object_rate_100.mean())
+    d, low, high = bootstrap_difference_ci(
+        np.array(list(finals["se"].values())), np.array(list(finals["rlfd"].values()))
+    )
+
+    def seeds(label: str) -> str:
+        return ", ".join(f"{seed}: {v:.1f}" for seed, v in sorted(finals[label].items()))
+
+    mean = {k: float(np.mean(list(v.values()))) for k, v in finals.items()}
     return [
         "## Claim 1 on this machine",
         "",
         "Expected (the paper's Fig. 3, Push-Simple): TD3fD+SE well above TD3fD by episode ~600.",
         "",
-        f"Showed, final 100-episode score at episode {episode}: TD3fD "
-        f"{scores['rlfd'][0].mean():.1f} (seeds {', '.join(f'{v:.1f}' for v in scores['rlfd'][0])}), "
-        f"TD3fD+SE {scores['se'][0].mean():.1f} (seeds {', '.join(f'{v:.1f}' for v in scores['se'][0])}); "
-        f"difference {d:+.1f}, 95% bootstrap CI [{low:.1f}, {high:.1f}]: "
+        f"Showed, final 100-episode score at episode {episode}: TD3fD {mean['rlfd']:.1f} "
+        f"(seed {seeds('rlfd')}), TD3fD+SE {mean['se']:.1f} (seed {seeds('se')}); difference "
+        f"{d:+.1f}, 95% bootstrap CI [{low:.1f}, {high:.1f}]: "
         + (
             "SE is ahead on these seeds."
-            if holds
-            else "the interval holds 0: not shown on these seeds."
+            if low > 0
+            else "the interval holds 0, so three seeds do not show it."
         )
-        + f" Success rate {scores['rlfd'][1]:.0%} vs {scores['se'][1]:.0%}; one object in its"
-        f" region {scores['rlfd'][2]:.0%} vs {scores['se'][2]:.0%}. Why, with the controls:"
+        + f" Success rate {rates['rlfd'][0]:.0%} and {rates['se'][0]:.0%}; an object in its"
+        f" region at the end of {rates['rlfd'][1]:.0%} and {rates['se'][1]:.0%} of the last 100"
+        " episodes. Why, with the explainer search and the controls:"
         " [`claim1/README.md`](claim1/README.md).",
         "",
     ]
+
+
+def run_times(results: Path, profile: str, panels, variants) -> str:
+    """The grid's runs as the store has them: how long each took, first start to last end."""
+    from serlfd_cli.runs import runs_table
+
+    table = runs_table(MlflowTracker(results=results).tracking_uri)
+    keep = table[
+        table.profile.eq(profile)
+        & table.label.isin(variants)
+        & table.status.eq("FINISHED")
+        & table.apply(lambda r: (r.domain, r.agent) in set(panels), axis=1)
+    ]
+    if keep.empty:
+        return "no finished runs"
+    client = MlflowTracker(results=results).client
+    spans = [client.get_run(run_id).info for run_id in keep.run_id]
+    minutes = [(i.end_time - i.start_time) / 60_000 for i in spans]
+    span = (max(i.end_time for i in spans) - min(i.start_time for i in spans)) / 60_000
+    return (
+        f"{len(spans)} runs of {min(minutes):.0f} to {max(minutes):.0f} min each from first start to end "
+        f"(two at a time, beside other jobs; a resumed run counts from its first start); "
+        f"first start to last end {span:.0f} min"
+    )
 
 
 def write_readme(
@@ -129,7 +158,8 @@ def write_readme(
         f"- commit: `{commit}`",
         f"- machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}, "
         f"torch {torch.__version__}, CPU only",
-        f"- wall time: {wall / 60:.1f} min",
+        f"- wall time of this command: {wall / 60:.1f} min (finished runs are skipped); "
+        f"the runs: {run_times(results, profile, panels, variants)}",
         f"- panels: {', '.join(f'{d} ({a})' for d, a in panels)}; variants: {', '.join(variants)}; seeds: {seeds}",
         "",
         *verdict,
