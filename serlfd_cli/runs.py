@@ -1,5 +1,9 @@
 """`serlfd runs` and `serlfd view RUN`: the tracked runs as a table, a run's Rerun recording.
 
+`serlfd runs` prints a table that fits 80 terminal columns (``NARROW``: short domain names and run
+ids, nothing cut to "…"), every column with ``--wide``, and ``--format csv|json|markdown`` for
+scripts and papers (csv and json: every column of ``runs_table`` with full values).
+
 Both read the MLflow store the trainer writes (see ``serlfd_cli.tracking.mlflow``): the
 embedded ``sqlite:///<results>/mlflow.db`` by default, ``$MLFLOW_TRACKING_URI`` or
 ``--tracking-uri`` otherwise. The command functions use ``Annotated`` typer options, so they
@@ -9,6 +13,9 @@ can be registered as they are (``app.command("runs")(runs_command)``) and called
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -129,7 +136,7 @@ def tracked_runs(client: MlflowClient, include_parents: bool = False) -> list[tu
 def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame:
     """One row per tracked run: domain, agent, variant, seed, profile, episodes (last step of
     ``score``), score_100, success_rate_100 (latest values), status, run_id, start_time (UTC),
-    run_name, kind, parent_run_id, experiment. Sorted by domain, agent, variant, seed, start."""
+    run_name, kind, parent_run_id, experiment. Sorted by domain, agent, variant, label, seed, start."""
     import pandas as pd
 
     from serlfd_cli.tracking.mlflow import open_client
@@ -162,14 +169,16 @@ def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame
     df = pd.DataFrame(rows, columns=COLUMNS)
     if not df.empty:
         df = df.sort_values(
-            ["domain", "agent", "variant", "seed", "start_time"], na_position="last", key=_sort_key
+            ["domain", "agent", "variant", "label", "seed", "start_time"],
+            na_position="last",
+            key=_sort_key,
         )
         df = df.reset_index(drop=True)
     return df
 
 
 def _sort_key(col: pd.Series) -> pd.Series:
-    return col.astype(str) if col.name in ("domain", "agent", "variant") else col
+    return col.astype(str) if col.name in ("domain", "agent", "variant", "label") else col
 
 
 def _store_missing(tracking_uri: str) -> bool:
@@ -187,66 +196,246 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+# --- `serlfd runs`: what is shown, and how ----------------------------------------------------
+FORMATS = ("table", "csv", "json", "markdown")
+# Short domain names for the narrow table (--wide and the machine formats keep the full ones).
+DOMAIN_SHORT = {
+    "robot-push-simple": "push-simple",
+    "robot-push": "push",
+    "robot-remove-and-push": "remove-push",
+    "pacman": "pacman",
+}
+SHORT_ID = 8  # characters of a run id in the narrow table; `view` and `--resume` take a prefix
+STATUS_COLOURS = {"FINISHED": "green", "RUNNING": "cyan", "FAILED": "red", "KILLED": "yellow"}
+
+
+def _missing(value: Any) -> bool:
+    """None, NaN or NaT."""
+    if value is None:
+        return True
+    try:
+        import pandas as pd
+
+        return bool(pd.isna(value))
+    except (TypeError, ValueError):  # a list or an array: not one missing value
+        return False
+
+
+def _percent(value: Any, digits: int = 0) -> str:
+    return "-" if _missing(value) else f"{100 * float(value):.{digits}f}%"
+
+
+def _short_id(value: Any) -> str:
+    return "-" if _missing(value) else str(value)[:SHORT_ID]
+
+
+def _time(value: Any) -> str:
+    return "-" if _missing(value) else value.strftime("%Y-%m-%d %H:%M")
+
+
+@dataclass(frozen=True)
+class Shown:
+    """One column of the printed table: its header, the row field it shows, how it is written."""
+
+    header: str
+    field: str
+    text: Callable[[Any], str] = _fmt
+    right: bool = False
+
+
+NARROW: tuple[Shown, ...] = (
+    Shown("domain", "domain", lambda v: DOMAIN_SHORT.get(v, _fmt(v))),
+    Shown("agent", "agent"),
+    Shown("variant", "label"),  # the group the run is compared in: its variant, or e.g. se-frozen
+    Shown("seed", "seed", right=True),
+    Shown("ep", "episodes", right=True),
+    Shown("score", "score_100", lambda v: _fmt(v, 2), right=True),
+    Shown("succ", "success_rate_100", _percent, right=True),
+    Shown("status", "status"),
+    Shown("profile", "profile"),
+    Shown("run", "run_id", _short_id),
+)
+WIDE: tuple[Shown, ...] = (
+    Shown("domain", "domain"),
+    Shown("agent", "agent"),
+    Shown("variant", "variant"),
+    Shown("label", "label"),
+    Shown("seed", "seed", right=True),
+    Shown("profile", "profile"),
+    Shown("episodes", "episodes", right=True),
+    Shown("score_100", "score_100", right=True),
+    Shown("success_100", "success_rate_100", lambda v: _percent(v, 1), right=True),
+    Shown("status", "status"),
+    Shown("run_id", "run_id"),
+    Shown("parent", "parent_run_id", _short_id),
+    Shown("started (UTC)", "start_time", _time),
+    Shown("run_name", "run_name"),
+)
+
+
+def _cells(df: pd.DataFrame, shown: tuple[Shown, ...]) -> list[list[str]]:
+    return [[col.text(row[col.field]) for col in shown] for row in df.to_dict("records")]
+
+
+def runs_rich_table(df: pd.DataFrame, wide: bool = False, title: str | None = None):
+    """The runs as a rich Table: NARROW columns (fit 80 terminal columns) or WIDE ones."""
+    from rich.table import Table
+    from rich.text import Text
+
+    shown = WIDE if wide else NARROW
+    table = Table(title=title, box=None, pad_edge=False, padding=(0, 1), title_justify="left")
+    for col in shown:
+        table.add_column(
+            col.header,
+            justify="right" if col.right else "left",
+            no_wrap=True,
+            header_style="bold",
+        )
+    status_at = [c.field for c in shown].index("status")
+    for cells in _cells(df, shown):
+        # Text, not markup: a label such as "se[0]" is shown as it is
+        row = [Text(cell) for cell in cells]
+        row[status_at].stylize(STATUS_COLOURS.get(cells[status_at], ""))
+        table.add_row(*row)
+    return table
+
+
+def runs_markdown(df: pd.DataFrame, wide: bool = False) -> str:
+    """A pipe table (GitHub / pandoc markdown) of the same columns as the terminal table."""
+    shown = WIDE if wide else NARROW
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    lines = [line([c.header for c in shown])]
+    lines.append("|" + "|".join("---:" if c.right else "---" for c in shown) + "|")
+    lines += [line(cells) for cells in _cells(df, shown)]
+    return "\n".join(lines) + "\n"
+
+
+def _records(df: pd.DataFrame) -> list[dict[str, Any]]:
+    """Every column, full values: NaN as None, times as ISO 8601 (UTC), seeds as integers."""
+    out = []
+    for row in df.to_dict("records"):
+        record = {}
+        for key in COLUMNS:
+            value = row.get(key)
+            if _missing(value):
+                value = None
+            elif key == "start_time":
+                value = value.isoformat()
+            elif hasattr(value, "item"):  # numpy scalars
+                value = value.item()
+            record[key] = value
+        out.append(record)
+    return out
+
+
+def runs_json(df: pd.DataFrame) -> str:
+    import json
+
+    return json.dumps(_records(df), indent=2) + "\n"
+
+
+def runs_csv(df: pd.DataFrame) -> str:
+    import csv
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for record in _records(df):
+        writer.writerow({k: "" if v is None else v for k, v in record.items()})
+    return buffer.getvalue()
+
+
+def _full_domain(name: str) -> str:
+    """A domain filter: the full name, the short one of the table, or the env id."""
+    from serlfd_cli.envs import domain_name
+
+    short = {v: k for k, v in DOMAIN_SHORT.items()}
+    return short.get(name) or domain_name(name)
+
+
 def runs_command(
     tracking_uri: TrackingUriOption = None,
     results: ResultsOption = Path("results"),
-    domain: Annotated[str | None, typer.Option(help="Only this domain.")] = None,
+    domain: Annotated[
+        str | None, typer.Option(help="Only this domain (full or short name, e.g. push-simple).")
+    ] = None,
     agent: Annotated[str | None, typer.Option(help="Only this agent.")] = None,
-    variant: Annotated[str | None, typer.Option(help="Only this variant.")] = None,
+    variant: Annotated[str | None, typer.Option(help="Only this variant or label.")] = None,
+    profile: Annotated[str | None, typer.Option(help="Only this profile.")] = None,
     parents: Annotated[
         bool, typer.Option("--parents", help="Also list parent (group) runs.")
     ] = False,
+    wide: Annotated[
+        bool,
+        typer.Option(
+            "--wide",
+            help="Every column: full names and run ids, variant and label, parent, start time, run name.",
+        ),
+    ] = False,
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="table (for a terminal), csv or json (every column, for scripts) or markdown.",
+        ),
+    ] = "table",
 ) -> None:
-    """List the tracked runs: one row per seed with its episodes, score and status."""
+    """List the tracked runs, sorted by domain, agent, variant, seed: episodes, score, status."""
     from rich.console import Console
-    from rich.table import Table
 
     from serlfd_cli.tracking.mlflow import resolve_tracking_uri
 
+    if fmt not in FORMATS:
+        raise SerlfdError(f"unknown format {fmt!r}; use {', '.join(FORMATS)}", field="--format")
+    wanted_domain = _full_domain(domain) if domain is not None else None
     console = Console()
+    notes = Console(stderr=True) if fmt in ("csv", "json") else console  # stdout stays parseable
     uri = resolve_tracking_uri(results, tracking_uri)
     if _store_missing(uri):
-        console.print(f"no runs tracked yet ({uri} does not exist)")
+        notes.print(f"no runs tracked yet ({uri} does not exist)")
+        df = None
+    else:
+        df = runs_table(uri, include_parents=parents)
+        for column, wanted in (("domain", wanted_domain), ("agent", agent), ("profile", profile)):
+            if wanted is not None:
+                df = df[df[column] == wanted]
+        if variant is not None:
+            df = df[(df["variant"] == variant) | (df["label"] == variant)]
+        if df.empty:
+            notes.print(f"no tracked runs match in {uri}")
+    if fmt in ("csv", "json"):
+        import pandas as pd
+
+        rows = df if df is not None else pd.DataFrame(columns=COLUMNS)
+        sys.stdout.write(runs_csv(rows) if fmt == "csv" else runs_json(rows))
         return
-    df = runs_table(uri, include_parents=parents)
-    for column, wanted in (("domain", domain), ("agent", agent), ("variant", variant)):
-        if wanted is not None:
-            df = df[df[column] == wanted]
-    if df.empty:
-        console.print(f"no tracked runs match in {uri}")
+    if df is None or df.empty:
         return
-    table = Table(title=f"serlfd runs ({uri})", show_lines=False)
-    shown = [
-        "domain",
-        "agent",
-        "variant",
-        "seed",
-        "profile",
-        "episodes",
-        "score_100",
-        "success_rate_100",
-        "status",
-        "run_id",
-        "start_time",
-    ]
-    for column in shown:
-        justify = (
-            "right" if column in ("seed", "episodes", "score_100", "success_rate_100") else "left"
-        )
-        table.add_column(column, justify=justify, no_wrap=column == "run_id")
-    colours = {"FINISHED": "green", "RUNNING": "cyan", "FAILED": "red", "KILLED": "yellow"}
-    for row in df.itertuples(index=False):
-        values = []
-        for column in shown:
-            value = getattr(row, column)
-            if column == "start_time":
-                values.append(value.strftime("%Y-%m-%d %H:%M"))
-            elif column == "status":
-                values.append(f"[{colours.get(value, 'white')}]{value}[/]")
-            else:
-                values.append(_fmt(value))
-        table.add_row(*values)
+    if fmt == "markdown":
+        sys.stdout.write(runs_markdown(df, wide=wide))
+        return
+    table = fit_table(runs_rich_table(df, wide=wide, title=f"{len(df)} runs in {uri}"), console)
+    needed = natural_width(table, console)
+    if needed > console.width:  # still wider than the terminal: let the terminal wrap, never cut
+        console = Console(width=needed)
     console.print(table)
+
+
+def fit_table(table, console):
+    """Two spaces between columns where the console is wide enough, else one (80 columns)."""
+    table.collapse_padding = False
+    if natural_width(table, console) > console.width:
+        table.collapse_padding = True
+    return table
+
+
+def natural_width(table, console) -> int:
+    """The width the table takes when nothing is cut (rich otherwise caps it at the console's)."""
+    return console.measure(table, options=console.options.update_width(10_000)).maximum
 
 
 def find_tracked_run(client: MlflowClient, ref: str) -> Run:

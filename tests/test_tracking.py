@@ -462,7 +462,7 @@ def test_runs_table_and_commands(results, uri, recipe, capsys, monkeypatch):
     assert parent in set(runs_table(uri, include_parents=True)["run_id"])
 
     monkeypatch.setenv("COLUMNS", "250")
-    runs_command(tracking_uri=uri, results=results, variant="table-a")
+    runs_command(tracking_uri=uri, results=results, variant="table-a", wide=True)
     out = capsys.readouterr().out
     assert done in out and partial not in out and "FINISHED" in out
 
