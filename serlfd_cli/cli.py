@@ -69,6 +69,10 @@ def train(
     label: str | None = typer.Option(
         None, help="Group the run under this name instead of the variant's (e.g. se-frozen)."
     ),
+    demos: Path | None = typer.Option(
+        None,
+        help="Folder of demonstrations (default: demos/<domain>), e.g. one written by import-demos.",
+    ),
 ) -> None:
     """Train one seed of one variant (Algorithm 1) with a live progress bar."""
     from serlfd_cli.recipes import load_recipe, recipe_path
@@ -90,7 +94,13 @@ def train(
             path=path,
             field="domain",
         )
-    run_training(loaded, get_variant(variant), seed, profile, results, label=label, **common)
+    if demos is not None:
+        from serlfd_cli.demos import load_demos
+
+        load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
+    run_training(
+        loaded, get_variant(variant), seed, profile, results, label=label, demos=demos, **common
+    )
 
 
 def _register_tracking() -> None:
@@ -106,6 +116,22 @@ def _register_tracking() -> None:
 
 
 _register_tracking()
+
+
+def _register_demo_io() -> None:
+    from serlfd_cli.minari_io import export_demos_command, import_demos_command
+
+    app.command(
+        "export-demos",
+        help="Write a demo folder as a Minari dataset (the offline-RL standard format).",
+    )(export_demos_command)
+    app.command(
+        "import-demos",
+        help="Write a Minari dataset as a demo folder, to train on it (train --demos DIR).",
+    )(import_demos_command)
+
+
+_register_demo_io()
 
 
 def _register_plots() -> None:

@@ -20,9 +20,10 @@ Arrays of one episode of ``T >= 1`` steps (``N`` predicates)::
 ``env_version``, ``predicate_names`` (must equal the env's vocabulary), ``colour_layout``
 (``blue_on_L1`` | ``yellow_on_L1`` for robots, ``null`` for Pacman), ``seed`` (the reset seed),
 ``reset_options`` (the ``options`` passed to ``reset``, or ``null``), ``collected_by``
-(``keyboard-terminal`` | ``keyboard-gui`` | ``scripted-keys``), ``keys`` (one action key per step,
-arrow keys stored as their w/a/s/d equivalents), ``success`` (bool), ``created`` (ISO 8601 time) and
-``serlfd_version``.
+(``keyboard-terminal`` | ``keyboard-gui`` | ``scripted-keys`` | ``minari``: imported from a Minari
+dataset that serlfd did not write), ``keys`` (one action key per step, arrow keys stored as their
+w/a/s/d equivalents; ``?`` for an imported action that no key gives), ``success`` (bool),
+``created`` (ISO 8601 time) and ``serlfd_version``.
 
 Replaying: ``env.reset(seed=meta.seed, options=meta.reset_options)`` then ``env.step(a[t])`` for each
 ``t`` reproduces ``x``, ``p`` and ``r`` (the environments are deterministic given the seed).
@@ -49,7 +50,7 @@ from serlfd_cli.errors import SerlfdError
 
 FORMAT_VERSION = 1
 DOMAIN_NAMES: tuple[str, ...] = tuple(PREDICATE_NAMES)
-COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-keys")
+COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-keys", "minari")
 COLOUR_LAYOUTS: tuple[str, ...] = ("blue_on_L1", "yellow_on_L1")
 PACMAN_X_SHAPE: tuple[int, ...] = (9, 36, 100)
 ROBOT_ACTION_DIM = 4

@@ -121,8 +121,11 @@ def run_training(
     parent_run_id: str | None = None,
     quiet: bool = False,
     label: str | None = None,
+    demos: str | Path | None = None,
 ) -> dict[str, float]:
-    """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
+    """Train one seed (or ``resume`` one); prints a live progress bar and a final summary.
+
+    ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own)."""
     from serlfd_cli.train import (
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
@@ -196,6 +199,7 @@ def run_training(
             resume=resume is not None,
             progress=progress,
             label=label,
+            demos=demos,
         )
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
     console.print(
