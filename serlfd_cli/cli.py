@@ -7,6 +7,13 @@ from pathlib import Path
 
 import typer
 
+from serlfd_cli.completion import (
+    complete_agent,
+    complete_domain,
+    complete_profile,
+    complete_variant,
+    complete_variants,
+)
 from serlfd_cli.errors import SerlfdError, one_line
 
 app = typer.Typer(
@@ -14,7 +21,7 @@ app = typer.Typer(
     help="Reproduce SERLfD (AAAI 2024): collect demonstrations, train, ablate and plot, every seed tracked.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, PowerShell)
 )
 
 
@@ -35,14 +42,26 @@ _register()
 @app.command()
 def train(
     domain: str = typer.Option(
-        None, help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman."
+        None,
+        help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman.",
+        autocompletion=complete_domain,
     ),
     agent: str = typer.Option(
-        "td3", help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman)."
+        "td3",
+        help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman).",
+        autocompletion=complete_agent,
     ),
-    variant: str = typer.Option("se", help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl."),
+    variant: str = typer.Option(
+        "se",
+        help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl.",
+        autocompletion=complete_variant,
+    ),
     seed: int = typer.Option(777, help="Seed of the run's one generator."),
-    profile: str = typer.Option("paper", help="Recipe profile: smoke (seconds), quick or paper."),
+    profile: str = typer.Option(
+        "paper",
+        help="Recipe profile: smoke (seconds), quick or paper.",
+        autocompletion=complete_profile,
+    ),
     episodes: int | None = typer.Option(None, help="Override train.episodes."),
     recipe: Path | None = typer.Option(
         None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."
@@ -169,13 +188,17 @@ _register_plots()
 
 @app.command()
 def ablate(
-    domain: str = typer.Option(..., help="Domain short name."),
-    agent: str = typer.Option("td3", help="Agent: td3, sac or sql."),
+    domain: str = typer.Option(..., help="Domain short name.", autocompletion=complete_domain),
+    agent: str = typer.Option("td3", help="Agent: td3, sac or sql.", autocompletion=complete_agent),
     variants: str = typer.Option(
-        "all", help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl)."
+        "all",
+        help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl).",
+        autocompletion=complete_variants,
     ),
     seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),
-    profile: str = typer.Option("quick", help="Recipe profile: smoke, quick or paper."),
+    profile: str = typer.Option(
+        "quick", help="Recipe profile: smoke, quick or paper.", autocompletion=complete_profile
+    ),
     workers: int | None = typer.Option(
         None, help="Parallel runs (default: one per core; torch threads = cores / workers)."
     ),
