@@ -23,6 +23,7 @@ import torch
 from serlfd_cli.ablate import ablate
 from serlfd_cli.estimate import estimate_grid
 from serlfd_cli.plots.cli import curves_command, explain_command, recorded_episodes, table_command
+from serlfd_cli.progress import PROGRESS_DIR, GridProgress, output_to
 from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.variants import VARIANTS
 
@@ -164,9 +165,10 @@ def main() -> None:
         f"reproduce-paper, profile {profile}: {len(panels)} panels x {len(variants)} variants "
         f"({', '.join(variants)}) x {n_seeds} seeds"
     )
-    estimate = estimate_grid(
-        panels, profile, n_variants=len(variants), n_seeds=n_seeds, workers=args.workers
-    )
+    with output_to(results / PROGRESS_DIR / "estimate.log"):  # the calibration's pybullet banner
+        estimate = estimate_grid(
+            panels, profile, n_variants=len(variants), n_seeds=n_seeds, workers=args.workers
+        )
     print(estimate.describe())
     if profile == "paper" and not args.yes and sys.stdin.isatty():
         if input("continue? [y/N] ").strip().lower() != "y":
@@ -183,16 +185,7 @@ def main() -> None:
             profile,
             results,
             workers=args.workers,
-            on_done=lambda job, res, err: print(
-                f"   {job.variant:8s} seed {job.seed}: "
-                + (
-                    f"failed: {err}"
-                    if err
-                    else f"score100 {res['score_100']:6.2f} success {res['success_rate_100']:.0%} "
-                    f"({res['wall_seconds']:.0f} s)"
-                ),
-                flush=True,
-            ),
+            progress=GridProgress(title=f"{domain} / {agent}"),  # live table, or log lines
         )
         print(f"   {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
 

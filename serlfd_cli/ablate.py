@@ -38,27 +38,31 @@ class Job:
     device: str
     threads: int
     label: str | None = None
+    progress_path: str | None = None  # where the run reports its progress (serlfd_cli.progress)
 
 
 def run_job(job: Job) -> dict[str, Any]:
     """Worker entry point: one seed's training, quiet, its summary returned."""
+    from serlfd_cli.progress import worker_output
     from serlfd_cli.runner import run_training
 
     recipe = Recipe.model_validate(job.recipe)
-    summary = run_training(
-        None if job.resume else recipe,
-        None if job.resume else get_variant(job.variant),
-        job.seed,
-        job.profile,
-        Path(job.results),
-        device=job.device,
-        threads=job.threads,
-        tracking_uri=job.tracking_uri,
-        resume=job.resume,
-        parent_run_id=job.parent_run_id,
-        quiet=True,
-        label=job.label,
-    )
+    with worker_output(job.progress_path):  # pybullet's and MLflow's chatter go to the run's log
+        summary = run_training(
+            None if job.resume else recipe,
+            None if job.resume else get_variant(job.variant),
+            job.seed,
+            job.profile,
+            Path(job.results),
+            device=job.device,
+            threads=job.threads,
+            tracking_uri=job.tracking_uri,
+            resume=job.resume,
+            parent_run_id=job.parent_run_id,
+            quiet=True,
+            label=job.label,
+            progress_path=job.progress_path,
+        )
     return {"variant": job.variant, "seed": job.seed, **summary}
 
 
@@ -241,8 +245,11 @@ def ablate(
     on_done=None,
     label: str | None = None,
     threads: int | None = None,
+    progress=None,
 ) -> dict[str, Any]:
     """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}.
+
+    ``progress``: a ``serlfd_cli.progress.GridProgress`` to show the grid live (or None).
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
@@ -275,7 +282,21 @@ def ablate(
         label,
         threads,
     )
-    ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
+    if progress is not None:  # each job reports to a file that the display reads
+        jobs, on_done = progress.begin(
+            jobs,
+            skipped,
+            results=Path(results),
+            parent_run_id=parent,
+            workers=workers,
+            on_done=on_done,
+            tracking_uri=tracking_uri,
+        )
+    try:
+        ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
+    finally:
+        if progress is not None:
+            progress.end()
     from serlfd_cli.tracking.mlflow import MlflowTracker
 
     tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)

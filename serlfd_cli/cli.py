@@ -221,23 +221,22 @@ def ablate(
         "e.g. --variants se --set senet.updates_per_episode=0 --label se-frozen; with several "
         "variants put {variant} in it.",
     ),
+    progress_every: int | None = typer.Option(
+        None,
+        help="Outside a terminal: a progress line per run every N episodes (default: a tenth of a run).",
+    ),
 ) -> None:
-    """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent."""
+    """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent.
+
+    Progress: a live table in a terminal, a line per run every --progress-every episodes
+    elsewhere, a summary table at the end."""
     from rich.console import Console
 
     from serlfd_cli.ablate import ablate as run_grid
+    from serlfd_cli.progress import GridProgress
 
     console = Console(stderr=True)
-
-    def on_done(job, result, error) -> None:
-        if error is not None:
-            console.print(f"[red]failed[/] {job.variant} seed {job.seed}: {error}")
-        else:
-            console.print(
-                f"done {job.variant} seed {job.seed}: score100 {result['score_100']:.2f}, "
-                f"success {result['success_rate_100']:.1%}, {result['wall_seconds']:.0f} s"
-            )
-
+    reporter = GridProgress(console, title=f"{domain}/{agent}", every=progress_every)
     out = run_grid(
         domain,
         agent,
@@ -251,11 +250,9 @@ def ablate(
         tracking_uri,
         tuple(set_),
         device,
-        on_done=on_done,
         label=label,
+        progress=reporter,
     )
-    for variant, seed, run_id in out["skipped"]:
-        console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")
     console.print(
         f"ablation {domain}/{agent}: {len(out['ran'])} ran, {len(out['skipped'])} skipped; parent run {out['parent_run_id']}"
     )

@@ -122,10 +122,12 @@ def run_training(
     quiet: bool = False,
     label: str | None = None,
     demos: str | Path | None = None,
+    progress_path: str | Path | None = None,
 ) -> dict[str, float]:
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary.
 
-    ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own)."""
+    ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own).
+    ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.progress``)."""
     from serlfd_cli.train import (
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
@@ -175,7 +177,13 @@ def run_training(
         TimeRemainingColumn(),
     )
     t0 = time.perf_counter()
-    with Progress(*columns, console=console, transient=False, disable=quiet) as bar:
+    from serlfd_cli.progress import ProgressFile, failure_reported
+
+    reporter = None if progress_path is None else ProgressFile(progress_path, recipe.train.episodes)
+    with (
+        Progress(*columns, console=console, transient=False, disable=quiet) as bar,
+        failure_reported(reporter),
+    ):
         task = bar.add_task("train", total=recipe.train.episodes, score=0.0, success=0.0, sps=0.0)
 
         def progress(episode: int, metrics: dict[str, float]) -> None:
@@ -186,6 +194,8 @@ def run_training(
                 success=metrics["success_rate_100"],
                 sps=metrics["steps_per_second"],
             )
+            if reporter is not None:
+                reporter.episode(episode, metrics)
 
         summary = train(
             recipe,
@@ -201,6 +211,8 @@ def run_training(
             label=label,
             demos=demos,
         )
+    if reporter is not None:
+        reporter.finish(summary)
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
     console.print(
         f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "
