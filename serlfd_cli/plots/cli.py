@@ -58,6 +58,12 @@ TABLES_DIR = "tables"
 _EXPLAIN_RE = re.compile(r"(?:^|/)episode_(\d+)\.npz$")
 _SWAPPED_RE = re.compile(r"(?:^|/)swapped_(\d+)\.npz$")
 
+SmoothOption = Annotated[
+    int,
+    typer.Option(
+        "--smooth", min=1, help="Trailing moving average over this many episodes (1 = none)."
+    ),
+]
 LabelsOption = Annotated[
     str | None,
     typer.Option(
@@ -205,12 +211,7 @@ def curves_command(
             "--minmax/--no-minmax", help="Band = min..max over seeds instead of mean ± std."
         ),
     ] = False,
-    smooth: Annotated[
-        int,
-        typer.Option(
-            "--smooth", min=1, help="Trailing moving average over this many episodes (1 = none)."
-        ),
-    ] = 1,
+    smooth: SmoothOption = 1,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -298,12 +299,7 @@ def diagnostics_command(
         str | None,
         typer.Option("--variant", help="Only these variants (comma list; the serlfd.variant tag)."),
     ] = None,
-    smooth: Annotated[
-        int,
-        typer.Option(
-            "--smooth", min=1, help="Trailing moving average over this many episodes (1 = none)."
-        ),
-    ] = 20,
+    smooth: SmoothOption = 20,
     out: Annotated[
         Path | None,
         typer.Option(
