@@ -38,12 +38,22 @@ from typing import Any
 
 PROGRESS_DIR = "progress"
 WRITE_INTERVAL = 0.5  # seconds between two writes of a run's file (first and last always written)
+INTERVAL_ENV = "SERLFD_PROGRESS_INTERVAL"  # overrides WRITE_INTERVAL (0: write every episode)
 QUIET_LOGGERS = ("mlflow", "alembic")  # their INFO start-up lines stay out of the display
 
 
 # --- worker side -------------------------------------------------------------------------------
 def _now() -> float:
     return time.time()
+
+
+def write_interval() -> float:
+    """Seconds between two writes of a progress file: ``$SERLFD_PROGRESS_INTERVAL`` or 0.5."""
+    raw = os.environ.get(INTERVAL_ENV, "").strip()
+    try:
+        return max(0.0, float(raw)) if raw else WRITE_INTERVAL
+    except ValueError:
+        return WRITE_INTERVAL
 
 
 class ProgressFile:

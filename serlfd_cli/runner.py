@@ -177,9 +177,13 @@ def run_training(
         TimeRemainingColumn(),
     )
     t0 = time.perf_counter()
-    from serlfd_cli.progress import ProgressFile, failure_reported
+    from serlfd_cli.progress import ProgressFile, failure_reported, write_interval
 
-    reporter = None if progress_path is None else ProgressFile(progress_path, recipe.train.episodes)
+    reporter = (
+        None
+        if progress_path is None
+        else ProgressFile(progress_path, recipe.train.episodes, interval=write_interval())
+    )
     with (
         Progress(*columns, console=console, transient=False, disable=quiet) as bar,
         failure_reported(reporter),

@@ -17,12 +17,14 @@ from rich.console import Console
 from serlfd_cli.ablate import Job, ablate
 from serlfd_cli.progress import (
     PROGRESS_DIR,
+    WRITE_INTERVAL,
     GridProgress,
     ProgressFile,
     duration,
     failure_reported,
     progress_file_name,
     read_progress,
+    write_interval,
 )
 
 SERLFD = Path(sys.executable).parent / "serlfd"
@@ -284,7 +286,8 @@ GRID = dict(
 
 
 @pytest.mark.slow
-def test_a_real_grid_reports_episodes_and_keeps_the_chatter_in_logs(tmp_path, capfd):
+def test_a_real_grid_reports_episodes_and_keeps_the_chatter_in_logs(tmp_path, capfd, monkeypatch):
+    monkeypatch.setenv("SERLFD_PROGRESS_INTERVAL", "0")  # every episode: a fast machine ends in 1 s
     out = io.StringIO()
     grid = GridProgress(
         Console(file=out, width=120, color_system=None), live=False, every=2, refresh=0.05
@@ -344,3 +347,14 @@ def test_one_reporter_can_show_two_grids(tmp_path):
     assert os.environ["MLFLOW_LOGGING_LEVEL"] == "WARNING"
     grid.end()
     assert out.getvalue().count("push/td3: 0 done") == 2
+
+
+def test_the_write_interval_comes_from_the_environment(monkeypatch):
+    monkeypatch.delenv("SERLFD_PROGRESS_INTERVAL", raising=False)
+    assert write_interval() == WRITE_INTERVAL
+    monkeypatch.setenv("SERLFD_PROGRESS_INTERVAL", "0")
+    assert write_interval() == 0.0
+    monkeypatch.setenv("SERLFD_PROGRESS_INTERVAL", "2.5")
+    assert write_interval() == 2.5
+    monkeypatch.setenv("SERLFD_PROGRESS_INTERVAL", "soon")
+    assert write_interval() == WRITE_INTERVAL
