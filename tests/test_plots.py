@@ -259,6 +259,23 @@ def test_plot_curves_panels_lines_and_legends(store, histories):
     assert len(se.get_xdata()) == SHORT[4]
 
 
+def test_configurations_of_one_variant_get_colours_of_their_own(histories):
+    """A labelled configuration (``se-literal``) never shares its variant's colour, nor another's."""
+    panel = histories[(histories.domain == "robot-push") & (histories.agent == "td3")].copy()
+    literal = panel[panel.variant == "se"].copy()
+    literal["variant"], literal["base_variant"] = "se-literal", "se"
+    stepcost = panel[panel.variant == "rlfd"].copy()
+    stepcost["variant"], stepcost["base_variant"] = "rlfd-stepcost", "rlfd"
+    fig = plot_curves(pd.concat([panel.assign(base_variant=panel.variant), literal, stepcost]))
+    lines = {ln.get_gid(): to_rgba(ln.get_color()) for ln in fig.axes[0].get_lines()}
+    assert lines["se"] == to_rgba(VARIANTS["se"].colour)
+    assert lines["rlfd"] == to_rgba(VARIANTS["rlfd"].colour)
+    assert len(set(lines.values())) == len(lines) >= 4
+    for label in ("se-literal", "rlfd-stepcost"):  # not a shade of a colour in use either
+        others = [np.array(c[:3]) for g, c in lines.items() if g != label]
+        assert min(np.linalg.norm(np.array(lines[label][:3]) - o) for o in others) >= 0.45
+
+
 def _band_bounds(band, x):
     """(lower, upper) y of a fill_between band at each x."""
     verts = band.get_paths()[0].vertices

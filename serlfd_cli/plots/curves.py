@@ -22,10 +22,10 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from serlfd_cli.plots.data import (
     aligned,
+    label_colours,
     panel_keys,
     panel_title,
     require_columns,
-    variant_colour,
     variant_keys,
     variant_label,
 )
@@ -66,6 +66,14 @@ def _episode_ticks(x: float, _pos: int) -> str:
     return f"{x:g}"
 
 
+def _base_variants(panel: pd.DataFrame) -> dict[str, str]:
+    """Each label's variant, where its runs share one (``base_variant``, from ``load_histories``)."""
+    if "base_variant" not in panel.columns:
+        return {}
+    bases = panel.groupby("variant")["base_variant"].agg(lambda b: set(b.dropna().astype(str)))
+    return {label: next(iter(b)) for label, b in bases.items() if len(b) == 1}
+
+
 def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figure:
     """The learning-curve figure from ``load_histories`` output.
 
@@ -79,7 +87,8 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
         a Figure with one Axes per (domain, agent) present, in the paper's order (Push-Simple TD3,
         Push TD3, Remove-and-Push TD3, Push-Simple SAC, Push SAC, Pacman SQL), titled e.g.
         "Robot-Push-Simple (TD3fD)". Per variant present: a line labelled ``Variant.label_for(agent)``
-        (gid ``"<variant>"``) in the variant's colour whose y-data is the mean over seeds on the
+        (gid ``"<variant>"``) in the variant's colour (``label_colours``: a configuration's
+        label gets its own) whose y-data is the mean over seeds on the
         episodes all seeds reached, and a band (gid ``"<variant>:band"``). Curves over seeds of
         different lengths are cut to the shortest (see ``curve_stats``).
     """
@@ -95,13 +104,15 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
     for ax, (domain, agent) in zip(axes.flat, panels, strict=False):
         panel = df[(df["domain"] == domain) & (df["agent"] == agent)]
         n_seeds = []
-        for variant in variant_keys(panel["variant"].unique()):
+        labels = variant_keys(panel["variant"].unique())
+        colours = label_colours(labels, _base_variants(panel))
+        for variant in labels:
             stats = curve_stats(panel[panel["variant"] == variant], smooth=smooth, minmax=minmax)
             if stats.empty:
                 continue
             n_seeds.append(int(stats["n"].iloc[0]))
             x = stats.index.to_numpy(dtype=float)
-            colour = variant_colour(variant)
+            colour = colours[variant]
             (line,) = ax.plot(
                 x,
                 stats["mean"].to_numpy(),

@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from serlfd_cli.errors import SerlfdError
@@ -316,6 +317,44 @@ def variant_colour(variant: str) -> str | None:
     return None if v is None else v.colour
 
 
+def label_colours(labels: Iterable[str], bases: dict[str, str] | None = None) -> dict[str, str]:
+    """One distinct colour per group label of a panel.
+
+    A label that is a variant's name takes that variant's colour. Every other label (a
+    configuration such as ``se-literal``) takes its base variant's colour when no group of the
+    panel has it yet, else the first tab10 colour not close to one in use, so no two groups of a
+    figure share a colour and a variant keeps its paper colour wherever it is drawn.
+    """
+    from matplotlib import colormaps
+    from matplotlib.colors import to_hex, to_rgba
+
+    labels = list(dict.fromkeys(labels))
+    bases = bases or {}
+    used: list[np.ndarray] = []
+    colours: dict[str, str] = {}
+
+    def take(label: str, colour: str) -> None:
+        colours[label] = colour
+        used.append(np.array(to_rgba(colour)[:3]))
+
+    def far(colour: str, min_distance: float = 0.45) -> bool:
+        rgb = np.array(to_rgba(colour)[:3])
+        return all(np.linalg.norm(rgb - u) >= min_distance for u in used)
+
+    for label in labels:  # the variants themselves first: they keep the paper's colours
+        if (colour := variant_colour(label)) is not None and far(colour, 1e-6):
+            take(label, colour)
+    tab10 = [to_hex(c) for c in colormaps["tab10"].colors]
+    for i, label in enumerate(lb for lb in labels if lb not in colours):
+        base = variant_colour(bases.get(label, "")) if bases.get(label) else None
+        if base is not None and far(base, 1e-6):
+            take(label, base)
+            continue
+        free = [c for c in tab10 if far(c, 1e-6)]
+        take(label, ([c for c in free if far(c)] or free or [tab10[i % len(tab10)]])[0])
+    return colours
+
+
 def agent_title(agent: str) -> str:
     """``td3`` -> ``TD3fD`` (the RLfD agent's name in the paper)."""
     from serlfd_cli.variants import AGENT_LABELS
@@ -345,6 +384,7 @@ __all__ = [
     "panel_keys",
     "panel_title",
     "store_uri",
+    "label_colours",
     "variant_colour",
     "variant_keys",
     "variant_label",

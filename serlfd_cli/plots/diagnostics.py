@@ -11,7 +11,7 @@ Groups. Runs are grouped by their label (``run_labels``): ``load_histories`` put
 ``serlfd.label`` tag (e.g. ``rlfd``, ``se``, ``se-frozen``; the variant when not set) in its
 ``variant`` column and the variant itself in ``base_variant``; a frame with a separate ``label``
 column uses that where it is not empty. A group takes its variant's colour
-(``serlfd_cli.plots.data.variant_colour`` of the label, else of ``base_variant``) unless another
+(``serlfd_cli.plots.data.label_colours``: of the label, else of ``base_variant``) unless another
 group already has it (two labels of one variant) or the variant is unknown; those take the next
 tab10 colour not close to one already used. Within a panel, one group's series differ by line
 style: solid for success (or the panel's main series), dashed for failure, dash-dot / dotted for
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 from matplotlib import colormaps
-from matplotlib.colors import to_hex, to_rgba
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter, LogFormatter, MaxNLocator
@@ -46,6 +46,7 @@ from matplotlib.ticker import FuncFormatter, LogFormatter, MaxNLocator
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.plots.curves import BAND_ALPHA, _episode_ticks
 from serlfd_cli.plots.data import (
+    label_colours,
     panel_keys,
     panel_title,
     require_columns,
@@ -226,22 +227,11 @@ def diagnostic_groups(df: pd.DataFrame) -> list[Group]:
         keys.append((label, variant, rows))
     order = {v: i for i, v in enumerate(variant_keys({v for _, v, _ in keys if v}))}
     keys.sort(key=lambda k: (order.get(k[1], len(order)), k[0] != k[1], k[0]))
-    used: list[tuple] = []
-    groups = []
-    for label, variant, rows in keys:
-        colour = variant_colour(variant) if variant else None
-        if colour is None or to_rgba(colour) in used:
-            free = [c for c in TAB10 if to_rgba(c) not in used]
-            far = [c for c in free if _distinct(c, used)]  # not just another shade of a used one
-            colour = (far or free or [TAB10[len(groups) % len(TAB10)]])[0]
-        used.append(to_rgba(colour))
-        groups.append(Group(label, variant, _legend_name(label, agent), colour, rows))
-    return groups
-
-
-def _distinct(colour: str, used: list[tuple], min_distance: float = 0.45) -> bool:
-    rgb = np.array(to_rgba(colour)[:3])
-    return all(np.linalg.norm(rgb - np.array(u[:3])) >= min_distance for u in used)
+    colours = label_colours([k[0] for k in keys], {label: variant for label, variant, _ in keys})
+    return [
+        Group(label, variant, _legend_name(label, agent), colours[label], rows)
+        for label, variant, rows in keys
+    ]
 
 
 def series_stats(runs: pd.DataFrame, metric: str, smooth: int = 1) -> pd.DataFrame:
