@@ -20,6 +20,7 @@ OUT = Path("results/claim1")
 RESULTS = Path("results")
 PROFILE = "quick"
 DOMAINS = ("robot-push-simple", "robot-push")
+CONTROLS = ("se-frozen", "rlfd-stepcost")  # each +SE group is also compared with these
 
 
 def relabel(df: pd.DataFrame, chosen: str) -> pd.DataFrame:
@@ -66,12 +67,15 @@ def report() -> None:
 
     diffs = []
     for domain in DOMAINS:
-        base = df[(df.domain == domain) & (df.variant == "rlfd")]
-        if base.empty:
-            continue
-        _, base_scores = final_scores(base)
-        for label in sorted(set(df[df.domain == domain].variant) - {"rlfd"}):
-            _, scores = final_scores(df[(df.domain == domain) & (df.variant == label)])
+        here = df[df.domain == domain]
+        labels = set(here.variant)
+        pairs = [(label, "rlfd") for label in sorted(labels - {"rlfd"})]
+        pairs += [(se, control) for se in ("se", "se-literal") for control in CONTROLS]
+        for label, vs in pairs:
+            if not {label, vs} <= labels:
+                continue
+            _, scores = final_scores(here[here.variant == label])
+            _, base_scores = final_scores(here[here.variant == vs])
             if len(scores) < 2 or len(base_scores) < 2:
                 continue
             d, low, high = bootstrap_difference_ci(scores.to_numpy(), base_scores.to_numpy())
@@ -79,7 +83,7 @@ def report() -> None:
                 {
                     "domain": domain,
                     "label": label,
-                    "vs": "rlfd",
+                    "vs": vs,
                     "difference": d,
                     "ci_low": low,
                     "ci_high": high,
