@@ -11,6 +11,7 @@ before any run, is in results/claim1/README.md; this file is that plan as data.
     python scripts/claim1.py claim1      # confirm and controls in one pool
     python scripts/claim1.py push        # Robot-Push: rlfd, literal, chosen
     python scripts/claim1.py all         # confirm, controls and push in one pool
+    python scripts/claim1.py decompose   # after the plan: se-nu and se-nrs with the chosen SE-Net
     python scripts/claim1.py report      # table, curves, diagnostics, explanation figures
 """
 
@@ -274,6 +275,25 @@ def push() -> None:
     run_cells(push_cells())
 
 
+def decompose_cells() -> list:
+    """After the plan: the paper's own ablations with the chosen SE-Net, to split its gain into
+    the shaping (``se-nu``: no u in the agent's state) and u as inputs (``se-nrs``: no shaping)."""
+    cells: list = []
+    for variant in ("se-nu", "se-nrs"):
+        for seed in CONFIRM_SEEDS.split(","):
+
+            def cell(variant=variant, seed=seed):
+                name, overrides = chosen()
+                return (DOMAIN, variant, f"{variant}-{name}", overrides, seed, PROFILE)
+
+            cells.append(cell)
+    return cells
+
+
+def decompose() -> None:
+    run_cells(decompose_cells())
+
+
 def all_stages() -> None:
     """Everything after the pick, in order of priority, in one pool of two."""
     run_cells(confirm_cells() + control_cells() + push_cells())
@@ -285,7 +305,17 @@ def main() -> None:
     )
     parser.add_argument(
         "stage",
-        choices=["search", "pick", "confirm", "controls", "claim1", "push", "all", "report"],
+        choices=[
+            "search",
+            "pick",
+            "confirm",
+            "controls",
+            "claim1",
+            "push",
+            "all",
+            "decompose",
+            "report",
+        ],
     )
     args = parser.parse_args()
     if args.stage == "report":

@@ -4,7 +4,8 @@ explanation figures, from the tracked runs, into results/claim1/.
 Labels in the outputs: ``rlfd`` (TD3fD), ``se`` (TD3fD+SE with the chosen explainer),
 ``se-literal`` (TD3fD+SE as the paper writes it), ``se-frozen`` (SE-Net frozen at its initial
 weights), ``rlfd-stepcost`` (TD3fD with a constant step cost equal to the literal runs' mean
-shaping); ``rlfd-<config>`` where the chosen configuration also changes the agent.
+shaping), ``se-nu`` and ``se-nrs`` (the paper's ablations with the chosen SE-Net);
+``rlfd-<config>`` where the chosen configuration also changes the agent.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def relabel(df: pd.DataFrame, chosen: str) -> pd.DataFrame:
     """The claim-1 labels (see the module docstring); the search's runs are left out."""
     df = df[~df.variant.str.startswith("search-")].copy()
     mapping = {"se": "se-literal", f"se-{chosen}": "se"}
+    mapping |= {f"{v}-{chosen}": v for v in ("se-nu", "se-nrs")}  # the decomposition's runs
     df["variant"] = df.variant.map(lambda v: mapping.get(v, v))
     return df
 
@@ -71,6 +73,7 @@ def report() -> None:
         labels = set(here.variant)
         pairs = [(label, "rlfd") for label in sorted(labels - {"rlfd"})]
         pairs += [(se, control) for se in ("se", "se-literal") for control in CONTROLS]
+        pairs += [("se", part) for part in ("se-nu", "se-nrs")]  # what each part of SE keeps
         for label, vs in pairs:
             if not {label, vs} <= labels:
                 continue
