@@ -6,11 +6,15 @@ Labels in the outputs: ``rlfd`` (TD3fD), ``se`` (TD3fD+SE with the chosen explai
 weights), ``rlfd-stepcost`` (TD3fD with a constant step cost equal to the literal runs' mean
 shaping), ``se-nu`` and ``se-nrs`` (the paper's ablations with the chosen SE-Net);
 ``rlfd-<config>`` where the chosen configuration also changes the agent.
+
+The pieces (``load``, ``write_tables``, ``write_figures``, ``explanation_figures``) also write
+``results/claim3-sac/`` (``scripts/claim3_sac.py report``).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import pandas as pd
@@ -33,6 +37,16 @@ def relabel(df: pd.DataFrame, chosen: str) -> pd.DataFrame:
     return df
 
 
+def load(agent: str) -> tuple[str, pd.DataFrame]:
+    """The tracking URI and the finished quick-profile histories of one agent on DOMAINS."""
+    from serlfd_cli.plots.data import load_histories
+    from serlfd_cli.tracking.mlflow import resolve_tracking_uri
+
+    uri = resolve_tracking_uri(RESULTS)
+    df = load_histories(uri, profile=PROFILE)
+    return uri, df[df.domain.isin(DOMAINS) & (df.agent == agent)]
+
+
 def final_rates(df: pd.DataFrame, episode: int, column: str) -> float:
     at = df[df.episode == episode]
     return (
@@ -40,16 +54,9 @@ def final_rates(df: pd.DataFrame, episode: int, column: str) -> float:
     )
 
 
-def report() -> None:
-    from serlfd_cli.plots.curves import plot_curves, save_figure
-    from serlfd_cli.plots.data import load_histories
-    from serlfd_cli.tracking.mlflow import resolve_tracking_uri
-
-    chosen = json.loads((OUT / "chosen.json").read_text())["config"]
-    uri = resolve_tracking_uri(RESULTS)
-    df = relabel(load_histories(uri, profile=PROFILE), chosen)
-    df = df[df.domain.isin(DOMAINS)]
-
+def write_tables(df: pd.DataFrame, out: Path, pairs: Iterable[tuple[str, str]]) -> None:
+    """``final_scores.csv`` (with success and one-object rates) and ``differences.csv``: the
+    95% bootstrap CI of each (label, vs) pair's difference of final scores, per domain."""
     table = results_table(df)
     extra = []
     for _, row in table.iterrows():
@@ -63,17 +70,15 @@ def report() -> None:
             }
         )
     table = pd.concat([table, pd.DataFrame(extra, index=table.index)], axis=1)
-    OUT.mkdir(parents=True, exist_ok=True)
-    table.to_csv(OUT / "final_scores.csv", index=False)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "final_scores.csv", index=False)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
 
     diffs = []
+    pairs = list(pairs)
     for domain in DOMAINS:
         here = df[df.domain == domain]
         labels = set(here.variant)
-        pairs = [(label, "rlfd") for label in sorted(labels - {"rlfd"})]
-        pairs += [(se, control) for se in ("se", "se-literal") for control in CONTROLS]
-        pairs += [("se", part) for part in ("se-nu", "se-nrs")]  # what each part of SE keeps
         for label, vs in pairs:
             if not {label, vs} <= labels:
                 continue
@@ -92,28 +97,32 @@ def report() -> None:
                     "ci_high": high,
                 }
             )
-    pd.DataFrame(diffs).to_csv(OUT / "differences.csv", index=False, float_format="%.3f")
+    pd.DataFrame(diffs).to_csv(out / "differences.csv", index=False, float_format="%.3f")
     print(pd.DataFrame(diffs).to_string(index=False, float_format=lambda v: f"{v:.2f}"))
 
-    save_figure(plot_curves(df, smooth=1), OUT / "curves")
+
+def write_figures(df: pd.DataFrame, out: Path) -> None:
+    """``curves`` (mean ± std over seeds) and ``diagnostics_<domain>``, as PNG and PDF."""
+    from serlfd_cli.plots.curves import plot_curves, save_figure
     from serlfd_cli.plots.diagnostics import plot_diagnostics
 
+    save_figure(plot_curves(df, smooth=1), out / "curves")
     for domain in sorted(set(df.domain)):
-        save_figure(plot_diagnostics(df[df.domain == domain]), OUT / f"diagnostics_{domain}")
-    explanation_figures(uri, chosen)
+        save_figure(plot_diagnostics(df[df.domain == domain]), out / f"diagnostics_{domain}")
 
 
-def explanation_figures(uri: str, chosen: str) -> None:
-    """The closing swapped-layout episode of the best run of each +SE label and domain."""
+def explanation_figures(uri: str, out: Path, agent: str, labels: dict[str, str]) -> None:
+    """The closing swapped-layout episode of the best finished run of each stored label (the
+    ``serlfd.label`` tag) and domain, as ``explain_<domain>_<name>_swapped``."""
     from serlfd_cli.plots.cli import explain_command, recorded_episodes
     from serlfd_cli.runs import runs_table
     from serlfd_cli.tracking.mlflow import open_client
 
     client = open_client(uri)
     runs = runs_table(uri)
-    runs = runs[(runs.profile == PROFILE) & (runs.status == "FINISHED")]
+    runs = runs[(runs.profile == PROFILE) & (runs.status == "FINISHED") & (runs.agent == agent)]
     for domain in DOMAINS:
-        for label, name in (("se", "literal"), (f"se-{chosen}", "chosen"), ("se-frozen", "frozen")):
+        for label, name in labels.items():
             rows = runs[(runs.domain == domain) & (runs.label == label)]
             for _, row in rows.sort_values("score_100", ascending=False).iterrows():
                 episodes = recorded_episodes(client, row.run_id, swapped=True)
@@ -123,7 +132,21 @@ def explanation_figures(uri: str, chosen: str) -> None:
                         episode=episodes[-1],
                         swapped=True,
                         results=RESULTS,
-                        out=OUT / f"explain_{domain}_{name}_swapped",
+                        out=out / f"explain_{domain}_{name}_swapped",
                         log_to_mlflow=False,
                     )
                     break
+
+
+def report() -> None:
+    chosen = json.loads((OUT / "chosen.json").read_text())["config"]
+    uri, df = load("td3")
+    df = relabel(df, chosen)
+    pairs = [(label, "rlfd") for label in sorted(set(df.variant) - {"rlfd"})]
+    pairs += [(se, control) for se in ("se", "se-literal") for control in CONTROLS]
+    pairs += [("se", part) for part in ("se-nu", "se-nrs")]  # what each part of SE keeps
+    write_tables(df, OUT, pairs)
+    write_figures(df, OUT)
+    explanation_figures(
+        uri, OUT, "td3", {"se": "literal", f"se-{chosen}": "chosen", "se-frozen": "frozen"}
+    )

@@ -10,13 +10,18 @@ settings), three groups per domain, two runs at a time, every run tracked and re
   action about -17), the blown-up discriminator of issue 16.
 
     python scripts/claim3_sac.py run       # the grid (rerun after a kill: finished runs skip)
+    python scripts/claim3_sac.py report    # results/claim3-sac/, in the format of results/claim1/
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import claim1  # scripts/claim1.py: run_cells
+import claim1_report  # scripts/claim1_report.py: the tables and figures
+
+OUT = Path("results/claim3-sac")
 
 SEEDS = "777,92,450"
 CELLS = [
@@ -30,10 +35,20 @@ CELLS = [
 ]
 
 
+def report() -> None:
+    uri, df = claim1_report.load("sac")
+    pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6")]
+    claim1_report.write_tables(df, OUT, pairs)
+    claim1_report.write_figures(df, OUT)
+    claim1_report.explanation_figures(uri, OUT, "sac", {"se": "fixed", "se-q1e-6": "q1e-6"})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("stage", choices=["run"])
-    parser.parse_args()
+    parser.add_argument("stage", choices=["run", "report"])
+    if parser.parse_args().stage == "report":
+        report()
+        return
     claim1.AGENT = "sac"
     claim1.run_cells(CELLS)
 

@@ -23,6 +23,7 @@ import pandas as pd
 import pytest
 import typer
 from matplotlib.colors import to_rgba
+from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from serlfd_cli.errors import SerlfdError
@@ -758,3 +759,15 @@ def test_bootstrap_difference_ci_brackets_the_difference():
     assert 15.0 < low < d < high < 35.0
     same = bootstrap_difference_ci(np.array([1.0, 1.0]), np.array([1.0, 1.0]))
     assert same == (0.0, 0.0, 0.0)
+
+
+def test_the_same_figure_saves_to_the_same_bytes(tmp_path):
+    def save(stem):
+        fig = Figure()
+        fig.subplots().plot([1, 2, 3])
+        return [p.read_bytes() for p in save_figure(fig, tmp_path / stem)]
+
+    first = save("a")
+    pdf = first[1]
+    assert b"CreationDate" not in pdf
+    assert save("b") == first

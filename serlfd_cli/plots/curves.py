@@ -186,7 +186,8 @@ def save_figure(fig: Figure, out_stem: Path | str) -> list[Path]:
     """Write ``<out_stem>.png`` (dpi 150) and ``<out_stem>.pdf``; returns the two paths.
 
     The stem keeps any dots in its name (``curves.paper`` gives ``curves.paper.png``); folders are
-    created; each file is written to a temporary name first and then renamed into place.
+    created; each file is written to a temporary name first and then renamed into place. The
+    same figure gives the same bytes (the PDF carries no creation date).
     """
     out_stem = Path(out_stem)
     out_stem.parent.mkdir(parents=True, exist_ok=True)
@@ -195,7 +196,9 @@ def save_figure(fig: Figure, out_stem: Path | str) -> list[Path]:
         path = out_stem.with_name(f"{out_stem.name}.{ext}")
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
-            fig.savefig(tmp, format=ext, dpi=150)
+            # no creation date in the PDF: the same figure gives the same bytes, and git no churn
+            metadata = {"CreationDate": None} if ext == "pdf" else None
+            fig.savefig(tmp, format=ext, dpi=150, metadata=metadata)
             tmp.replace(path)
         finally:
             tmp.unlink(missing_ok=True)
