@@ -2,7 +2,8 @@
 
 Layout on disk: ``demos/<domain>/ep_NNN.npz`` (``NNN`` from 000), written by
 ``np.savez_compressed`` through a temporary file in the same folder, ``fsync`` and ``os.replace``,
-so an interrupted write never leaves a half-written episode behind.
+so an interrupted write never leaves a half-written episode behind. The file gets the mode any new
+file gets (0666 less the umask: 0644 usually), so a lab can share its demonstrations.
 
 Arrays of one episode of ``T >= 1`` steps (``N`` predicates)::
 
@@ -333,6 +334,24 @@ class Trajectory:
         return out
 
 
+FILE_MODE = 0o666  # what open() asks for; the umask takes its bits away
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where Linux shows it (/proc), else by the
+    usual set-and-restore."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def save_trajectory(traj: Trajectory, path: str | Path, *, overwrite: bool = False) -> Path:
     """Write ``traj`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``."""
     if not isinstance(traj, Trajectory):
@@ -346,6 +365,9 @@ def save_trajectory(traj: Trajectory, path: str | Path, *, overwrite: bool = Fal
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     tmp = Path(tmp_name)
     try:
+        # mkstemp makes the file private (0600); a saved episode is a file like any other,
+        # readable by the group and the lab (0644 under the usual umask 022)
+        os.fchmod(fd, FILE_MODE & ~current_umask())
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, meta=np.array(traj.meta.to_json()), **traj.arrays())
             fh.flush()
