@@ -1,4 +1,4 @@
-"""The `serlfd` command line: collect-demos (alias collect), train, ablate, plot, runs, view."""
+"""The `serlfd` command line: collect (alias collect-demos), train, ablate, plot, runs, view."""
 
 from __future__ import annotations
 
@@ -28,11 +28,13 @@ app = typer.Typer(
 def _register() -> None:
     from serlfd_cli.collect import KEYMAP_HELP, check_demos, collect_demos
 
-    collect_help = "Record demonstrations by keyboard.\n\n" + KEYMAP_HELP
-    app.command("collect-demos", help=collect_help)(collect_demos)
-    app.command("collect", help="Alias of collect-demos.\n\n" + KEYMAP_HELP, hidden=False)(
-        collect_demos
+    collect_help = (
+        "Record demonstrations by keyboard while you watch the scene: the Pacman maze or a map "
+        "of the robot table in this terminal (--view), optionally the camera in a live Rerun "
+        "viewer or the 3-D pybullet window (--frontend gui).\n\n" + KEYMAP_HELP
     )
+    app.command("collect", help=collect_help)(collect_demos)
+    app.command("collect-demos", help="The same as collect.\n\n" + KEYMAP_HELP)(collect_demos)
     app.command("check-demos")(check_demos)
 
 

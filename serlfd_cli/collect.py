@@ -39,22 +39,23 @@ from serlfd_cli.demos import (
     save_trajectory,
 )
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.views import VIEWS, LineView, View
 
 KEYMAP_HELP = """\
 \b
-Key map (one key = one environment step):
-  robot   w / s   +x / -x        Pacman   w   up
-          a / d   +y / -y                 s   down
-          r / f   +z / -z                 a   left
-          q / e   +yaw / -yaw             d   right
-                                          space  no-op
-  Arrow keys (terminal and GUI): up/down/left/right = w/s/a/d.
+Keys (one key is one move):
+  robot   w / s   away from / towards the robot (+x / -x: up / down the map)
+          a / d   to the robot's left / right (+y / -y: left / right on the map)
+          r / f   raise / lower the gripper
+          q / e   turn the gripper left / right (+yaw / -yaw)
+  Pacman  w / s / a / d   up / down / left / right;   space   wait one step
+  The arrow keys move like w / s / a / d (in the terminal and the pybullet window).
 \b
 Session keys:
   n        save this episode and start the next one
   x        discard this episode and start a new one
-  z        undo the last step (replays the episode from its seed)
-  h or ?   show this key map
+  z        undo the last move
+  h or ?   show these keys
   Q        quit (capital Q; Ctrl-C also quits). Saved episodes are kept;
            an unsaved current episode is dropped.
 """
@@ -208,6 +209,14 @@ class GuiKeys:
 
     pybullet reports letters as lower case, so capital Q is q with Shift held; Esc also quits.
     Closing the window quits. Pacman has no GUI front end: it is terminal only.
+
+    pybullet's event states are bits: down (1), pressed since the last poll (2), released since
+    the last poll (4). A key pressed and released between two polls (a quick tap while the window
+    is busy drawing; ``xdotool key``) is often reported as "released" alone, its press lost, and
+    Shift in ``shift+q`` as released in the same poll as q's press. So a release of a key that was
+    not down in the poll before counts as a press, and Shift counts as held for a letter when it
+    was down in the poll before or shows up in the same poll. (A held key is reported as down in
+    every poll.)
     """
 
     collected_by = "keyboard-gui"
@@ -219,6 +228,7 @@ class GuiKeys:
         self.client_id = client_id
         self.poll_s = poll_s
         self._queue: deque[str] = deque()
+        self._down: set[int] = set()  # codes down in the last poll
         self._codes = {
             pybullet.B3G_UP_ARROW: "w",
             pybullet.B3G_DOWN_ARROW: "s",
@@ -233,6 +243,27 @@ class GuiKeys:
         except pybullet.error:
             pass
 
+    def _presses(self, events: dict[int, int]) -> list[str]:
+        """The key names pressed in one poll's events; updates what is down."""
+        p = self._p
+        shift_code = p.B3G_SHIFT
+        shift = shift_code in self._down or bool(events.get(shift_code, 0))
+        names = []
+        for code, state in events.items():
+            pressed = bool(state & p.KEY_WAS_TRIGGERED) or (
+                bool(state & p.KEY_WAS_RELEASED) and code not in self._down
+            )
+            if not pressed or code == shift_code:
+                continue
+            if code in self._codes:
+                names.append(self._codes[code])
+            elif 32 <= code < 127:
+                ch = chr(code)
+                names.append(ch.upper() if shift else ch)
+        # pybullet reports a held key in every poll, so what this poll does not hold is up
+        self._down = {code for code, state in events.items() if state & p.KEY_IS_DOWN}
+        return names
+
     def read_key(self, collector: Collector | None = None) -> str:
         p = self._p
         while not self._queue:
@@ -240,15 +271,7 @@ class GuiKeys:
                 events = p.getKeyboardEvents(physicsClientId=self.client_id)
             except p.error:
                 return QUIT  # the window was closed
-            shift = events.get(p.B3G_SHIFT, 0) & p.KEY_IS_DOWN
-            for code, state in events.items():
-                if not state & p.KEY_WAS_TRIGGERED or code == p.B3G_SHIFT:
-                    continue
-                if code in self._codes:
-                    self._queue.append(self._codes[code])
-                elif 32 <= code < 127:
-                    ch = chr(code)
-                    self._queue.append(ch.upper() if shift else ch)
+            self._queue.extend(self._presses(events))
             if not self._queue:
                 time.sleep(self.poll_s)
         return self._queue.popleft()
@@ -324,6 +347,7 @@ class Collector:
         frames: bool = False,
         stream: TextIO | None = None,
         verbose: bool = True,
+        views: Sequence[View] | None = None,
     ):
         from serlfd_cli.envs import split_observation
 
@@ -338,6 +362,9 @@ class Collector:
         self.frames = frames
         self.stream = stream if stream is not None else sys.stdout
         self.verbose = verbose
+        if views is None:
+            views = [LineView(self.stream)] if verbose else []
+        self.views: list[View] = list(views)
         self.keymap = action_keymap(self.domain)
         unwrapped = env.unwrapped
         self.predicate_names: tuple[str, ...] = tuple(unwrapped.predicate_names)
@@ -376,10 +403,19 @@ class Collector:
     def score(self) -> float:
         return float(sum(self.rewards))
 
-    def say(self, text: str) -> None:
-        if self.verbose:
-            self.stream.write(text + "\n")
-            self.stream.flush()
+    @property
+    def seed(self) -> int:
+        """The reset seed of the current episode."""
+        return self._seed
+
+    def say(self, text: str, kind: str = "info") -> None:
+        """A message for every view (kinds: see ``serlfd_cli.views``)."""
+        for view in self.views:
+            view.message(text, kind)
+
+    def _update(self, event: str) -> None:
+        for view in self.views:
+            view.update(self, event)
 
     def _observe(self, obs: Any) -> None:
         x, p = self._split(obs, len(self.predicate_names))
@@ -429,8 +465,10 @@ class Collector:
         self._replay([])
         self.say(
             f"episode {self.attempts} (seed {self._seed}): ready | "
-            + self._predicate_text(self.ps[-1], None)
+            + self._predicate_text(self.ps[-1], None),
+            "ready",
         )
+        self._update("reset")
 
     # -- printing -------------------------------------------------------------------------------
     def _predicate_text(self, p: np.ndarray, before: np.ndarray | None) -> str:
@@ -453,7 +491,8 @@ class Collector:
         t = self.steps
         self.say(
             f"step {t:3d} | key {self.ep_keys[-1]!r} | r {self.rewards[-1]:+8.3f} | score {self.score:+8.3f}\n"
-            f"         {self._predicate_text(self.ps[-1], self.ps[-2])}"
+            f"         {self._predicate_text(self.ps[-1], self.ps[-2])}",
+            "step",
         )
 
     def _print_end(self) -> None:
@@ -467,7 +506,8 @@ class Collector:
         )
         self.say(
             f"episode over after {self.steps} steps: {outcome}{detail}, score {self.score:+.3f} -- "
-            f"press n to save, x to discard, z to undo the last step"
+            f"press n to save, x to discard, z to undo the last step",
+            "over",
         )
 
     # -- session --------------------------------------------------------------------------------
@@ -512,24 +552,28 @@ class Collector:
         self.summary.saved.append(path)
         self.saved_current = True
         self.say(
-            f"saved {path} ({self.steps} steps, {'success' if self.success else 'not a success'}, score {self.score:+.3f})"
+            f"saved {path.name} ({self.steps} steps, {'success' if self.success else 'not a success'}, score {self.score:+.3f})",
+            "saved",
         )
         return path
 
     def _undo(self) -> None:
         if not self.actions:
             self.say("nothing to undo")
+            self._update("key")
             return
         last = self.xs[-2]
         keys = self.ep_keys[:-1]
         self._replay(keys)
         if not np.array_equal(self.xs[-1], last):
             self.say(
-                "warning: replaying the episode did not reproduce its states (env not deterministic?)"
+                "warning: replaying the episode did not reproduce its states (env not deterministic?)",
+                "warn",
             )
         self.say(
             f"undone: back at step {self.steps} | score {self.score:+.3f} | {self._predicate_text(self.ps[-1], None)}"
         )
+        self._update("undo")
 
     def handle(self, key: str) -> bool:
         """Apply one key; False when the session should end."""
@@ -537,10 +581,12 @@ class Collector:
         if key == QUIT:
             return False
         if key in HELP_KEYS:
-            self.say(KEYMAP_HELP.replace("\b\n", ""))
+            self.say(KEYMAP_HELP.replace("\b\n", ""), "help")
+            self._update("help")
         elif key == SAVE:
             if not self.actions:
                 self.say("nothing to save yet: make a move first (x starts a new episode)")
+                self._update("key")
                 return True
             self._save()
             if self.episodes and len(self.summary.saved) >= self.episodes:
@@ -556,18 +602,23 @@ class Collector:
         elif key in self.keymap:
             if self.episode_over:
                 self.say("the episode is over: n saves it, x discards it, z undoes the last step")
+                self._update("key")
                 return True
             self._act(key)
             self._print_step()
             if self.episode_over:
                 self._print_end()
+            self._update("step")
         else:
             self.say(f"key {key!r} does nothing here (h shows the key map)")
+            self._update("key")
         return True
 
     def run(self) -> CollectSummary:
         """Run the session until Q, Ctrl-C, the episode count, or the seeds run out."""
         try:
+            for view in self.views:
+                view.open(self)
             self._new_episode()
             while self.handle(self.keys.read_key(self)):
                 pass
@@ -576,12 +627,16 @@ class Collector:
         except _SeedsExhausted:
             self.say("no more seeds: quitting")
         finally:
-            self.summary.attempts = self.attempts
-            if self.actions and not self.saved_current:
-                self.summary.dropped_steps = self.steps
-                self.say(f"dropped the unsaved current episode ({self.steps} steps)")
-        n = len(self.summary.saved)
-        self.say(f"{n} episode{'s' if n != 1 else ''} saved in {self.out}")
+            try:
+                self.summary.attempts = self.attempts
+                if self.actions and not self.saved_current:
+                    self.summary.dropped_steps = self.steps
+                    self.say(f"dropped the unsaved current episode ({self.steps} steps)", "end")
+                n = len(self.summary.saved)
+                self.say(f"{n} episode{'s' if n != 1 else ''} saved in {self.out}", "end")
+            finally:
+                for view in self.views:
+                    view.close(self)
         return self.summary
 
 
@@ -624,24 +679,93 @@ def gui_client_id(env: Any) -> int:
     raise SerlfdError("the robot env does not expose its pybullet client id", field="--frontend")
 
 
+def make_views(
+    view: str, stream: TextIO, *, rerun_url: str | None = None
+) -> tuple[list[View], str | None]:
+    """The views for ``--view`` on ``stream``, and a note to print when the terminal cannot show
+    the board (it then gets one line per step)."""
+    from serlfd_cli.views.canvas import can_redraw, colour_wanted
+
+    views: list[View] = []
+    note = None
+    if view != "lines" and can_redraw(stream):
+        from serlfd_cli.views.screen import ScreenView
+
+        views.append(ScreenView(stream, colour_wanted(stream), KEYMAP_HELP.replace("\b\n", "")))
+    else:
+        if view != "lines":
+            note = (
+                "this output cannot redraw a screen (not a terminal, or TERM="
+                f"{os.environ.get('TERM', '')!r}): one line per step instead"
+            )
+        views.append(LineView(stream))
+    if view == "rerun":
+        from serlfd_cli.views.rerun_view import RerunView
+
+        views.append(RerunView(url=rerun_url))
+    return views, note
+
+
+def _check_rerun(rerun_url: str | None) -> None:
+    """--view rerun without --rerun-url spawns a local viewer: it needs a display and the binary."""
+    if rerun_url is not None:
+        if not rerun_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            raise SerlfdError(
+                f"{rerun_url!r} is not a Rerun address (rerun+http://HOST:PORT/proxy)",
+                field="--rerun-url",
+            )
+        return
+    from serlfd_cli.tracking.rerun import has_display, rerun_binary
+
+    if not has_display():
+        raise SerlfdError(
+            "no display here to open the Rerun viewer on: run `rerun` where you have a display "
+            "(forward its port 9876 over ssh -R 9876:localhost:9876) and pass "
+            "--rerun-url rerun+http://127.0.0.1:9876/proxy",
+            field="--view",
+        )
+    if rerun_binary() is None:
+        raise SerlfdError(
+            "the `rerun` viewer is not installed here (pip install rerun-sdk==0.41.*)",
+            field="--view",
+        )
+
+
 def collect_demos(
     domain: str = typer.Option(
-        ..., "--domain", "-d", help=f"Domain short name: {', '.join(DOMAIN_NAMES)}."
+        ..., "--domain", "-d", help=f"What to demonstrate: {', '.join(DOMAIN_NAMES)}."
     ),
     out: Path = typer.Option(
         None,
         "--out",
         "-o",
-        help="Folder for the ep_NNN.npz episode files. Default: demos/<domain>.",
+        help="Folder the episodes are saved in, one ep_NNN.npz file each. Default: demos/<domain>.",
     ),
     frontend: str = typer.Option(
         "terminal",
         "--frontend",
-        help="terminal: raw keys from this terminal (works over SSH). gui: keys pressed in the "
-        "pybullet GUI window (robot domains only; Pacman is terminal only).",
+        help="Where you type. terminal: in this terminal (works over SSH). gui: in the pybullet "
+        "window, which shows the robot and the table in 3-D (robot domains, needs a display).",
+    ),
+    view: str = typer.Option(
+        "terminal",
+        "--view",
+        help="What you see. terminal: the Pacman maze or a map of the robot table from above, "
+        "redrawn after every key, with the positions and distances to steer by. rerun: the same, "
+        "and the camera image, the predicates and the reward live in a Rerun viewer. lines: one "
+        "line of text per step (for logs and screen readers).",
+    ),
+    rerun_url: str | None = typer.Option(
+        None,
+        "--rerun-url",
+        help="With --view rerun: the address of a Rerun viewer that is already running, e.g. "
+        "rerun+http://127.0.0.1:9876/proxy. Default: open a viewer on this machine.",
     ),
     seed: int = typer.Option(
-        0, "--seed", help="Reset seed of the first episode; each new episode adds 1."
+        0,
+        "--seed",
+        help="Seed of the first episode's start (the same seed always gives the same start); "
+        "each new episode takes the next seed.",
     ),
     episodes: int = typer.Option(
         0, "--episodes", help="Stop after saving this many episodes (0: until you quit)."
@@ -649,16 +773,18 @@ def collect_demos(
     layout: str = typer.Option(
         "blue_on_L1",
         "--layout",
-        help="Robot colour layout forced at every reset (blue_on_L1 or yellow_on_L1). SPEC: record every "
-        "robot demo in blue_on_L1, so colour and location explain the demos equally well.",
+        help="Robot domains: which colour the region L1 has (blue_on_L1 or yellow_on_L1; L2 has "
+        "the other). The shipped demos all use blue_on_L1, so in them an object's colour goal "
+        "and its place goal look the same: the ambiguity the paper studies.",
     ),
     frames: bool = typer.Option(
         False,
         "--frames/--no-frames",
-        help="Also store a rendered RGB image of every state (bigger files).",
+        help="Also save a camera image of every state in the episode files (bigger files).",
     ),
 ) -> None:
-    """Record demonstrations by keyboard: one key per step, n saves, x discards, z undoes, Q quits."""
+    """Record demonstrations by keyboard: one key is one move; n saves the episode, x discards it,
+    z undoes a move, Q quits."""
     domain = check_domain(domain)
     if frontend not in FRONTENDS:
         raise SerlfdError(
@@ -666,6 +792,10 @@ def collect_demos(
         )
     if frontend == "gui" and not is_robot(domain):
         raise SerlfdError("Pacman is terminal only: use --frontend terminal", field="--frontend")
+    if view not in VIEWS:
+        raise SerlfdError(f"unknown view {view!r} (known: {', '.join(VIEWS)})", field="--view")
+    if rerun_url is not None and view != "rerun":
+        raise SerlfdError("only used with --view rerun", field="--rerun-url")
     if seed < 0:
         raise SerlfdError(f"must be >= 0, got {seed}", field="--seed")
     if episodes < 0:
@@ -677,6 +807,8 @@ def collect_demos(
     out = Path("demos") / domain if out is None else out
     if out.exists() and not out.is_dir():
         raise SerlfdError("is not a folder", path=out, field="--out")
+    if view == "rerun":
+        _check_rerun(rerun_url)
     reset_options = {"colour_layout": layout} if is_robot(domain) else None
 
     terminal = TerminalKeys() if frontend == "terminal" else None
@@ -684,12 +816,15 @@ def collect_demos(
         terminal.__enter__()  # checks for a tty before the (slow) env is built
     env = None
     try:
-        env = make_collect_env(domain, gui=frontend == "gui", frames=frames)
-        keys: KeySource = terminal if terminal is not None else GuiKeys(gui_client_id(env))
         print(
             f"serlfd collect: {domain} -> {out.resolve()}  (front end {frontend}, first seed {seed})"
         )
         print(KEYMAP_HELP.replace("\b\n", ""), flush=True)
+        env = make_collect_env(domain, gui=frontend == "gui", frames=frames)
+        keys: KeySource = terminal if terminal is not None else GuiKeys(gui_client_id(env))
+        views, note = make_views(view, sys.stdout, rerun_url=rerun_url)
+        if note:
+            print(note, flush=True)
         Collector(
             env,
             domain,
@@ -699,6 +834,7 @@ def collect_demos(
             episodes=episodes,
             reset_options=reset_options,
             frames=frames,
+            views=views,
         ).run()
     finally:
         if terminal is not None:
@@ -712,7 +848,8 @@ def check_demos(
         None, help="Episode files, folders or domain names (default: every demos/<domain> folder)."
     ),
 ) -> None:
-    """Validate demonstration files (format v1) and print count, mean length and successes."""
+    """Check demonstration files and print, for each folder, how many episodes it holds, their
+    mean length and how many of them succeeded."""
     from serlfd_cli.demos import DEMOS_ROOT, load_demos, load_trajectory
 
     targets = (

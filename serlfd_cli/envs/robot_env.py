@@ -12,7 +12,8 @@ ran before.
 
 Keyboard: ``ROBOT_KEYMAP`` maps each key to the unit action one key press sends (one env step).
 ``gui=True`` or ``render_mode="human"`` opens the pybullet GUI (keyboard collection only), its camera
-behind the robot so that the keys match the screen; ``render_mode="rgb_array"`` renders 128 x 128
+above the table with the robot at the bottom so that the keys match the screen (``view_frame``
+renders the same view off-screen); ``render_mode="rgb_array"`` renders 128 x 128
 TinyRenderer frames from beyond the far edge of the table, looking back at the robot (so the robot's
 left, +y, is on the frame's right).
 """
@@ -41,6 +42,9 @@ ROBOT_KEYMAP: dict[str, np.ndarray] = {
 }
 
 RAW_BOUND = 10.0
+# the camera of keyboard collection (the GUI window and the live Rerun view): from above the
+# work area, the robot at the bottom of the picture
+VIEW_CAMERA = {"distance": 0.9, "yaw": -90.0, "pitch": -89.0}
 # where the task checks its contacts during the physics of one step (every this many substeps)
 SUBSTEP_HOOK_EVERY = 4
 
@@ -83,9 +87,9 @@ class RobotEnv(gym.Env):
             pitch=cfg.camera_pitch,
             fov=50.0,
         )
-        # the GUI (keyboard collection) looks over the robot's shoulder: screen left = the robot's
-        # left = +y = key 'a', screen up = away from the robot = +x = key 'w'
-        self.sim.set_gui_camera(target=cfg.camera_target, distance=1.3, yaw=-90.0, pitch=-75.0)
+        # the GUI (keyboard collection) looks down on the table from behind the robot: screen
+        # left = the robot's left = +y = key 'a', screen up = away from the robot = +x = key 'w'
+        self.sim.set_gui_camera(target=self._view_target(), **VIEW_CAMERA)
         self.robot = PandaRobot(
             self.sim,
             ee_step=cfg.ee_step if ee_step is None else ee_step,
@@ -98,6 +102,7 @@ class RobotEnv(gym.Env):
         self.task.build(self.sim, self.robot)
         self.task.set_layout("blue_on_L1")
         self._snapshot = self.sim.save_state()
+        self.sim.set_rendering(True)  # the GUI draws from here on (built without drawing)
 
         self.predicate_names: tuple[str, ...] = tuple(self.task.predicate_names)
         self.max_episode_steps: int = self.task.max_episode_steps
@@ -188,6 +193,14 @@ class RobotEnv(gym.Env):
             "is_success": bool(success),
             "failure": failure,
         }
+
+    def _view_target(self) -> tuple[float, float, float]:
+        return (float(self.task.config.camera_target[0]), 0.0, 0.0)
+
+    def view_frame(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """The scene as a person collecting demonstrations sees it (the GUI window's camera:
+        from above, the robot at the bottom, its left on the left), as an HxWx3 uint8 frame."""
+        return self.sim.render_view(self._view_target(), width=width, height=height, **VIEW_CAMERA)
 
     def object_positions(self) -> dict[str, np.ndarray]:
         """True positions of the objects present this episode (for scripted demonstrators)."""

@@ -44,7 +44,9 @@ class PyBulletSim:
         if self.cid < 0:
             raise RuntimeError("could not connect to a pybullet physics server")
         if self.gui:
-            for flag in (pb.COV_ENABLE_GUI, pb.COV_ENABLE_SHADOWS):
+            # no drawing while the world is built (every command would wait for a frame): the
+            # builder calls set_rendering(True) when it is done
+            for flag in (pb.COV_ENABLE_GUI, pb.COV_ENABLE_SHADOWS, pb.COV_ENABLE_RENDERING):
                 pb.configureDebugVisualizer(flag, 0, physicsClientId=self.cid)
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.cid)
         pb.setPhysicsEngineParameter(
@@ -275,6 +277,13 @@ class PyBulletSim:
             physicsClientId=self.cid,
         )
 
+    def set_rendering(self, on: bool) -> None:
+        """Switch the GUI window's drawing on or off (no effect headless)."""
+        if self.gui:
+            pb.configureDebugVisualizer(
+                pb.COV_ENABLE_RENDERING, int(bool(on)), physicsClientId=self.cid
+            )
+
     def set_gui_camera(
         self,
         target: Sequence[float] = (0.0, 0.0, 0.0),
@@ -301,10 +310,39 @@ class PyBulletSim:
             proj = pb.computeProjectionMatrixFOV(
                 self._fov, w / h, 0.05, 4.0, physicsClientId=self.cid
             )
+        return self._camera_image(w, h, self._view, proj)
+
+    def render_view(
+        self,
+        target: Sequence[float],
+        distance: float,
+        yaw: float,
+        pitch: float,
+        width: int = 320,
+        height: int = 240,
+        fov: float = 50.0,
+    ) -> np.ndarray:
+        """An HxWx3 uint8 frame from a camera placed for this one call (the camera of
+        ``set_camera``, which the env's observations use, is left as it is)."""
+        view = pb.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(target),
+            distance=distance,
+            yaw=yaw,
+            pitch=pitch,
+            roll=0.0,
+            upAxisIndex=2,
+            physicsClientId=self.cid,
+        )
+        proj = pb.computeProjectionMatrixFOV(
+            fov, int(width) / int(height), 0.05, 4.0, physicsClientId=self.cid
+        )
+        return self._camera_image(int(width), int(height), view, proj)
+
+    def _camera_image(self, w: int, h: int, view, proj) -> np.ndarray:
         _, _, rgba, _, _ = pb.getCameraImage(
             w,
             h,
-            viewMatrix=self._view,
+            viewMatrix=view,
             projectionMatrix=proj,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_NO_SEGMENTATION_MASK,

@@ -214,15 +214,17 @@ class RecordingContents:
     rows: dict[str, int] = field(default_factory=dict)
     static_rows: dict[str, int] = field(default_factory=dict)
     timelines: set[str] = field(default_factory=set)
+    name: str | None = None  # the recording's name, where one was sent
 
     @property
     def entity_paths(self) -> list[str]:
         return sorted(self.rows)
 
 
-def read_recording(path: Path | str) -> RecordingContents:
-    """Read an ``.rrd`` back with Rerun's own reader (``rerun.chunk.RrdReader``), first
-    recording in the file; Rerun's internal ``__properties`` entities are left out."""
+def read_recordings(path: Path | str) -> list[RecordingContents]:
+    """Every recording in an ``.rrd`` (a live session's file holds one per episode), read with
+    Rerun's own reader (``rerun.chunk.RrdReader``); Rerun's internal ``__properties`` entities
+    are left out of the rows (the recording's name is read from them)."""
     from rerun.chunk import RrdReader
 
     path = Path(path)
@@ -235,17 +237,30 @@ def read_recording(path: Path | str) -> RecordingContents:
         raise SerlfdError(f"not a readable Rerun recording ({exc})", path=path) from None
     if not stores:
         raise SerlfdError("file holds no Rerun recording", path=path)
-    contents = RecordingContents(
-        application_id=stores[0].application_id, recording_id=stores[0].recording_id
-    )
-    for chunk in reader.stream(store=stores[0]):
-        entity = chunk.entity_path.lstrip("/")
-        if entity.startswith("__"):
-            continue
-        target = contents.static_rows if chunk.is_static else contents.rows
-        target[entity] = target.get(entity, 0) + chunk.num_rows
-        contents.timelines.update(chunk.timeline_names)
-    return contents
+    out = []
+    for store in stores:
+        contents = RecordingContents(
+            application_id=store.application_id, recording_id=store.recording_id
+        )
+        for chunk in reader.stream(store=store):
+            entity = chunk.entity_path.lstrip("/")
+            if entity.startswith("__"):
+                if entity == "__properties":
+                    batch = chunk.to_record_batch()
+                    if "RecordingInfo:name" in batch.schema.names:
+                        names = batch.column("RecordingInfo:name").to_pylist()
+                        contents.name = str(names[-1][0]) if names and names[-1] else None
+                continue
+            target = contents.static_rows if chunk.is_static else contents.rows
+            target[entity] = target.get(entity, 0) + chunk.num_rows
+            contents.timelines.update(chunk.timeline_names)
+        out.append(contents)
+    return out
+
+
+def read_recording(path: Path | str) -> RecordingContents:
+    """The first recording in an ``.rrd`` (see ``read_recordings``)."""
+    return read_recordings(path)[0]
 
 
 # --------------------------------------------------------------------------------------------
@@ -306,3 +321,142 @@ def open_viewer(path: Path | str) -> str:
         start_new_session=True,
     )
     return f"opened {path} in the Rerun viewer ({command})"
+
+
+# --------------------------------------------------------------------------------------------
+# Live view of keyboard collection
+# --------------------------------------------------------------------------------------------
+
+LIVE_APPLICATION = "serlfd-collect"
+LIVE_STATUS = "status"
+REWARD_SCORE = "reward/score"
+VIEWER_PORT = 9876
+
+
+def live_blueprint(predicate_names: Sequence[str]):
+    """The live view's layout: the camera beside the status text, p and the reward over steps."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=CAMERA, name="camera"),
+            rrb.Vertical(
+                rrb.TextDocumentView(origin=LIVE_STATUS, name="status"),
+                rrb.TimeSeriesView(origin=PREDICATES, name="predicates p"),
+                rrb.TimeSeriesView(origin="reward", name="reward"),
+                row_shares=[2, 3, 2],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=STEP_TIMELINE),
+        collapse_panels=True,
+    )
+
+
+class RerunLive:
+    """Streams keyboard collection to a live Rerun viewer: one recording per episode (and per undo,
+    so an undone step's data never lingers), each on the timeline ``step``.
+
+    ``url`` (``rerun+http://HOST:PORT/proxy``) connects to a viewer that is already running (also
+    one on another machine, through a forwarded port); without it a local viewer is spawned on
+    ``VIEWER_PORT`` (or the one already listening there is used). Layout of a recording:
+    ``camera`` (Image), ``predicates/<name>`` (Scalars), ``reward/env`` and ``reward/score``
+    (Scalars), ``status`` (a markdown TextDocument: step, key, reward, true predicates)."""
+
+    def __init__(
+        self,
+        predicate_names: Sequence[str],
+        *,
+        url: str | None = None,
+        application_id: str = LIVE_APPLICATION,
+        port: int = VIEWER_PORT,
+    ):
+        self.predicate_names = tuple(str(n) for n in predicate_names)
+        self._paths = [
+            f"{PREDICATES}/{rr.escape_entity_path_part(n)}" for n in self.predicate_names
+        ]
+        self.url = url
+        self.port = int(port)
+        self.application_id = _application_id(application_id)
+        self._blueprint = live_blueprint(self.predicate_names)
+        self._rec: rr.RecordingStream | None = None
+        self.recordings = 0
+
+    def _connect(self, rec: rr.RecordingStream) -> None:
+        if self.url is None:
+            try:  # the viewer next to this Python (a venv's bin/ is often not on PATH)
+                rr.spawn(
+                    port=self.port,
+                    connect=True,
+                    default_blueprint=self._blueprint,
+                    recording=rec,
+                    executable_path=rerun_binary(),
+                )
+            except Exception as exc:  # no viewer binary, or it failed to start
+                first_line = (str(exc).strip().splitlines() or [""])[0]  # errors are one line
+                raise SerlfdError(
+                    f"could not start the Rerun viewer ({type(exc).__name__}: {first_line}); start "
+                    "`rerun` yourself and pass its address with --rerun-url",
+                    field="--view",
+                ) from None
+            self.url = f"rerun+http://127.0.0.1:{self.port}/proxy"
+        else:
+            try:
+                rec.connect_grpc(self.url, default_blueprint=self._blueprint)
+            except Exception as exc:  # a malformed URL (a viewer that is not there is no error)
+                raise SerlfdError(f"{type(exc).__name__}: {exc}", field="--rerun-url") from None
+
+    def start_recording(self, name: str) -> None:
+        """End the current recording (if any) and start a new one called ``name``."""
+        self._end()
+        rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4().hex)
+        self._connect(rec)
+        rec.send_recording_name(name)
+        for name_, path in zip(self.predicate_names, self._paths, strict=True):
+            rec.log(path, rr.SeriesLines(names=name_), static=True)
+        rec.log(REWARD_ENV, rr.SeriesLines(names="reward of the step"), static=True)
+        rec.log(REWARD_SCORE, rr.SeriesLines(names="score"), static=True)
+        self._rec = rec
+        self.recordings += 1
+
+    def log_state(
+        self,
+        step: int,
+        frame: np.ndarray | None,
+        p: np.ndarray,
+        reward: float | None,
+        score: float,
+        status: str,
+    ) -> None:
+        """One state of the episode at ``step`` (0: the reset state, whose reward is None)."""
+        if self._rec is None:
+            raise SerlfdError("no live recording started", field="--view")
+        rec = self._rec
+        rec.set_time(STEP_TIMELINE, sequence=int(step))
+        if frame is not None:
+            image, model = _to_image(frame)
+            rec.log(CAMERA, rr.Image(image, color_model=model))
+        pv = np.asarray(p, dtype=np.float64).reshape(-1)
+        if pv.shape[0] != len(self._paths):
+            raise SerlfdError(
+                f"p has {pv.shape[0]} values for {len(self._paths)} predicates", field="p"
+            )
+        for path, value in zip(self._paths, pv, strict=True):
+            rec.log(path, rr.Scalars(float(value)))
+        if reward is not None:
+            rec.log(REWARD_ENV, rr.Scalars(float(reward)))
+        rec.log(REWARD_SCORE, rr.Scalars(float(score)))
+        rec.log(LIVE_STATUS, rr.TextDocument(status, media_type="text/markdown"))
+
+    def flush(self) -> None:
+        if self._rec is not None:
+            self._rec.flush()
+
+    def _end(self) -> None:
+        if self._rec is not None:
+            self._rec.flush()
+            self._rec.disconnect()
+            self._rec = None
+
+    def close(self) -> None:
+        self._end()
