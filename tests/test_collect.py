@@ -1,21 +1,19 @@
 """Keyboard collection, driven as a person would: the real `serlfd collect` process on a
-pseudo-terminal, keys typed one at a time, then the files on disk checked."""
+pseudo-terminal (``terminal_session.PtySession``), keys typed one at a time, then the files on
+disk checked. The end-to-end episodes chosen from the screen are in ``test_collect_e2e.py``."""
 
 from __future__ import annotations
 
 import io
 import os
-import pty
-import select
 import signal
+import stat
 import subprocess
-import sys
 import termios
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from terminal_session import CLI, PtySession
 
 from serlfd_cli.collect import (
     KEYMAP_HELP,
@@ -29,89 +27,12 @@ from serlfd_cli.collect import (
 from serlfd_cli.demos import episode_paths, load_demos, load_trajectory
 from serlfd_cli.errors import SerlfdError
 
-CLI = [
-    sys.executable,
-    "-c",
-    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
-]
 SESSION_KEYS = {"n", "x", "z", "Q", "h", "?"}
 
 
-class PtySession:
-    """A child process on a pseudo-terminal (its controlling tty), read and typed into."""
-
-    def __init__(self, args: list[str], cwd: Path):
-        env = dict(os.environ, PYTHONUNBUFFERED="1", TERM="xterm", COLUMNS="120")
-        pid, fd = pty.fork()
-        if pid == 0:  # the child: its stdin/stdout/stderr are the pty slave
-            try:
-                os.chdir(cwd)
-                os.execve(args[0], args, env)
-            finally:
-                os._exit(127)
-        self.pid, self.fd = pid, fd
-        self.buf = b""
-        self.pos = 0
-        self.rc: int | None = None
-
-    def _read(self, timeout: float) -> bool:
-        ready, _, _ = select.select([self.fd], [], [], timeout)
-        if not ready:
-            return True
-        try:
-            chunk = os.read(self.fd, 4096)
-        except OSError:  # EIO: the child closed the terminal
-            return False
-        self.buf += chunk
-        return bool(chunk)
-
-    def expect(self, text: str, timeout: float = 60.0) -> str:
-        """Wait until ``text`` appears after the last match; return the output up to it."""
-        want = text.encode()
-        deadline = time.monotonic() + timeout
-        while want not in self.buf[self.pos :]:
-            if time.monotonic() > deadline or not self._read(0.1):
-                raise AssertionError(
-                    f"did not see {text!r}; output so far:\n{self.buf.decode(errors='replace')[-3000:]}"
-                )
-        end = self.buf.index(want, self.pos) + len(want)
-        seen = self.buf[self.pos : end].decode(errors="replace")
-        self.pos = end
-        return seen
-
-    def send(self, keys: str | bytes, delay: float = 0.03) -> None:
-        data = keys.encode() if isinstance(keys, str) else keys
-        os.write(self.fd, data)
-        time.sleep(delay)
-
-    def wait(self, timeout: float = 30.0) -> int:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self._read(0.05)  # keep draining so the child never blocks on a full pty
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
-            if pid:
-                self.rc = os.waitstatus_to_exitcode(status)
-                return self.rc
-        self.kill()
-        raise AssertionError(
-            f"child did not exit; output:\n{self.buf.decode(errors='replace')[-3000:]}"
-        )
-
-    def terminal_lflag(self) -> int:
-        return termios.tcgetattr(self.fd)[3]
-
-    def kill(self) -> None:
-        if self.rc is None:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-                os.waitpid(self.pid, 0)
-            except (ProcessLookupError, ChildProcessError):
-                pass
-        os.close(self.fd)
-
-
 def step_line(t: int) -> str:
-    return f"step {t:3d} | key"
+    """What the screen's header shows once step ``t`` is done ("step 3/50")."""
+    return f"step {t}/"
 
 
 # --- key maps -------------------------------------------------------------------------------------
@@ -185,11 +106,22 @@ def test_gui_keys_translate_pybullet_events(monkeypatch):
                 {ord("q"): p.KEY_WAS_TRIGGERED, p.B3G_SHIFT: p.KEY_IS_DOWN},
                 {ord("q"): p.KEY_IS_DOWN},  # held, not newly pressed: nothing
                 {ord("e"): p.KEY_WAS_TRIGGERED},
+                # what a quick tap (xdotool key) looks like under a slow GUI: the press is lost,
+                # only the release is reported; a release after a seen press is no new key
+                {ord("d"): p.KEY_WAS_RELEASED},
+                {ord("a"): p.KEY_WAS_TRIGGERED | p.KEY_IS_DOWN},
+                {ord("a"): p.KEY_WAS_RELEASED},
+                # shift+q where Shift's release arrives in the same poll as q's press
+                {p.B3G_SHIFT: p.KEY_WAS_TRIGGERED | p.KEY_WAS_RELEASED, ord("q"): 3},
+                {ord("q"): p.KEY_WAS_RELEASED},
+                {ord("r"): p.KEY_WAS_TRIGGERED | p.KEY_WAS_RELEASED},  # Shift is up again
+                {27: p.KEY_WAS_TRIGGERED},  # Esc quits
             ]
         )
         monkeypatch.setattr(p, "getKeyboardEvents", lambda physicsClientId: next(events))
         keys = GuiKeys(cid, poll_s=0.0)
-        assert [keys.read_key() for _ in range(4)] == ["w", "a", "Q", "e"]
+        got = [keys.read_key() for _ in range(9)]
+        assert got == ["w", "a", "Q", "e", "d", "a", "Q", "r", "Q"]
     finally:
         p.disconnect(cid)
 
@@ -346,3 +278,72 @@ def test_scripted_keys_quit_after_max_attempts(tmp_path):
     summary = Collector(env, "pacman", always_wait, tmp_path, verbose=False).run()
     assert summary.attempts == 3 and not summary.saved and summary.discarded == 2
     assert QUIT == "Q"
+
+
+def test_rerun_view_options_are_checked_before_anything_starts(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    cases = [
+        (["--view", "rerun"], "field '--view': no display here to open the Rerun viewer on"),
+        (["--view", "movie"], "field '--view': unknown view 'movie'"),
+        (["--rerun-url", "rerun+http://127.0.0.1:9876/proxy"], "only used with --view rerun"),
+        (["--view", "rerun", "--rerun-url", "http://x"], "is not a Rerun address"),
+    ]
+    for args, pattern in cases:
+        proc = subprocess.run(
+            [*CLI, "collect", "--domain", "pacman", *args],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            env=env,
+            timeout=120,
+        )
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and pattern in lines[0], (args, proc.stderr)
+
+
+def test_saved_episodes_are_readable_by_the_group(tmp_path):
+    """An episode file gets the mode of any new file (0666 less the umask), not mkstemp's 0600."""
+    from serlfd_cli.demos import current_umask
+    from serlfd_cli.envs import make_env
+
+    env = make_env("pacman")
+    old = os.umask(0o022)
+    try:
+        modes = {}
+        for mask in (0o022, 0o002, 0o077):
+            os.umask(mask)
+            assert current_umask() == mask
+            out = tmp_path / f"m{mask:o}"
+            Collector(env, "pacman", ScriptedKeys(["a", "n"]), out, verbose=False).run()
+            (path,) = episode_paths(out)
+            modes[mask] = stat.S_IMODE(path.stat().st_mode)
+    finally:
+        os.umask(old)
+        env.close()
+    assert modes == {0o022: 0o644, 0o002: 0o664, 0o077: 0o600}
+
+
+def test_help_texts_speak_to_the_user():
+    """No help text points at internal documents (SPEC, section numbers, the architecture page)."""
+    from typer.main import get_command
+
+    from serlfd_cli.cli import app
+
+    root = get_command(app)
+    texts = []
+
+    def walk(cmd, path):
+        texts.append((path, cmd.help or ""))
+        for param in cmd.params:
+            texts.append((f"{path} {param.name}", getattr(param, "help", None) or ""))
+        for name, sub in getattr(cmd, "commands", {}).items():
+            walk(sub, f"{path} {name}")
+
+    walk(root, "serlfd")
+    assert len(texts) > 40
+    for where, text in texts:
+        for word in ("SPEC", "section ", "ARCHITECTURE", "docs/"):
+            assert word not in text, (where, text)
+    collect = next(text for where, text in texts if where == "serlfd collect")
+    assert "Record demonstrations by keyboard" in collect and "Alias" not in collect
