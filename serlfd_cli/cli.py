@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -72,12 +73,13 @@ def train(
 ) -> None:
     """Train one seed of one variant (Algorithm 1) with a live progress bar."""
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.runner import run_training
+    from serlfd_cli.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.variants import get_variant
 
     common = dict(device=device, threads=threads, tracking_uri=tracking_uri, track=track)
     if resume is not None:
-        run_training(None, None, seed, profile, results, resume=resume, **common)
+        with sigterm_as_interrupt():
+            run_training(None, None, seed, profile, results, resume=resume, **common)
         return
     if domain is None:
         raise SerlfdError("give --domain (or --resume RUN)", field="--domain")
@@ -90,11 +92,12 @@ def train(
             path=path,
             field="domain",
         )
-    run_training(loaded, get_variant(variant), seed, profile, results, label=label, **common)
+    with sigterm_as_interrupt():
+        run_training(loaded, get_variant(variant), seed, profile, results, label=label, **common)
 
 
 def _register_tracking() -> None:
-    from serlfd_cli.runs import runs_command, view_command
+    from serlfd_cli.runs import runs_command, sync_command, view_command
 
     app.command(
         "runs",
@@ -103,6 +106,11 @@ def _register_tracking() -> None:
     app.command("view", help="Open a run's Rerun recording (or print its path and the command).")(
         view_command
     )
+    app.command(
+        "sync",
+        help="Send what a run could not send to its tracking store (kept in its run folder's "
+        "spool while the store did not answer), in order, without duplicates.",
+    )(sync_command)
 
 
 _register_tracking()
@@ -204,6 +212,7 @@ def ablate(
         device,
         on_done=on_done,
         label=label,
+        command=shlex.join(["serlfd", *sys.argv[1:]]),
     )
     for variant, seed, run_id in out["skipped"]:
         console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")
@@ -231,3 +240,16 @@ def main() -> None:
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         typer.echo(f"error: {one_line(message)}", err=True)
         sys.exit(getattr(exc, "exit_code", 2))
+    except Exception as exc:
+        from serlfd_cli.grid_signals import GridInterrupted
+
+        if isinstance(exc, GridInterrupted):  # what ran, what finished, how to resume
+            typer.echo(exc.line(), err=True)
+            sys.exit(exc.exit_code)
+        if type(exc).__module__.split(".")[0] != "mlflow":
+            raise
+        # The store failed a call the command could not do without: one line, never a traceback.
+        from serlfd_cli.tracking.mlflow import reason
+
+        typer.echo(f"error: the MLflow tracking store failed ({reason(exc)})", err=True)
+        sys.exit(2)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -18,6 +22,28 @@ from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import Variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (what a scheduler sends) stops training as Ctrl-C does: the run ends KILLED with
+    its last checkpoint, the tracker's spool keeps what is unsent. Later SIGTERMs are ignored so
+    that the clean-up is not cut short (SIGKILL still ends it). Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hits = []
+
+    def handler(signum, frame):
+        hits.append(signum)
+        if len(hits) == 1:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def resolve_device(device: str) -> str:
@@ -101,9 +127,9 @@ def check_resume_target(ref: str, results: Path, tracking_uri: str | None, track
 def make_tracker(results: Path, tracking_uri: str | None, track: bool):
     if not track:
         return None
-    from serlfd_cli.tracking.mlflow import MlflowTracker
+    from serlfd_cli.tracking.mlflow import TRAIN_HINT, MlflowTracker
 
-    return MlflowTracker(results=results, tracking_uri=tracking_uri)
+    return MlflowTracker(results=results, tracking_uri=tracking_uri, hint=TRAIN_HINT)
 
 
 def run_training(
@@ -123,14 +149,6 @@ def run_training(
     label: str | None = None,
 ) -> dict[str, float]:
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary."""
-    from serlfd_cli.train import (
-        CHECKPOINT,
-        PREVIOUS_CHECKPOINT,
-        check_writable,
-        load_checkpoint,
-        train,
-    )
-
     device = resolve_device(device)
     # Every argument is checked before anything is written (no results folder, store or run folder).
     if threads is not None and threads < 1:
@@ -141,6 +159,18 @@ def run_training(
     torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(threads)
+    if track:  # a server that does not answer is one line now, before anything is written
+        from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
+
+        probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
+    from serlfd_cli.train import (  # (after the probe: importing the trainer takes seconds)
+        CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
+        check_writable,
+        load_checkpoint,
+        train,
+    )
+
     check_writable(Path(results))
     if resume is not None:
         check_resume_target(resume, results, tracking_uri, track)
@@ -184,19 +214,27 @@ def run_training(
                 sps=metrics["steps_per_second"],
             )
 
-        summary = train(
-            recipe,
-            variant,
-            seed,
-            run_dir,
-            profile=profile,
-            device=device,
-            tracker=tracker,
-            parent_run_id=parent_run_id,
-            resume=resume is not None,
-            progress=progress,
-            label=label,
-        )
+        try:
+            summary = train(
+                recipe,
+                variant,
+                seed,
+                run_dir,
+                profile=profile,
+                device=device,
+                tracker=tracker,
+                parent_run_id=parent_run_id,
+                resume=resume is not None,
+                progress=progress,
+                label=label,
+            )
+        except KeyboardInterrupt:
+            if (run_dir / CHECKPOINT).exists() or (run_dir / PREVIOUS_CHECKPOINT).exists():
+                console.print(
+                    f"stopped: {run_dir} keeps its last checkpoint; resume with: "
+                    f"serlfd train --resume {run_dir}"
+                )
+            raise
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
     console.print(
         f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "

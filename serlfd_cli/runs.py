@@ -339,3 +339,73 @@ def view_command(
     Console().print(
         open_viewer(recording_path(client, found, results)), highlight=False, soft_wrap=True
     )
+
+
+def sync_command(
+    run: Annotated[
+        str, typer.Argument(help="The run folder, or the MLflow run id (or prefix, or name).")
+    ],
+    tracking_uri: Annotated[
+        str | None,
+        typer.Option(
+            "--tracking-uri",
+            help="MLflow tracking URI (default: the one the run was started with, as its "
+            "spool records it, else $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
+        ),
+    ] = None,
+    results: ResultsOption = Path("results"),
+) -> None:
+    """Send what a run could not send to its tracking store (its run folder's spool), in order."""
+    from serlfd_cli.tracking import RUN_DIR_TAG
+    from serlfd_cli.tracking.mlflow import (
+        _is_permanent,
+        open_client,
+        reason,
+        resolve_tracking_uri,
+        send_record,
+    )
+    from serlfd_cli.tracking.spool import SENT_NAME, SPOOL_NAME, Spool, describe
+
+    folder = Path(run)
+    if not folder.is_dir():
+        uri = resolve_tracking_uri(results, tracking_uri)
+        if _store_missing(uri):
+            raise SerlfdError(f"no run folder {run!r} and no tracking store {uri}", field="RUN")
+        found = find_tracked_run(open_client(uri), run)
+        tagged = found.data.tags.get(RUN_DIR_TAG)
+        if not tagged or not Path(tagged).is_dir():
+            raise SerlfdError(
+                f"run {found.info.run_id} has no run folder on this machine ({tagged})", field="RUN"
+            )
+        folder = Path(tagged)
+    if not any((folder / name).exists() for name in (SPOOL_NAME, SENT_NAME)):
+        raise SerlfdError(
+            "no tracking spool in this folder (not a tracked run folder)", path=folder
+        )
+    spool = Spool(folder)
+    try:
+        pending = spool.unsent()
+        uri = tracking_uri or spool.uri or resolve_tracking_uri(results, None)
+        if not pending:
+            typer.echo(f"nothing to send: {uri} has every record of {folder}", err=True)
+            return
+        client = open_client(uri)
+        sent: list[dict] = []
+        for record in pending:
+            try:
+                send_record(client, record)
+            except Exception as exc:  # noqa: BLE001 - named in one line below
+                if not _is_permanent(exc):
+                    raise SerlfdError(
+                        f"{uri} stopped answering ({reason(exc)}) after {describe(sent)} of "
+                        f"{describe(pending)}; the rest stay in {spool.path}: run `serlfd sync "
+                        f"{folder}` again",
+                    ) from None
+                typer.echo(
+                    f"skipped a record the store refused ({record['op']}: {reason(exc)})", err=True
+                )
+            spool.ack(record["seq"])
+            sent.append(record)
+        typer.echo(f"sent {describe(sent)} of {folder} to {uri}; nothing left to send", err=True)
+    finally:
+        spool.close()

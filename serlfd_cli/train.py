@@ -633,7 +633,9 @@ def check_writable(folder: Path) -> None:
     """Fail before training when the results folder cannot be written."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"  # grids probe at once
+        probe = (
+            folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"
+        )  # grids probe at once
         probe.write_bytes(b"0" * 4096)
         probe.unlink()
     except OSError as exc:
@@ -675,13 +677,19 @@ def train(
         state, _ = load_checkpoint(run_dir)
         trainer.load_state_dict(state)
         if tracker is not None:
-            logged_upto = tracker.resume(info["run_id"])
+            logged_upto = tracker.resume(info["run_id"], spool_dir=run_dir)
     else:
         trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=demos)
         run_id = None
         if tracker is not None:
             run_id = tracker.start(
-                recipe, variant.name, seed, profile, parent_run_id=parent_run_id, label=label
+                recipe,
+                variant.name,
+                seed,
+                profile,
+                parent_run_id=parent_run_id,
+                label=label,
+                spool_dir=run_dir,
             )
             tracker.set_tags(
                 {RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()}

@@ -16,7 +16,8 @@ real ``kill -9``); nothing under test is mocked.
      ``--resume RUN`` says "no usable checkpoint" (one line, exit 2), ``train`` again starts a new
      run, and ``ablate`` treats the cell as "start fresh" (the orphan run stays RUNNING, unused);
    - killed later: the newest (or the previous) checkpoint loads, the metric history is a gapless
-     prefix 1..n with checkpoint episode e <= n <= e + 1, and ``--resume RUN`` completes 1..N.
+     prefix 1..n with checkpoint episode e <= n <= e + 1 (episodes still in the run folder's
+     tracking spool count: they are sent first), and ``--resume RUN`` completes 1..N.
 3. Numerical faults: a diverging learning rate makes a real NaN; the run stops with one line naming
    the loss and the episode, exit 2, the MLflow run FAILED, the last good checkpoint usable.
 4. Bad input (hypothesis, derandomized): mutated recipes, mutated demo files and random command
@@ -321,6 +322,21 @@ def launch(args) -> subprocess.Popen:
     return subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
 
 
+def spooled_steps(folder: Path, key: str = "score") -> set[int]:
+    """The steps of ``key`` in a run folder's tracking spool (its complete lines)."""
+    from serlfd_cli.tracking.spool import SPOOL_NAME
+
+    found: set[int] = set()
+    with contextlib.suppress(OSError):
+        for line in (folder / SPOOL_NAME).read_bytes().splitlines(keepends=True):
+            if not line.endswith(b"\n"):
+                break
+            record = json.loads(line)
+            if record["op"] == "metrics":
+                found.update(int(step) for k, _, _, step in record["m"] if k == key)
+    return found
+
+
 def check_after_kill(results: Path, folder: Path | None) -> dict:
     """What a kill left, checked: an intact store, a loadable checkpoint, a gapless history."""
     state = {"folder": folder, "run_id": None, "episode": None, "logged": 0, "store": "absent"}
@@ -338,7 +354,11 @@ def check_after_kill(results: Path, folder: Path | None) -> dict:
         client = MlflowClient(uri(results))
         logged = steps(client, state["run_id"])
         assert logged == list(range(1, len(logged) + 1)), f"gap or duplicate: {logged}"
-        state["logged"] = len(logged)
+        # Episodes written ahead to the run folder's spool and not yet sent count as logged:
+        # `--resume` sends them first (serlfd_cli.tracking.spool).
+        known = sorted(set(logged) | spooled_steps(folder))
+        assert known == list(range(1, len(known) + 1)), f"gap: {logged} + spool"
+        state["logged"] = len(known)
     if (folder / CHECKPOINT).exists() or (folder / PREVIOUS_CHECKPOINT).exists():
         ckpt, _ = load_checkpoint(folder)  # never corrupt: the newest or the previous one loads
         state["episode"] = int(ckpt["episode"])

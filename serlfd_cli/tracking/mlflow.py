@@ -26,16 +26,27 @@ exclusive ``flock`` on ``<db>.lock``, aside and renamed into place (a process ki
 MLflow's migrations would otherwise leave a half-made schema no later open accepts).
 Retrying ``log_batch`` is idempotent: a metric with the same key, step, timestamp and value is
 de-duplicated by the store.
+
+A remote store that does not answer. MLflow's HTTP client retries a failed request 7 times with
+exponential back-off and waits up to 120 s for each answer, so one call can hang for minutes.
+This module sets bounded defaults for a serlfd process (``MLFLOW_HTTP_REQUEST_TIMEOUT=10``,
+``MLFLOW_HTTP_REQUEST_MAX_RETRIES=2``, ``MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR=1``; a value set in the
+environment wins), :func:`probe_store` asks a server once, with a 5 s connect and 10 s read
+timeout, before any command uses it, and a tracker given a run folder (``start(...,
+spool_dir=run_dir)``, as the trainer does) never sends from the training loop: its operations go
+to the run folder's spool and a writer thread (``serlfd_cli.tracking.spool``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import random
 import re
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from functools import lru_cache
@@ -67,6 +78,22 @@ from serlfd_cli.tracking import (
     VARIANT_TAG,
     VERSION_TAG,
 )
+from serlfd_cli.tracking.spool import describe
+
+# Bounded HTTP retries and timeouts for every MLflow request this process makes (read by MLflow at
+# each request, so setting them here, before any request, is enough); the environment wins.
+HTTP_DEFAULTS = {
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "10",
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "2",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+}
+for _name, _value in HTTP_DEFAULTS.items():
+    os.environ.setdefault(_name, _value)
+PROBE_TIMEOUT = (5.0, 10.0)  # connect, read: a dead or mistyped server is named within ~15 s
+STORE_HINT = "check the URI, or give another with --tracking-uri or MLFLOW_TRACKING_URI"
+TRAIN_HINT = STORE_HINT + ", or train without tracking with --no-track"
+# urllib3 logs a warning line for each retry of a refused connection: the writer says it once.
+logging.getLogger("urllib3.connectionpool").setLevel(logging.ERROR)
 
 # MLflow REST limits (mlflow/utils/validation.py, the same on a remote server of the pinned range).
 MAX_METRICS_PER_BATCH = 1000
@@ -172,7 +199,7 @@ def _file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
-def open_client(tracking_uri: str) -> MlflowClient:
+def open_client(tracking_uri: str, hint: str = STORE_HINT) -> MlflowClient:
     """An ``MlflowClient`` for the URI. For SQLite the creation of a new store (its schema) is
     serialized across processes with a file lock next to the database and atomic (see
     :func:`_create_sqlite_store`); opening a store that exists takes no lock, so the workers of
@@ -180,6 +207,7 @@ def open_client(tracking_uri: str) -> MlflowClient:
     db = sqlite_path(tracking_uri)
     try:
         if db is None:
+            probe_store(tracking_uri, hint)
             return MlflowClient(tracking_uri=tracking_uri)
         db.parent.mkdir(parents=True, exist_ok=True)
         _check_sqlite_file(db)
@@ -244,6 +272,81 @@ def _first_line(exc: BaseException) -> str:
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     text = lines[0] if lines else type(exc).__name__
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+_ERRNO_RE = re.compile(r"\[Errno -?\d+\] ([^'\")\]]+)")
+
+
+def reason(exc: BaseException) -> str:
+    """A short cause of a failed store call: ``connection refused``, ``no answer within 10 s``,
+    ``HTTP 503``, or the first line of the message."""
+    import requests
+
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    chain = []
+    while cur is not None and id(cur) not in seen:
+        seen.add(id(cur))
+        chain.append(cur)
+        cur = cur.__cause__ or cur.__context__
+    for err in chain:
+        if isinstance(err, requests.exceptions.ConnectTimeout):
+            return "no connection within the timeout"
+        if isinstance(err, requests.exceptions.ReadTimeout):
+            return "no answer within the timeout"
+    text = " ".join(str(err) for err in chain)
+    if "timed out" in text.lower() or "timeout exception" in text.lower():
+        return "no answer within the timeout"
+    match = _ERRNO_RE.search(text)
+    if match:
+        return match.group(1).strip().rstrip(".").lower()
+    if "NameResolutionError" in text or "Name or service not known" in text:
+        return "unknown host"
+    if "RemoteDisconnected" in text or "Connection aborted" in text:
+        return "the connection was closed without an answer"
+    return _first_line(exc)
+
+
+def is_remote(uri: str) -> bool:
+    return uri.split(":", 1)[0].lower() in ("http", "https")
+
+
+_probed: dict[str, float] = {}
+
+
+def probe_store(uri: str, hint: str = STORE_HINT) -> None:
+    """Ask a remote tracking server one question (search one experiment) with a short timeout
+    and no retries; SerlfdError naming the URI, the cause and ``hint`` when it does not answer
+    as an MLflow server. Local stores (SQLite, files) are checked by :func:`open_client`. A
+    server that answered in the last minute is not asked again."""
+    if not is_remote(uri) or time.monotonic() - _probed.get(uri, -1e9) < 60:
+        return
+    from mlflow.utils.credentials import get_default_host_creds
+    from mlflow.utils.rest_utils import http_request
+
+    where = f"MLflow tracking server {uri}"
+    try:
+        response = http_request(
+            get_default_host_creds(uri),
+            "/api/2.0/mlflow/experiments/search",
+            "POST",
+            max_retries=0,
+            backoff_factor=0,
+            timeout=PROBE_TIMEOUT,
+            raise_on_status=False,
+            json={"max_results": 1},
+        )
+    except Exception as exc:  # noqa: BLE001 - any failure to get an answer is the one line
+        raise SerlfdError(f"{where} does not answer ({reason(exc)}); {hint}") from None
+    status = response.status_code
+    if status in (401, 403):
+        raise SerlfdError(
+            f"{where} refused the credentials (HTTP {status}); set MLFLOW_TRACKING_USERNAME and "
+            f"MLFLOW_TRACKING_PASSWORD (or MLFLOW_TRACKING_TOKEN), or {hint}"
+        )
+    if status != 200:
+        raise SerlfdError(f"{where} answered HTTP {status}, not as an MLflow server; {hint}")
+    _probed[uri] = time.monotonic()
 
 
 # --------------------------------------------------------------------------------------------
@@ -410,7 +513,8 @@ class MlflowTracker:
     Typical use by the trainer::
 
         tracker = MlflowTracker(results, tracking_uri)      # None -> env var -> sqlite default
-        run_id = tracker.start(recipe, variant.name, seed, profile)   # or tracker.resume(run_id)
+        run_id = tracker.start(recipe, variant.name, seed, profile, spool_dir=run_dir)
+        # (or tracker.resume(run_id, spool_dir=run_dir))
         for ...:
             tracker.log_episode(episode, metrics)           # buffered
             if episode % recipe.tracking.log_every == 0:
@@ -419,18 +523,32 @@ class MlflowTracker:
         tracker.log_artifact(run_dir / "metrics.csv")
         tracker.set_terminated("FINISHED")                  # flushes first
 
+    With ``spool_dir`` (a run folder) only the creation of the run and the reads of
+    :meth:`resume` talk to the store; every later operation of the run is written ahead to the
+    folder's spool and sent by a writer thread (``serlfd_cli.tracking.spool``), so training never
+    waits on the store, and :meth:`set_terminated` waits for the writer only while the store
+    answers. Without it every call is sent at once, as before.
+
     As a context manager it ends the current run FINISHED, or FAILED on an exception
     (KILLED on KeyboardInterrupt).
     """
 
-    def __init__(self, results: Path | str = "results", tracking_uri: str | None = None):
+    def __init__(
+        self,
+        results: Path | str = "results",
+        tracking_uri: str | None = None,
+        hint: str = STORE_HINT,
+    ):
         self.results = Path(results).expanduser().resolve()
         self.tracking_uri = resolve_tracking_uri(self.results, tracking_uri)
-        self.client = open_client(self.tracking_uri)
+        self.client = open_client(self.tracking_uri, hint)
         self.run_id: str | None = None
         self._buffer: list[Metric] = []
         self._known_keys: set[str] = set()
         self._experiments: dict[str, str] = {}
+        self._writer = None  # a spool.Writer while the current run has a spool
+        self.spool_dir: Path | None = None
+        self.unsent_at_end = 0  # records left in the spool when the last spooled run ended
 
     # -- experiments ---------------------------------------------------------------------
 
@@ -489,6 +607,8 @@ class MlflowTracker:
         """Before another run becomes current: send what the current one still buffers."""
         if self._buffer:
             self.flush()
+        if self._writer is not None:
+            self._close_writer(timeout=None)
 
     def _require_run(self, run_id: str, field: str = "run") -> Run:
         try:
@@ -510,9 +630,14 @@ class MlflowTracker:
         parent_run_id: str | None = None,
         run_name: str | None = None,
         label: str | None = None,
+        spool_dir: Path | str | None = None,
     ) -> str:
         """Create the run of one seed (nested under ``parent_run_id`` when given), log the
-        resolved recipe as params and as ``recipe.yaml``, tag it; it becomes the current run."""
+        resolved recipe as params and as ``recipe.yaml``, tag it; it becomes the current run.
+        With ``spool_dir`` (the run folder: tagged ``serlfd.run_dir`` at creation, with the
+        recipe's digest) everything after the creation goes through the folder's spool."""
+        from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
+
         self._switch()
         params = recipe.flat_params()
         for key in params:
@@ -522,23 +647,40 @@ class MlflowTracker:
         tags[VARIANT_TAG] = variant_name
         tags[LABEL_TAG] = label or variant_name
         tags[SEED_TAG] = str(int(seed))
+        if spool_dir is not None:
+            # In the creation itself: a grid killed at any later moment finds the run's folder.
+            tags[RUN_DIR_TAG] = str(Path(spool_dir).resolve())
+            digest = getattr(recipe, "digest", None)
+            if callable(digest):
+                tags[RECIPE_DIGEST_TAG] = digest()
         if parent_run_id:
             self._require_run(parent_run_id, field="parent_run_id")
             tags[MLFLOW_PARENT_TAG] = parent_run_id
         name = run_name or default_run_name(label or variant_name, seed, profile)
         run = with_retry(self.client.create_run, exp_id, tags=tags, run_name=name)
         run_id = run.info.run_id
+        text = recipe_yaml(recipe, variant_name, seed, profile)
         try:
-            entities = [Param(k, _param_value(v)) for k, v in params.items()]
-            for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
-                with_retry(self.client.log_batch, run_id, params=chunk, synchronous=True)
-            with_retry(
-                self.client.log_text,
-                run_id,
-                recipe_yaml(recipe, variant_name, seed, profile),
-                "recipe.yaml",
-            )
+            if spool_dir is not None:
+                self._open_writer(Path(spool_dir), run_id)
+                recipe_file = Path(spool_dir) / "recipe.yaml"
+                recipe_file.write_text(text)
+                entities = [[k, _param_value(v)] for k, v in params.items()]
+                self._writer.submit(
+                    [
+                        {"op": "params", "run": run_id, "p": list(chunk)}
+                        for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH)
+                    ]
+                    + [_artifact_op(run_id, recipe_file, None)]
+                )
+            else:
+                entities = [Param(k, _param_value(v)) for k, v in params.items()]
+                for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
+                    with_retry(self.client.log_batch, run_id, params=chunk, synchronous=True)
+                with_retry(self.client.log_text, run_id, text, "recipe.yaml")
         except BaseException:
+            if self._writer is not None:
+                self._close_writer(timeout=5.0, quiet=True)
             with contextlib.suppress(Exception):
                 self.client.set_terminated(run_id, "FAILED")
             raise
@@ -553,18 +695,66 @@ class MlflowTracker:
         run = with_retry(self.client.create_run, exp_id, tags=tags, run_name=name)
         return run.info.run_id
 
-    def resume(self, run_id: str) -> int:
+    def resume(self, run_id: str, spool_dir: Path | str | None = None) -> int:
         """Re-open an existing run (status back to RUNNING), make it current and return the last
         logged episode of metric ``score`` (0 when none), so the trainer can check continuity
         with its checkpoint and skip episodes already logged. (MLflow keeps the old end time
-        until the run is terminated again.)"""
+        until the run is terminated again.)
+
+        With ``spool_dir`` the folder's unsent records are sent first (an end of the run among
+        them is dropped: the run goes on); an episode still only in the spool counts as logged."""
         self._require_run(run_id)
         self._switch()
+        spooled = 0
+        if spool_dir is not None:
+            self._open_writer(Path(spool_dir), run_id, resuming=True)
+            backlog = self._writer.backlog
+            if backlog and not self._writer.wait(timeout=None, give_up_when_down=True):
+                print(
+                    f"tracking: {describe(self._writer.unsent())} of the run are still unsent "
+                    f"to {self.tracking_uri}; they stay first in {self._writer.spool.path}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            spooled = self._writer.spool.max_step(SCORE_METRIC)
         with_retry(self.client.update_run, run_id, status="RUNNING")
-        last = last_step(self.client, run_id, SCORE_METRIC)
-        with_retry(self.client.set_tag, run_id, RESUMED_TAG, str(last), synchronous=True)
+        last = max(last_step(self.client, run_id, SCORE_METRIC), spooled)
         self.run_id = run_id
+        self.set_tag(RESUMED_TAG, str(last))
         return last
+
+    # -- the spool -----------------------------------------------------------------------
+
+    def _open_writer(self, folder: Path, run_id: str, resuming: bool = False) -> None:
+        from serlfd_cli.tracking.spool import Spool, Writer
+
+        spool = Spool(folder, uri=self.tracking_uri, run_id=run_id)
+        self._writer = Writer(
+            spool,
+            self._send_record,
+            uri=self.tracking_uri,
+            is_permanent=_is_permanent,
+            skip=(lambda r: r["op"] == "terminate") if resuming else None,
+        )
+        self.spool_dir = folder
+
+    def _close_writer(self, timeout: float | None, quiet: bool = False) -> int:
+        writer, self._writer = self._writer, None
+        left = writer.close(timeout=timeout, give_up_when_down=True)
+        self.unsent_at_end = len(left)
+        if left and not quiet:
+            print(
+                f"tracking: {describe(left)} of this run could not be sent to "
+                f"{self.tracking_uri}; they are kept in {writer.spool.path}: send them with "
+                f"`serlfd sync {writer.spool.folder}` (or `serlfd train --resume`) when the "
+                "store answers",
+                file=sys.stderr,
+                flush=True,
+            )
+        return len(left)
+
+    def _send_record(self, record: dict[str, Any]) -> None:
+        send_record(self.client, record)
 
     # -- metrics -------------------------------------------------------------------------
 
@@ -594,15 +784,26 @@ class MlflowTracker:
 
     @property
     def pending(self) -> int:
-        """Metrics buffered and not yet sent."""
+        """Metrics buffered and not yet sent (or, with a spool, not yet handed to the writer)."""
         return len(self._buffer)
 
     def flush(self) -> int:
         """Send the buffered metrics with ``log_batch`` (1,000 per request); returns how many.
-        On an error the metrics not yet sent stay buffered."""
+        On an error the metrics not yet sent stay buffered. With a spool: write them to the
+        spool (fsynced: they survive a kill from here on) for the writer to send."""
         if not self._buffer:
             return 0
         run_id = self._current()
+        if self._writer is not None:
+            rows = [[m.key, m.value, m.timestamp, m.step] for m in self._buffer]
+            self._writer.submit(
+                [
+                    {"op": "metrics", "run": run_id, "m": list(chunk)}
+                    for chunk in _chunks(rows, MAX_METRICS_PER_BATCH)
+                ]
+            )
+            self._buffer.clear()
+            return len(rows)
         sent = 0
         while self._buffer:
             chunk = self._buffer[:MAX_METRICS_PER_BATCH]
@@ -613,38 +814,72 @@ class MlflowTracker:
 
     # -- tags, artifacts, end ------------------------------------------------------------
 
+    def _spooled(self, run_id: str | None) -> bool:
+        return self._writer is not None and (run_id is None or run_id == self.run_id)
+
     def set_tag(self, key: str, value: Any, run_id: str | None = None) -> None:
-        with_retry(
-            self.client.set_tag, run_id or self._current(), key, _tag_value(value), synchronous=True
-        )
+        self.set_tags({key: value}, run_id=run_id)
 
     def set_tags(self, tags: Mapping[str, Any], run_id: str | None = None) -> None:
-        entities = [RunTag(k, _tag_value(v)) for k, v in tags.items()]
         target = run_id or self._current()
+        if self._spooled(target):
+            rows = [[k, _tag_value(v)] for k, v in tags.items()]
+            self._writer.submit(
+                [
+                    {"op": "tags", "run": target, "t": list(chunk)}
+                    for chunk in _chunks(rows, MAX_PARAMS_TAGS_PER_BATCH)
+                ]
+            )
+            return
+        entities = [RunTag(k, _tag_value(v)) for k, v in tags.items()]
         for chunk in _chunks(entities, MAX_PARAMS_TAGS_PER_BATCH):
             with_retry(self.client.log_batch, target, tags=chunk, synchronous=True)
 
     def log_artifact(
         self, path: Path | str, artifact_path: str | None = None, run_id: str | None = None
     ) -> None:
-        """Upload a file (or a folder) to the run's artifacts, under ``artifact_path``."""
+        """Upload a file (or a folder) to the run's artifacts, under ``artifact_path``. (With a
+        spool the file is read when the writer sends it: it must stay where it is.)"""
         path = Path(path)
         if not path.exists():
             raise SerlfdError("artifact to log does not exist", path=path)
         target = run_id or self._current()
-        if path.is_dir():
+        if self._spooled(target):
+            self._writer.submit([_artifact_op(target, path, artifact_path)])
+        elif path.is_dir():
             with_retry(self.client.log_artifacts, target, str(path), artifact_path)
         else:
             with_retry(self.client.log_artifact, target, str(path), artifact_path)
 
     def set_terminated(self, status: str = "FINISHED", run_id: str | None = None) -> None:
         """End a run: ``"FINISHED" | "FAILED" | "KILLED"``. Ending the current run flushes it
-        first (a failing flush still ends the run, then raises)."""
+        first (a failing flush still ends the run, then raises). With a spool the end is one
+        more record, and the writer gets until the store stops answering to send the backlog
+        (5 s for a KILLED run: an interrupt must not wait); what is left is named in one line
+        and stays in the spool."""
         if status not in TERMINAL_STATUSES:
             raise SerlfdError(
                 f"unknown run status {status!r}; use {', '.join(TERMINAL_STATUSES)}", field="status"
             )
         target = run_id or self._current()
+        if self._spooled(target):
+            try:
+                self.flush()
+                self._writer.submit(
+                    [
+                        {
+                            "op": "terminate",
+                            "run": target,
+                            "status": status,
+                            "end": int(time.time() * 1000),
+                        }
+                    ]
+                )
+            finally:
+                self._buffer.clear()
+                self.run_id = None
+                self._close_writer(timeout=5.0 if status == "KILLED" else None)
+            return
         error: BaseException | None = None
         if target == self.run_id:
             try:
@@ -670,3 +905,60 @@ class MlflowTracker:
             status = "KILLED" if issubclass(exc_type, KeyboardInterrupt) else "FAILED"
             with contextlib.suppress(Exception):
                 self.set_terminated(status)
+
+
+# --------------------------------------------------------------------------------------------
+# Spool records: how each is sent (also by ``serlfd sync``)
+# --------------------------------------------------------------------------------------------
+
+
+def _artifact_op(run_id: str, path: Path, artifact_path: str | None) -> dict[str, Any]:
+    return {
+        "op": "artifact",
+        "run": run_id,
+        "path": str(Path(path).resolve()),
+        "dest": artifact_path,
+    }
+
+
+def _is_permanent(exc: BaseException) -> bool:
+    """The store answered and refused (a 4xx other than 408/429, a missing file): no retry helps."""
+    from serlfd_cli.tracking.spool import PermanentError
+
+    if isinstance(exc, (PermanentError, SerlfdError)):
+        return True
+    if isinstance(exc, MlflowException) and not _is_locked_error(exc):
+        try:
+            code = int(exc.get_http_status_code())
+        except Exception:  # noqa: BLE001
+            return False
+        return 400 <= code < 500 and code not in (408, 429)
+    return False
+
+
+def send_record(client: MlflowClient, record: dict[str, Any]) -> None:
+    """Send one spool record to the store (raises on failure; see ``spool.Writer``)."""
+    from serlfd_cli.tracking.spool import PermanentError
+
+    run_id, op = record["run"], record["op"]
+    if op == "metrics":
+        metrics = [Metric(k, float(v), int(ts), int(step)) for k, v, ts, step in record["m"]]
+        with_retry(client.log_batch, run_id, metrics=metrics, synchronous=True)
+    elif op == "params":
+        params = [Param(k, v) for k, v in record["p"]]
+        with_retry(client.log_batch, run_id, params=params, synchronous=True)
+    elif op == "tags":
+        tags = [RunTag(k, v) for k, v in record["t"]]
+        with_retry(client.log_batch, run_id, tags=tags, synchronous=True)
+    elif op == "artifact":
+        path = Path(record["path"])
+        if not path.exists():
+            raise PermanentError(f"{path} no longer exists")
+        if path.is_dir():
+            with_retry(client.log_artifacts, run_id, str(path), record.get("dest"))
+        else:
+            with_retry(client.log_artifact, run_id, str(path), record.get("dest"))
+    elif op == "terminate":
+        with_retry(client.set_terminated, run_id, record["status"], end_time=int(record["end"]))
+    else:
+        raise PermanentError(f"unknown record {op!r}")

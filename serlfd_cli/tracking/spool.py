@@ -1,0 +1,365 @@
+"""What a run sends to its tracking store, written ahead to its run folder and sent by a thread.
+
+Training never waits on the store. Every operation a tracked run sends (a batch of metrics,
+params, tags, an artifact, the end of the run) is first appended to ``<run folder>/tracking.spool``
+(one JSON record a line, numbered, flushed and fsynced), then handed to a :class:`Writer` thread
+that sends the records in order. ``tracking.sent`` (replaced atomically) holds the number of the
+last record the store took; once every record is sent the spool is emptied, so in the normal case
+it holds only the last few seconds of a run.
+
+When the store does not answer, the writer prints one line, keeps the records and tries the
+oldest again (every 2 s, then up to every 15 s) until the store answers; then it sends the
+backlog in order and says so in one line. What is still unsent when the run ends stays in the
+spool: ``serlfd sync RUN`` or ``serlfd train --resume RUN`` sends it.
+
+Nothing is sent twice with a different meaning: a record is resent only when the process died
+between sending it and writing ``tracking.sent``, and every operation is idempotent for the
+same record (metrics carry the timestamp they were logged with, and MLflow drops a metric
+whose key, step, timestamp and value it holds already; params and tags get the same values,
+artifacts the same file). So the history has every step once.
+
+A spool has one owner: the process that trains the run (or ``serlfd sync``) holds an exclusive
+``flock`` on ``tracking.lock`` (released by the kernel if it is killed), so two processes never
+send one run's records, or train one run, at once.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from serlfd_cli.errors import SerlfdError, one_line
+
+SPOOL_NAME, SENT_NAME, LOCK_NAME = "tracking.spool", "tracking.sent", "tracking.lock"
+RETRY_FIRST_S, RETRY_MAX_S = 2.0, 15.0
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+class Spool:
+    """The append-only record of one run folder's tracking operations (see the module doc).
+
+    ``Spool(folder, uri=..., run_id=...)`` takes the folder's lock (SerlfdError when another
+    process holds it), reads what is there (a torn last line, from a kill mid-write, is dropped)
+    and is ready to append. ``unsent()`` is what the store has not confirmed, oldest first."""
+
+    def __init__(self, folder: Path | str, uri: str | None = None, run_id: str | None = None):
+        self.folder = Path(folder)
+        self.path = self.folder / SPOOL_NAME
+        self.sent_path = self.folder / SENT_NAME
+        self._lock = threading.Lock()
+        self._lock_fh = self._take_lock()
+        try:
+            state = self._read_state()
+            self.acked = int(state.get("seq", 0))
+            self.uri = uri or state.get("uri")
+            self.run_id = run_id or state.get("run_id")
+            self.records = self._read_records()
+            last = self.records[-1]["seq"] if self.records else 0
+            self.next_seq = max(self.acked, last) + 1
+            if uri is not None or run_id is not None or not self.sent_path.exists():
+                self._write_state(self.acked)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- files ------------------------------------------------------------------------------
+
+    def _take_lock(self):
+        import fcntl
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fh = open(self.folder / LOCK_NAME, "a+")  # noqa: SIM115 - held for the spool's life
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            raise SerlfdError(
+                "the run folder is in use by another process (a run still training it, or "
+                "`serlfd sync`); wait for it to end, or stop it",
+                path=self.folder,
+            ) from None
+        return fh
+
+    def _read_state(self) -> dict[str, Any]:
+        try:
+            state = json.loads(self.sent_path.read_text())
+            return state if isinstance(state, dict) else {}
+        except (OSError, ValueError):
+            return {}
+
+    def _write_state(self, seq: int) -> None:
+        tmp = self.sent_path.with_name(self.sent_path.name + ".tmp")
+        data = json.dumps({"seq": seq, "uri": self.uri, "run_id": self.run_id})
+        with tmp.open("w") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.sent_path)
+
+    def _read_records(self) -> list[dict[str, Any]]:
+        """Every complete record of the spool file; a torn tail is cut off the file."""
+        if not self.path.exists():
+            return []
+        raw = self.path.read_bytes()
+        records, good = [], 0
+        for line in raw.splitlines(keepends=True):
+            if not line.endswith(b"\n"):
+                break
+            try:
+                record = json.loads(line)
+                int(record["seq"]), str(record["op"])
+            except (ValueError, KeyError, TypeError):
+                break  # a torn or foreign line: nothing after it is trusted
+            records.append(record)
+            good += len(line)
+        if good != len(raw):
+            with self.path.open("r+b") as fh:
+                fh.truncate(good)
+                os.fsync(fh.fileno())
+        return records
+
+    # -- use --------------------------------------------------------------------------------
+
+    def unsent(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return [r for r in self.records if r["seq"] > self.acked]
+
+    def append(self, ops: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Number the operations, write them, fsync; returns the records."""
+        with self._lock:
+            records = []
+            for op in ops:
+                records.append({"seq": self.next_seq, **op})
+                self.next_seq += 1
+            if not records:
+                return records
+            text = "".join(json.dumps(r, allow_nan=True) + "\n" for r in records)
+            new = not self.path.exists()
+            with self.path.open("a") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            if new:
+                _fsync_dir(self.folder)
+            self.records.extend(records)
+            return records
+
+    def ack(self, seq: int) -> None:
+        """The store has every record up to ``seq``; an emptied spool is truncated."""
+        with self._lock:
+            if seq <= self.acked:
+                return
+            self._write_state(seq)
+            self.acked = seq
+            if self.records and self.records[-1]["seq"] <= seq:
+                # Every record is sent: truncate (a kill mid-way leaves only sent records).
+                with self.path.open("r+b") as fh:
+                    fh.truncate(0)
+                    os.fsync(fh.fileno())
+                self.records = []
+            else:
+                self.records = [r for r in self.records if r["seq"] > seq]
+
+    def max_step(self, key: str) -> int:
+        """The largest step of metric ``key`` in the records still in the file (sent or not)."""
+        best = 0
+        with self._lock:
+            for r in self.records:
+                if r["op"] == "metrics":
+                    for k, _, _, step in r["m"]:
+                        if k == key:
+                            best = max(best, int(step))
+        return best
+
+    def close(self) -> None:
+        fh, self._lock_fh = getattr(self, "_lock_fh", None), None
+        if fh is not None:
+            fh.close()  # releases the flock
+
+
+def describe(records: list[dict[str, Any]]) -> str:
+    """``"1,240 metrics and 3 other operations"``."""
+    metrics = sum(len(r["m"]) for r in records if r["op"] == "metrics")
+    others = sum(1 for r in records if r["op"] != "metrics")
+    parts = []
+    if metrics:
+        parts.append(f"{metrics:,} metric{'s' if metrics != 1 else ''}")
+    if others:
+        parts.append(f"{others} other operation{'s' if others != 1 else ''}")
+    return " and ".join(parts) or "nothing"
+
+
+class PermanentError(Exception):
+    """The store answered and refused the record: sending it again would fail again."""
+
+
+class Writer:
+    """Sends a spool's records in order on a daemon thread; ``submit`` never waits on the store.
+
+    ``send(record)`` does one record (raises on failure; :class:`PermanentError`, or an error
+    ``is_permanent`` says is one, is reported in one line and the record skipped; anything else
+    means the store is unreachable and the record is retried). ``say`` prints one line."""
+
+    def __init__(
+        self,
+        spool: Spool,
+        send: Callable[[dict[str, Any]], None],
+        *,
+        uri: str,
+        is_permanent: Callable[[BaseException], bool] = lambda exc: False,
+        say: Callable[[str], None] | None = None,
+        skip: Callable[[dict[str, Any]], bool] | None = None,
+    ):
+        self.spool, self._send, self.uri = spool, send, uri
+        self._is_permanent = is_permanent
+        self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+        self._cond = threading.Condition()
+        self._queue: collections.deque[dict[str, Any]] = collections.deque()
+        for record in spool.unsent():
+            if skip is not None and skip(record):
+                record = {**record, "skip": True}  # superseded (a resumed run's old end)
+            self._queue.append(record)
+        self.down = False  # the last try failed
+        self.down_since: float | None = None
+        self.sent_while_down = 0
+        self.rejected = 0
+        self._fails = 0  # failed tries so far
+        self._stopping = False
+        self._give_up = False
+        self._busy = False
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="serlfd-tracking", daemon=True)
+        self._thread.start()
+
+    # -- the training side ---------------------------------------------------------------
+
+    def submit(self, ops: list[dict[str, Any]]) -> None:
+        records = self.spool.append(ops)
+        with self._cond:
+            self._queue.extend(records)
+            self._cond.notify_all()
+
+    @property
+    def backlog(self) -> int:
+        with self._cond:
+            return len(self._queue)
+
+    def unsent(self) -> list[dict[str, Any]]:
+        with self._cond:
+            return list(self._queue)
+
+    def wait(self, timeout: float | None = None, give_up_when_down: bool = True) -> bool:
+        """Wait until every record is sent (True), or ``timeout`` s pass, or (with
+        ``give_up_when_down``) the store fails a try after this call began: False."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            if give_up_when_down and self.down:
+                self._wake.set()  # one more try now, not after the back-off
+            fails_at_start = self._fails
+            while self._queue or self._busy:
+                if give_up_when_down and self._fails > fails_at_start:
+                    return False
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(0.2 if left is None else min(0.2, left))
+            return True
+
+    def close(self, timeout: float | None = None, give_up_when_down: bool = True) -> list:
+        """Send what is left (see :meth:`wait`), stop the thread, release the spool; returns
+        the records still unsent (they stay in the spool file)."""
+        self.wait(timeout, give_up_when_down)
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        self._wake.set()
+        self._thread.join(timeout=1.0 if timeout is None else max(0.1, min(timeout, 15.0)))
+        left = self.unsent()
+        if not self._thread.is_alive():
+            self.spool.close()
+        return left
+
+    # -- the thread ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        delay = RETRY_FIRST_S
+        while True:
+            with self._cond:
+                while not self._queue and not self._stopping:
+                    self._cond.wait()
+                if self._stopping:
+                    break
+                record = self._queue[0]
+                self._busy = True
+            try:
+                if not record.get("skip"):
+                    self._send(record)
+            except BaseException as exc:  # noqa: BLE001 - the thread must never die
+                if isinstance(exc, PermanentError) or self._is_permanent(exc):
+                    self.rejected += 1
+                    self._say(
+                        f"tracking: {self.uri} refused a record of {self.spool.folder} "
+                        f"({record['op']}: {_first_line(exc)}); it is skipped"
+                    )
+                    self._done(record)
+                    continue
+                with self._cond:
+                    self._busy = False
+                    self._fails += 1
+                    first = not self.down
+                    self.down = True
+                    if first:
+                        self.down_since = time.monotonic()
+                        self.sent_while_down = 0
+                    self._cond.notify_all()
+                if first:
+                    self._say(
+                        f"tracking: {self.uri} does not answer ({_first_line(exc)}); training "
+                        f"goes on, and what it logs is kept in {self.spool.path} and sent when "
+                        "the store answers again"
+                    )
+                self._wake.wait(delay)
+                self._wake.clear()
+                delay = min(RETRY_MAX_S, delay * 2)
+                continue
+            delay = RETRY_FIRST_S
+            if self.down:
+                with self._cond:
+                    self.down = False
+                    waited = time.monotonic() - (self.down_since or time.monotonic())
+                self._say(
+                    f"tracking: {self.uri} answers again after {waited:.0f} s; sending the "
+                    f"{describe(self.unsent())} kept meanwhile"
+                )
+            self._done(record)
+        self.spool.close()  # (also when close() stopped waiting for a try still under way)
+
+    def _done(self, record: dict[str, Any]) -> None:
+        self.spool.ack(record["seq"])
+        with self._cond:
+            if self._queue and self._queue[0] is record:
+                self._queue.popleft()
+            self._busy = False
+            self._cond.notify_all()
+
+
+def _first_line(exc: BaseException) -> str:
+    from serlfd_cli.tracking.mlflow import reason
+
+    return one_line(reason(exc))
