@@ -173,6 +173,7 @@ def main() -> None:
             sys.exit(1)
 
     t0 = time.perf_counter()
+    resume = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
     for domain, agent in panels:
         print(f"== ablate {domain} / {agent}", flush=True)
         out = ablate(
@@ -193,6 +194,7 @@ def main() -> None:
                 ),
                 flush=True,
             ),
+            command=resume,
         )
         print(f"   {len(out['ran'])} ran, {len(out['skipped'])} skipped", flush=True)
 
@@ -223,4 +225,17 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from serlfd_cli.ablate import GridInterrupted
+    from serlfd_cli.errors import SerlfdError
+
+    try:
+        main()
+    except GridInterrupted as stop:  # one line: what ran, what finished, how to resume
+        print(stop.line(), file=sys.stderr, flush=True)
+        sys.exit(stop.exit_code)
+    except SerlfdError as err:
+        print(f"error: {err.line()}", file=sys.stderr, flush=True)
+        sys.exit(err.exit_code)
+    except KeyboardInterrupt:
+        print("interrupted; resume with: make reproduce-paper", file=sys.stderr, flush=True)
+        sys.exit(130)

@@ -8,13 +8,17 @@ pool (one per core by default, torch threads split so workers x threads = cores)
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from serlfd_cli import grid_signals
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.grid_signals import GridInterrupted
 from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
 from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import VARIANTS, get_variant
@@ -41,24 +45,35 @@ class Job:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Worker entry point: one seed's training, quiet, its summary returned."""
+    """Worker entry point: one seed's training, quiet, its summary returned. An interrupt (the
+    driver's SIGTERM in a pool worker, ``ray.cancel`` in a Ray task) stops the run at its last
+    checkpoint (MLflow status KILLED) and returns ``{"interrupted": True}``; a worker told to
+    stop starts no further job."""
     from serlfd_cli.runner import run_training
 
+    if grid_signals.worker.stopping:
+        return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": False}
     recipe = Recipe.model_validate(job.recipe)
-    summary = run_training(
-        None if job.resume else recipe,
-        None if job.resume else get_variant(job.variant),
-        job.seed,
-        job.profile,
-        Path(job.results),
-        device=job.device,
-        threads=job.threads,
-        tracking_uri=job.tracking_uri,
-        resume=job.resume,
-        parent_run_id=job.parent_run_id,
-        quiet=True,
-        label=job.label,
-    )
+    grid_signals.worker.active = True
+    try:
+        summary = run_training(
+            None if job.resume else recipe,
+            None if job.resume else get_variant(job.variant),
+            job.seed,
+            job.profile,
+            Path(job.results),
+            device=job.device,
+            threads=job.threads,
+            tracking_uri=job.tracking_uri,
+            resume=job.resume,
+            parent_run_id=job.parent_run_id,
+            quiet=True,
+            label=job.label,
+        )
+    except KeyboardInterrupt:
+        return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": True}
+    finally:
+        grid_signals.worker.active = False
     return {"variant": job.variant, "seed": job.seed, **summary}
 
 
@@ -148,6 +163,10 @@ def plan(
                     (Path(folder) / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)
                 ):
                     resume = folder
+                elif folder and not run.data.metrics:
+                    # Killed before its first checkpoint (so before its first episode): an empty
+                    # run. It is deleted, so the fresh run of the cell is its only run.
+                    with_retry(tracker.client.delete_run, run.info.run_id)
             jobs.append(
                 Job(
                     recipe.model_dump(mode="json"),
@@ -172,50 +191,177 @@ def label_for(label: str | None, variant: str) -> str:
 
 
 def execute(
-    jobs: list[Job], workers: int, executor: str, ray_address: str | None, on_done=None
+    jobs: list[Job],
+    workers: int,
+    executor: str,
+    ray_address: str | None,
+    on_done=None,
+    command: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the jobs in a process pool or as Ray tasks; failures are collected, never hidden."""
+    """Run the jobs in a process pool or as Ray tasks; failures are collected, never hidden.
+
+    The first SIGINT or SIGTERM stops the grid: pending jobs are cancelled, every running one
+    is stopped at its last checkpoint (pool workers get SIGTERM, Ray tasks ``ray.cancel``),
+    and :class:`GridInterrupted` says what ran, what finished and ``command`` to resume. A
+    second signal kills the workers and exits at once (130)."""
     summaries: list[dict[str, Any]] = []
     failures: list[str] = []
+    finished: list[Job] = []
+    stopped: list[Job] = []
     if not jobs:
         return summaries
 
     def done(job: Job, result: dict[str, Any] | None, error: BaseException | None) -> None:
+        if result is not None and result.get("interrupted"):
+            if result.get("started"):
+                stopped.append(job)
+            return
         if error is not None:
             failures.append(f"{job.variant} seed {job.seed}: {error}")
         else:
             summaries.append(result)
+            finished.append(job)
         if on_done is not None:
             on_done(job, result, error)
 
+    def interrupted(signame: str, started_unknown: list[Job] = ()) -> GridInterrupted:
+        seen = {id(j) for j in (*finished, *stopped)} | {id(j) for j in started_unknown}
+        not_started = [j for j in jobs if id(j) not in seen]
+        return GridInterrupted(
+            signame, stopped + list(started_unknown), finished, not_started, failures, command
+        )
+
     if executor == "process":
         import multiprocessing
+        import signal
+        from concurrent.futures import CancelledError, wait
 
-        # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
-        with ProcessPoolExecutor(
-            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
-        ) as pool:
-            futures = {pool.submit(run_job, job): job for job in jobs}
-            for future in as_completed(futures):
-                error = future.exception()
-                done(futures[future], None if error else future.result(), error)
+        with grid_signals.Signals() as signals:
+            pool = None
+            futures: dict = {}
+            try:
+                # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
+                with signals.blocked():
+                    pool = ProcessPoolExecutor(
+                        max_workers=workers,
+                        mp_context=multiprocessing.get_context("spawn"),
+                        initializer=grid_signals.worker_init,
+                        initargs=(os.getpid(),),
+                    )
+                    futures = {pool.submit(run_job, job): job for job in jobs}
+                for future in as_completed(futures):
+                    error = future.exception()
+                    done(futures[future], None if error else future.result(), error)
+                pool.shutdown(wait=True)
+            except grid_signals.Stop as stop:
+                signame = stop.signame
+                grid_signals.say(
+                    f"stopping the grid ({signame}): every running run ends at its last "
+                    "checkpoint (Ctrl-C again to exit at once)"
+                )
+                processes = dict(pool._processes or {}) if pool is not None else {}
+
+                def kill_now() -> None:
+                    for pid in processes:
+                        with contextlib.suppress(OSError):
+                            os.kill(pid, signal.SIGKILL)
+                    running = [futures[f] for f in futures if not f.done()]
+                    grid_signals.say(
+                        "interrupted again: workers killed; " + interrupted(signame, running).line()
+                    )
+                    os._exit(130)
+
+                signals.on_second = kill_now
+                if pool is not None:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                for pid in processes:
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGTERM)
+                left = [f for f in futures if not f.done()]
+                wait(left, timeout=grid_signals.STOP_GRACE_S)
+                for future, job in futures.items():
+                    if not future.done() or future.cancelled():
+                        continue
+                    with contextlib.suppress(CancelledError):
+                        error = future.exception()
+                        done(job, None if error else future.result(), error)
+                unknown = [futures[f] for f in futures if not f.done()]
+                for proc in processes.values():
+                    proc.join(timeout=2.0)
+                    if proc.is_alive():
+                        proc.kill()
+                        proc.join(timeout=2.0)
+                raise interrupted(signame, unknown) from None
     elif executor == "ray":
         import ray
 
-        if not ray.is_initialized():
-            if ray_address:
-                ray.init(address=ray_address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=jobs[0].threads)(run_job)
-        refs = {remote.remote(job): job for job in jobs}
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
+        started_here = False
+        refs: dict = {}
+        pending: list = []
+        with grid_signals.Signals() as signals:
             try:
-                done(refs[ready[0]], ray.get(ready[0]), None)
-            except Exception as exc:  # noqa: BLE001 - reported per job below
-                done(refs[ready[0]], None, exc)
+                if not ray.is_initialized():
+                    started_here = True
+                    if ray_address:
+                        ray.init(address=ray_address, log_to_driver=False)
+                    else:
+                        ray.init(
+                            num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False
+                        )
+                remote = ray.remote(num_cpus=jobs[0].threads, max_retries=0)(run_job)
+                refs = {remote.remote(job): job for job in jobs}
+                pending = list(refs)
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    try:
+                        done(refs[ready[0]], ray.get(ready[0]), None)
+                    except Exception as exc:  # noqa: BLE001 - reported per job below
+                        done(refs[ready[0]], None, exc)
+            except grid_signals.Stop as stop:
+                signame = stop.signame
+                stopped_at = int(time.time() * 1000) - 1000
+                grid_signals.say(
+                    f"stopping the grid ({signame}): every running run ends at its last "
+                    "checkpoint (Ctrl-C again to exit at once)"
+                )
+                pending = [r for r in refs if r in set(pending)]
+
+                def kill_now() -> None:
+                    for ref in pending:
+                        with contextlib.suppress(Exception):
+                            ray.cancel(ref, force=True)
+                    grid_signals.say(
+                        "interrupted again: tasks killed; "
+                        + interrupted(signame, [refs[r] for r in pending]).line()
+                    )
+                    os._exit(130)
+
+                signals.on_second = kill_now
+                for ref in pending:
+                    with contextlib.suppress(Exception):
+                        ray.cancel(ref)
+                ready, unknown = (
+                    ray.wait(pending, num_returns=len(pending), timeout=grid_signals.STOP_GRACE_S)
+                    if pending
+                    else ([], [])
+                )
+                cancelled = []
+                for ref in ready:
+                    try:
+                        done(refs[ref], ray.get(ref), None)
+                    except Exception:  # noqa: BLE001 - cancelled: running or queued
+                        cancelled.append(refs[ref])
+                for ref in unknown:
+                    with contextlib.suppress(Exception):
+                        ray.cancel(ref, force=True)
+                # A cancelled task that had started ends KILLED in the store: look it up there.
+                raise interrupted(
+                    signame, _started(cancelled, stopped_at) + [refs[r] for r in unknown]
+                ) from None
+            finally:
+                if started_here and ray.is_initialized():
+                    with contextlib.suppress(Exception):
+                        ray.shutdown()
     else:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
     if failures:
@@ -223,6 +369,40 @@ def execute(
             f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures), field="ablate"
         )
     return summaries
+
+
+def _started(jobs: list[Job], since_ms: int) -> list[Job]:
+    """Those of ``jobs`` (cancelled Ray tasks: ``ray.get`` does not say whether they had begun)
+    whose run the store has ended since ``since_ms``: they were running when the grid stopped."""
+    if not jobs:
+        return []
+    from serlfd_cli.tracking.mlflow import (
+        experiment_name,
+        find_run,
+        open_client,
+        resolve_tracking_uri,
+    )
+
+    try:
+        client = open_client(resolve_tracking_uri(jobs[0].results, jobs[0].tracking_uri))
+        recipe = Recipe.model_validate(jobs[0].recipe)
+        out = []
+        for job in jobs:
+            run = find_run(
+                client,
+                experiment_name(recipe.domain, recipe.agent),
+                recipe.domain,
+                recipe.agent,
+                job.variant,
+                job.seed,
+                job.profile,
+                label=job.label,
+            )
+            if run is not None and (run.info.end_time or 0) >= since_ms:
+                out.append(job)
+        return out
+    except Exception:  # noqa: BLE001 - the line then counts them as not started
+        return []
 
 
 def ablate(
@@ -241,8 +421,10 @@ def ablate(
     on_done=None,
     label: str | None = None,
     threads: int | None = None,
+    command: str | None = None,
 ) -> dict[str, Any]:
-    """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}.
+    """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}. ``command``: the
+    command that resumes it, named when a signal stops it (:class:`GridInterrupted`).
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
@@ -262,6 +444,9 @@ def ablate(
             f"one label {label!r} for {len(names)} variants; put {{variant}} in it", field="--label"
         )
     resolve_device(device)
+    from serlfd_cli.tracking.mlflow import probe_store, resolve_tracking_uri
+
+    probe_store(resolve_tracking_uri(results, tracking_uri))  # before anything is written
     check_writable(Path(results))
     jobs, skipped, parent = plan(
         recipe,
@@ -275,11 +460,24 @@ def ablate(
         label,
         threads,
     )
-    ran = execute(jobs, min(workers, max(1, len(jobs))), executor, ray_address, on_done=on_done)
-    from serlfd_cli.tracking.mlflow import MlflowTracker
+    ran = execute(
+        jobs,
+        min(workers, max(1, len(jobs))),
+        executor,
+        ray_address,
+        on_done=on_done,
+        command=command,
+    )
+    from serlfd_cli.tracking.mlflow import MlflowTracker, reason
 
-    tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
-    tracker.set_terminated("FINISHED", run_id=parent)
+    try:
+        tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
+        tracker.set_terminated("FINISHED", run_id=parent)
+    except Exception as exc:  # noqa: BLE001 - the runs are done; only the parent's end is missing
+        grid_signals.say(
+            f"tracking: could not end the grid's parent run {parent} ({reason(exc)}); it stays "
+            "RUNNING until the same ablate command runs again"
+        )
     return {
         "parent_run_id": parent,
         "skipped": skipped,

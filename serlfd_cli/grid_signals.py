@@ -1,0 +1,149 @@
+"""Stopping a grid on a signal: the driver's handlers and the pool workers' side.
+
+The first Ctrl-C or SIGTERM stops every worker at its last checkpoint; the second exits at once.
+Pool workers ignore the terminal's SIGINT and are stopped by the driver's SIGTERM, so each run is
+interrupted exactly once and its clean-up (the MLflow run ended KILLED, the tracking spool
+closed) is not cut short. A worker whose driver died (``kill -9``) stops its job the same way
+and leaves. ``serlfd_cli.ablate.execute`` uses these; nothing here imports torch or mlflow.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from serlfd_cli.errors import one_line
+
+STOP_GRACE_S = 20.0  # how long the driver waits for the workers' clean-up before SIGKILL
+
+
+class WorkerState:
+    stopping = False  # this worker was told to stop: no further job
+    active = False  # a job is training in this process
+
+
+worker = WorkerState()
+
+
+def worker_init(driver_pid: int) -> None:
+    """Pool worker start-up: SIGINT ignored, SIGTERM stops the job, the driver watched."""
+
+    def on_term(signum, frame):
+        first = not worker.stopping
+        worker.stopping = True
+        if first and worker.active:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, on_term)
+    # Spawned with both blocked by the driver (see Signals.blocked): from here they are handled.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    threading.Thread(target=watch_driver, args=(driver_pid,), daemon=True).start()
+
+
+def watch_driver(driver_pid: int) -> None:
+    """A driver that died (``kill -9``) leaves no worker training: stop the job as a SIGTERM
+    would, give it time to end its run, then leave (the pool's queue would block forever)."""
+
+    while os.getppid() == driver_pid:
+        time.sleep(1.0)
+    os.kill(os.getpid(), signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    while worker.active and time.monotonic() < deadline:
+        time.sleep(0.2)
+    os._exit(143)
+
+
+class Stop(BaseException):
+    """Raised in the driver's main thread by the first SIGINT or SIGTERM."""
+
+    def __init__(self, signame: str):
+        super().__init__(signame)
+        self.signame = signame
+
+
+class GridInterrupted(Exception):
+    """The grid was stopped by a signal: ``line()`` says what ran, what finished, how to resume."""
+
+    exit_code = 130
+
+    def __init__(
+        self,
+        signame: str,
+        stopped: list,
+        finished: list,
+        not_started: list,
+        failed: list[str],
+        command: str | None = None,
+    ):
+        self.signame, self.stopped, self.finished = signame, stopped, finished
+        self.not_started, self.failed, self.command = not_started, failed, command
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        def cells(jobs: list) -> str:
+            return ", ".join(f"{j.label or j.variant} seed {j.seed}" for j in jobs) or "none"
+
+        parts = [
+            f"interrupted ({self.signame}): stopped {cells(self.stopped)} at their last "
+            f"checkpoints; finished: {cells(self.finished)}; not started: {cells(self.not_started)}"
+        ]
+        if self.failed:
+            parts.append(f"failed: {' | '.join(self.failed)}")
+        parts.append(f"resume with: {self.command or 'the same serlfd ablate command'}")
+        return one_line("; ".join(parts))
+
+
+class Signals:
+    """The driver's SIGINT and SIGTERM handlers while a grid runs (main thread only): the first
+    raises :class:`Stop`; a second calls ``on_second`` (kill the workers, exit at once)."""
+
+    def __init__(self) -> None:
+        self.enabled = threading.current_thread() is threading.main_thread()
+        self.hits = 0
+        self.on_second = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> Signals:
+        if self.enabled:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.hits += 1
+        if self.hits == 1:
+            raise Stop(signal.Signals(signum).name)
+        if self.on_second is not None:
+            self.on_second()
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def blocked(self):
+        """SIGINT and SIGTERM blocked while pool workers are spawned: they start with them
+        blocked (their initializer installs their handlers, then unblocks them), and the driver
+        gets a signal of that moment right after."""
+        if not self.enabled:
+            return contextlib.nullcontext()
+
+        @contextlib.contextmanager
+        def block():
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+            try:
+                yield
+            finally:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+
+        return block()
+
+
+def say(line: str) -> None:
+
+    print(line, file=sys.stderr, flush=True)
