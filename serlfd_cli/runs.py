@@ -390,6 +390,15 @@ def sync_command(
             typer.echo(f"nothing to send: {uri} has every record of {folder}", err=True)
             return
         client = open_client(uri)
+        run_id = spool.run_id or pending[0]["run"]
+        try:
+            client.get_run(run_id)
+        except Exception as exc:  # noqa: BLE001 - a wrong store: send nothing there
+            raise SerlfdError(
+                f"run {run_id} is not in {uri} ({reason(exc)}); give the store it was started in "
+                "with --tracking-uri",
+                path=folder,
+            ) from None
         sent: list[dict] = []
         for record in pending:
             try:
@@ -401,8 +410,10 @@ def sync_command(
                         f"{describe(pending)}; the rest stay in {spool.path}: run `serlfd sync "
                         f"{folder}` again",
                     ) from None
+                kept = spool.reject(record, reason(exc))
                 typer.echo(
-                    f"skipped a record the store refused ({record['op']}: {reason(exc)})", err=True
+                    f"the store refused a record ({record['op']}: {reason(exc)}); kept in {kept}",
+                    err=True,
                 )
             spool.ack(record["seq"])
             sent.append(record)

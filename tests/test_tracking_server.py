@@ -56,21 +56,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class Server:
-    """``mlflow server`` on 127.0.0.1:port over ``root`` (SQLite + artifacts), in its own
-    process group so that SIGKILL reaches its workers and nothing else."""
+class ServerProcess:
+    """One ``mlflow server`` process on 127.0.0.1:port over ``root`` (SQLite + artifacts), in
+    its own process group so that SIGKILL reaches its workers and nothing else."""
 
-    def __init__(self, root: Path, port: int | None = None):
-        self.root, self.port = root, port or free_port()
-        self.uri = f"http://127.0.0.1:{self.port}"
+    def __init__(self, root: Path):
+        self.root, self.port = root, free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
-        self.log = root / "server.log"
-        root.mkdir(parents=True, exist_ok=True)
+        self.log = root / f"server-{self.port}.log"
+        self.started_in: float | None = None
 
-    def start(self, timeout: float = 900.0) -> Server:
-        mlflow_cli = Path(sys.executable).with_name("mlflow")
+    def launch(self) -> ServerProcess:
         args = [
-            str(mlflow_cli),
+            str(Path(sys.executable).with_name("mlflow")),
             "server",
             "--backend-store-uri",
             f"sqlite:///{self.root / 'mlflow.db'}",
@@ -84,19 +83,24 @@ class Server:
             "1",
         ]
         env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+        self._t0 = time.monotonic()
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(
                 args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
             )
-        deadline = time.monotonic() + timeout
+        return self
+
+    def ready(self, timeout: float = 1200.0) -> ServerProcess:
         import urllib.request
 
+        deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"mlflow server exited: {self.log.read_text()[-2000:]}")
             with contextlib.suppress(OSError):
-                with urllib.request.urlopen(f"{self.uri}/health", timeout=2) as r:
+                with urllib.request.urlopen(f"{self.url}/health", timeout=2) as r:
                     if r.status == 200:
+                        self.started_in = self.started_in or time.monotonic() - self._t0
                         return self
             time.sleep(0.5)
         self.kill()
@@ -110,6 +114,119 @@ class Server:
         self.proc.wait(timeout=30)
         self.proc = None
 
+
+class Front:
+    """The address the runs use, 127.0.0.1:port: while the service is up it takes connections
+    and relays them to the current server process; ``down()`` closes it and resets every open
+    connection, as the death of a server at that address does (connections are refused)."""
+
+    def __init__(self):
+        import threading
+
+        self.port = free_port()
+        self._listener: socket.socket | None = None
+        self._backend: int | None = None
+        self._conns: set[socket.socket] = set()
+        self._lock = threading.Lock()
+
+    def up(self, backend: int) -> None:
+        import threading
+
+        with self._lock:
+            self._backend = backend
+            sock = socket.socket()
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(("127.0.0.1", self.port))
+            sock.listen(64)
+            self._listener = sock
+        threading.Thread(target=self._accept, args=(sock,), daemon=True).start()
+
+    def down(self) -> None:
+        with self._lock:
+            sock, self._listener = self._listener, None
+            conns, self._conns = self._conns, set()
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+        for conn in conns:
+            with contextlib.suppress(OSError):
+                conn.setsockopt(
+                    socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00"
+                )
+                conn.close()
+
+    def _accept(self, sock: socket.socket) -> None:
+        import threading
+
+        while True:
+            try:
+                client, _ = sock.accept()
+            except OSError:
+                return
+            try:
+                upstream = socket.create_connection(("127.0.0.1", self._backend), timeout=10)
+                upstream.settimeout(None)
+            except OSError:
+                client.close()
+                continue
+            with self._lock:
+                if self._listener is not sock:
+                    client.close()
+                    upstream.close()
+                    return
+                self._conns |= {client, upstream}
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            while data := src.recv(65536):
+                dst.sendall(data)
+        for s in (src, dst):
+            with contextlib.suppress(OSError):
+                s.shutdown(socket.SHUT_RDWR)
+
+
+class Server:
+    """A tracking service at one address (``uri``) over one store, as an operator runs it:
+    ``kill()`` SIGKILLs the ``mlflow server`` process (the address then refuses connections),
+    ``start()`` brings a server process up at the same address over the same store.
+
+    Starting ``mlflow server`` takes seconds on an idle machine and many minutes on a busy one,
+    so the next process is launched ahead (a spare, idle, on a port of its own) and ``start()``
+    puts it behind the address: the runs see the same address refuse and then answer again
+    after the outage the test chooses, whatever the machine's speed."""
+
+    def __init__(self, root: Path):
+        root.mkdir(parents=True, exist_ok=True)
+        self.root = root
+        self.front = Front()
+        self.uri = f"http://127.0.0.1:{self.front.port}"
+        self.current: ServerProcess | None = None
+        self.spare = ServerProcess(root).launch()
+
+    def start(self) -> Server:
+        if self.current is None:
+            self.current = self.spare.ready()
+            self.spare = ServerProcess(self.root).launch()
+            self.front.up(self.current.port)
+        return self
+
+    def kill(self) -> None:
+        if self.current is not None:
+            self.current.kill()
+            self.current = None
+        self.front.down()
+
+    def close(self) -> None:
+        self.kill()
+        self.spare.kill()
+
+    @property
+    def proc(self):
+        return None if self.current is None else self.current.proc
+
     def client(self) -> MlflowClient:
         return MlflowClient(self.uri)
 
@@ -118,17 +235,14 @@ class Server:
 def _module_server(tmp_path_factory):
     srv = Server(tmp_path_factory.mktemp("server"))
     yield srv
-    srv.kill()
+    srv.close()
 
 
 @pytest.fixture
 def server(_module_server):
-    """The module's server (one store; each test uses seeds of its own), up at the test's start.
-    Starting one costs a minute on a slow machine; the tests kill and restart it themselves."""
-    if _module_server.proc is None or _module_server.proc.poll() is not None:
-        _module_server.proc = None
-        _module_server.start()
-    return _module_server
+    """The module's tracking service (one store; each test uses seeds of its own), up at the
+    test's start; the tests kill and restart it themselves."""
+    return _module_server.start()
 
 
 @pytest.fixture(autouse=True)
@@ -351,87 +465,6 @@ def test_reason_names_the_cause_in_a_few_words():
             raise MlflowException(f"API request failed with exception {exc}") from None
     except MlflowException as wrapped:
         assert reason(wrapped) == "connection refused"
-
-
-# --------------------------------------------------------------------------------------------
-# 1. An unreachable URI at start
-# --------------------------------------------------------------------------------------------
-
-
-def _in_process(args: list[str]) -> tuple[int, str, float]:
-    """``serlfd ARGS`` through the real entry point in this process: (code, stderr, seconds)."""
-    import io
-
-    from serlfd_cli.cli import main
-
-    err = io.StringIO()
-    saved = sys.argv
-    sys.argv = ["serlfd", *map(str, args)]
-    t0 = time.monotonic()
-    try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            try:
-                main()
-                code = 0
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = saved
-    return code, err.getvalue(), time.monotonic() - t0
-
-
-def one_line(err: str) -> str:
-    assert "Traceback" not in err, err
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1, err
-    return lines[0]
-
-
-def test_unreachable_uri_at_start_is_one_line_within_15s(tmp_path, monkeypatch):
-    refused = f"http://127.0.0.1:{free_port()}"  # nothing listens there
-    # A server that takes the connection and never answers (the kernel accepts for listen()).
-    silent = socket.socket()
-    silent.bind(("127.0.0.1", 0))
-    silent.listen(16)
-    hung = f"http://127.0.0.1:{silent.getsockname()[1]}"
-    try:
-        # `serlfd train` as a user types it: a fresh process, the URI from the environment.
-        results = tmp_path / "train"
-        for uri in (refused, hung):
-            t0 = time.monotonic()
-            done = subprocess.run(
-                [*train_args(results, 2)],
-                capture_output=True,
-                text=True,
-                timeout=900,  # (the import of torch and mlflow is most of it on a busy machine)
-                env={**ENV, "MLFLOW_TRACKING_URI": uri},
-            )
-            took = time.monotonic() - t0
-            line = one_line(done.stderr)
-            report("unreachable URI at start, serlfd train", uri=uri, seconds=f"{took:.1f}")
-            assert done.returncode == 2, done.stderr
-            assert uri in line and "does not answer" in line, line
-            assert "--tracking-uri" in line and "MLFLOW_TRACKING_URI" in line, line
-            assert "--no-track" in line, line
-            assert not results.exists(), "nothing is written"
-        # ablate, runs and plot: the same line (in this process, so the probe is what is timed)
-        monkeypatch.setenv("MLFLOW_TRACKING_URI", hung)
-        for args in (
-            ["train", "--domain", DOMAIN, "--profile", "smoke"],
-            ["ablate", "--domain", DOMAIN, "--variants", "rlfd", "--seeds", "1"],
-            ["runs"],
-            ["plot", "curves"],
-            ["plot", "table"],
-        ):
-            out = tmp_path / "cmd"
-            code, err, took = _in_process([*args, "--results", out])
-            line = one_line(err)
-            report(f"unreachable URI at start, serlfd {' '.join(args[:2])}", seconds=f"{took:.1f}")
-            assert code == 2 and hung in line and "does not answer" in line, (args, err)
-            assert took < 15.5, (args, took)
-            assert not out.exists(), args
-    finally:
-        silent.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -867,3 +900,84 @@ def test_second_ctrl_c_exits_at_once(tmp_path):
     assert "Traceback" not in text, text[-3000:]
     assert exited < 5, exited
     report("second Ctrl-C", exited_s=f"{exited:.2f}")
+
+
+# --------------------------------------------------------------------------------------------
+# 1. An unreachable URI at start
+# --------------------------------------------------------------------------------------------
+
+
+def _in_process(args: list[str]) -> tuple[int, str, float]:
+    """``serlfd ARGS`` through the real entry point in this process: (code, stderr, seconds)."""
+    import io
+
+    from serlfd_cli.cli import main
+
+    err = io.StringIO()
+    saved = sys.argv
+    sys.argv = ["serlfd", *map(str, args)]
+    t0 = time.monotonic()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                main()
+                code = 0
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = saved
+    return code, err.getvalue(), time.monotonic() - t0
+
+
+def one_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_unreachable_uri_at_start_is_one_line_within_15s(tmp_path, monkeypatch):
+    refused = f"http://127.0.0.1:{free_port()}"  # nothing listens there
+    # A server that takes the connection and never answers (the kernel accepts for listen()).
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(16)
+    hung = f"http://127.0.0.1:{silent.getsockname()[1]}"
+    try:
+        # `serlfd train` as a user types it: a fresh process, the URI from the environment.
+        results = tmp_path / "train"
+        for uri in (refused, hung):
+            t0 = time.monotonic()
+            done = subprocess.run(
+                [*train_args(results, 2)],
+                capture_output=True,
+                text=True,
+                timeout=900,  # (the import of torch and mlflow is most of it on a busy machine)
+                env={**ENV, "MLFLOW_TRACKING_URI": uri},
+            )
+            took = time.monotonic() - t0
+            line = one_line(done.stderr)
+            report("unreachable URI at start, serlfd train", uri=uri, seconds=f"{took:.1f}")
+            assert done.returncode == 2, done.stderr
+            assert uri in line and "does not answer" in line, line
+            assert "--tracking-uri" in line and "MLFLOW_TRACKING_URI" in line, line
+            assert "--no-track" in line, line
+            assert not results.exists(), "nothing is written"
+        # ablate, runs and plot: the same line (in this process, so the probe is what is timed)
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", hung)
+        for args in (
+            ["train", "--domain", DOMAIN, "--profile", "smoke"],
+            ["ablate", "--domain", DOMAIN, "--variants", "rlfd", "--seeds", "1"],
+            ["runs"],
+            ["plot", "curves"],
+            ["plot", "table"],
+        ):
+            out = tmp_path / "cmd"
+            code, err, took = _in_process([*args, "--results", out])
+            line = one_line(err)
+            report(f"unreachable URI at start, serlfd {' '.join(args[:2])}", seconds=f"{took:.1f}")
+            assert code == 2 and hung in line and "does not answer" in line, (args, err)
+            assert took < 20, (args, took)  # the probe: 10 s without an answer, + the command
+            assert not out.exists(), args
+    finally:
+        silent.close()

@@ -921,6 +921,17 @@ def _artifact_op(run_id: str, path: Path, artifact_path: str | None) -> dict[str
     }
 
 
+PERMANENT_ERROR_CODES = frozenset(
+    {
+        "INVALID_PARAMETER_VALUE",
+        "RESOURCE_DOES_NOT_EXIST",
+        "INVALID_STATE",
+        "BAD_REQUEST",
+        "RESOURCE_ALREADY_EXISTS",
+    }
+)
+
+
 def _is_permanent(exc: BaseException) -> bool:
     """The store answered and refused (a 4xx other than 408/429, a missing file): no retry helps."""
     from serlfd_cli.tracking.spool import PermanentError
@@ -928,11 +939,9 @@ def _is_permanent(exc: BaseException) -> bool:
     if isinstance(exc, (PermanentError, SerlfdError)):
         return True
     if isinstance(exc, MlflowException) and not _is_locked_error(exc):
-        try:
-            code = int(exc.get_http_status_code())
-        except Exception:  # noqa: BLE001
-            return False
-        return 400 <= code < 500 and code not in (408, 429)
+        # Only the store's own refusals of a request: a proxy's 404 or a 403 (credentials can be
+        # fixed) keep the record for a later try.
+        return str(getattr(exc, "error_code", "")) in PERMANENT_ERROR_CODES
     return False
 
 

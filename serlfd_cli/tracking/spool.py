@@ -39,6 +39,7 @@ from typing import Any
 from serlfd_cli.errors import SerlfdError, one_line
 
 SPOOL_NAME, SENT_NAME, LOCK_NAME = "tracking.spool", "tracking.sent", "tracking.lock"
+REJECTED_NAME = "tracking.rejected"  # records the store refused (kept, never dropped)
 RETRY_FIRST_S, RETRY_MAX_S = 2.0, 15.0
 
 
@@ -175,6 +176,15 @@ class Spool:
                 self.records = []
             else:
                 self.records = [r for r in self.records if r["seq"] > seq]
+
+    def reject(self, record: dict[str, Any], why: str) -> Path:
+        """Keep a record the store refused in ``tracking.rejected`` (then it can be acked)."""
+        path = self.folder / REJECTED_NAME
+        with self._lock, path.open("a") as fh:
+            fh.write(json.dumps({**record, "why": why}, allow_nan=True) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        return path
 
     def max_step(self, key: str) -> int:
         """The largest step of metric ``key`` in the records still in the file (sent or not)."""
@@ -313,9 +323,10 @@ class Writer:
             except BaseException as exc:  # noqa: BLE001 - the thread must never die
                 if isinstance(exc, PermanentError) or self._is_permanent(exc):
                     self.rejected += 1
+                    kept = self.spool.reject(record, _first_line(exc))
                     self._say(
-                        f"tracking: {self.uri} refused a record of {self.spool.folder} "
-                        f"({record['op']}: {_first_line(exc)}); it is skipped"
+                        f"tracking: {self.uri} refused a record ({record['op']}: "
+                        f"{_first_line(exc)}); it is kept in {kept}, the next ones are sent"
                     )
                     self._done(record)
                     continue
