@@ -633,9 +633,7 @@ def check_writable(folder: Path) -> None:
     """Fail before training when the results folder cannot be written."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = (
-            folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"
-        )  # grids probe at once
+        probe = folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"  # grids probe at once
         probe.write_bytes(b"0" * 4096)
         probe.unlink()
     except OSError as exc:
