@@ -83,6 +83,8 @@ class ServerProcess:
             "1",
         ]
         env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+        # No job runner (GenAI scorers): it is a dozen more processes, and tracking needs none.
+        env["MLFLOW_SERVER_ENABLE_JOB_EXECUTION"] = "false"
         self._t0 = time.monotonic()
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(
@@ -385,6 +387,7 @@ def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int
     in the store, on a slow machine or a fast one: the number of episodes comes from the
     measured pace (a first, short run measures it when it is not known yet; it runs to its end,
     fast). Returns (process, stderr reader, episodes, the run once ``first`` episodes are in)."""
+    server.spare.ready()  # the restart to come is then immediate, however slow the machine
     env = {**ENV, "MLFLOW_TRACKING_URI": server.uri}
     for attempt in range(3):
         if _PACE:
@@ -522,6 +525,7 @@ def test_server_killed_mid_run_and_restarted_30s_later(tmp_path, server):
 def test_server_down_to_the_end_then_sync(tmp_path, server):
     results = tmp_path / "results"
     episodes = 8
+    server.spare.ready()
     proc, err = launch(
         train_args(results, episodes, seed=41), {**ENV, "MLFLOW_TRACKING_URI": server.uri}
     )
