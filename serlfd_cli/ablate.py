@@ -42,6 +42,7 @@ class Job:
     device: str
     threads: int
     label: str | None = None
+    progress_path: str | None = None  # where the run reports its progress (serlfd_cli.progress)
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -49,6 +50,7 @@ def run_job(job: Job) -> dict[str, Any]:
     driver's SIGTERM in a pool worker, ``ray.cancel`` in a Ray task) stops the run at its last
     checkpoint (MLflow status KILLED) and returns ``{"interrupted": True}``; a worker told to
     stop starts no further job."""
+    from serlfd_cli.progress import worker_output
     from serlfd_cli.runner import run_training
 
     if grid_signals.worker.stopping:
@@ -56,20 +58,22 @@ def run_job(job: Job) -> dict[str, Any]:
     recipe = Recipe.model_validate(job.recipe)
     grid_signals.worker.active = True
     try:
-        summary = run_training(
-            None if job.resume else recipe,
-            None if job.resume else get_variant(job.variant),
-            job.seed,
-            job.profile,
-            Path(job.results),
-            device=job.device,
-            threads=job.threads,
-            tracking_uri=job.tracking_uri,
-            resume=job.resume,
-            parent_run_id=job.parent_run_id,
-            quiet=True,
-            label=job.label,
-        )
+        with worker_output(job.progress_path):  # pybullet's and MLflow's chatter: the run's log
+            summary = run_training(
+                None if job.resume else recipe,
+                None if job.resume else get_variant(job.variant),
+                job.seed,
+                job.profile,
+                Path(job.results),
+                device=job.device,
+                threads=job.threads,
+                tracking_uri=job.tracking_uri,
+                resume=job.resume,
+                parent_run_id=job.parent_run_id,
+                quiet=True,
+                label=job.label,
+                progress_path=job.progress_path,
+            )
     except KeyboardInterrupt:
         return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": True}
     finally:
@@ -422,9 +426,12 @@ def ablate(
     label: str | None = None,
     threads: int | None = None,
     command: str | None = None,
+    progress=None,
 ) -> dict[str, Any]:
     """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}. ``command``: the
     command that resumes it, named when a signal stops it (:class:`GridInterrupted`).
+
+    ``progress``: a ``serlfd_cli.progress.GridProgress`` to show the grid live (or None).
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
@@ -460,14 +467,28 @@ def ablate(
         label,
         threads,
     )
-    ran = execute(
-        jobs,
-        min(workers, max(1, len(jobs))),
-        executor,
-        ray_address,
-        on_done=on_done,
-        command=command,
-    )
+    if progress is not None:  # each job reports to a file that the display reads
+        jobs, on_done = progress.begin(
+            jobs,
+            skipped,
+            results=Path(results),
+            parent_run_id=parent,
+            workers=workers,
+            on_done=on_done,
+            tracking_uri=tracking_uri,
+        )
+    try:
+        ran = execute(
+            jobs,
+            min(workers, max(1, len(jobs))),
+            executor,
+            ray_address,
+            on_done=on_done,
+            command=command,
+        )
+    finally:
+        if progress is not None:
+            progress.end()
     from serlfd_cli.tracking.mlflow import MlflowTracker, reason
 
     try:

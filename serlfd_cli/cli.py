@@ -8,6 +8,13 @@ from pathlib import Path
 
 import typer
 
+from serlfd_cli.completion import (
+    complete_agent,
+    complete_domain,
+    complete_profile,
+    complete_variant,
+    complete_variants,
+)
 from serlfd_cli.errors import SerlfdError, one_line
 
 app = typer.Typer(
@@ -15,7 +22,7 @@ app = typer.Typer(
     help="Reproduce SERLfD (AAAI 2024): collect demonstrations, train, ablate and plot, every seed tracked.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, PowerShell)
 )
 
 
@@ -36,14 +43,26 @@ _register()
 @app.command()
 def train(
     domain: str = typer.Option(
-        None, help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman."
+        None,
+        help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman.",
+        autocompletion=complete_domain,
     ),
     agent: str = typer.Option(
-        "td3", help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman)."
+        "td3",
+        help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman).",
+        autocompletion=complete_agent,
     ),
-    variant: str = typer.Option("se", help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl."),
+    variant: str = typer.Option(
+        "se",
+        help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl.",
+        autocompletion=complete_variant,
+    ),
     seed: int = typer.Option(777, help="Seed of the run's one generator."),
-    profile: str = typer.Option("paper", help="Recipe profile: smoke (seconds), quick or paper."),
+    profile: str = typer.Option(
+        "paper",
+        help="Recipe profile: smoke (seconds), quick or paper.",
+        autocompletion=complete_profile,
+    ),
     episodes: int | None = typer.Option(None, help="Override train.episodes."),
     recipe: Path | None = typer.Option(
         None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."
@@ -70,6 +89,10 @@ def train(
     label: str | None = typer.Option(
         None, help="Group the run under this name instead of the variant's (e.g. se-frozen)."
     ),
+    demos: Path | None = typer.Option(
+        None,
+        help="Folder of demonstrations (default: demos/<domain>), e.g. one written by import-demos.",
+    ),
 ) -> None:
     """Train one seed of one variant (Algorithm 1) with a live progress bar."""
     from serlfd_cli.recipes import load_recipe, recipe_path
@@ -92,8 +115,14 @@ def train(
             path=path,
             field="domain",
         )
+    if demos is not None:
+        from serlfd_cli.demos import load_demos
+
+        load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
     with sigterm_as_interrupt():
-        run_training(loaded, get_variant(variant), seed, profile, results, label=label, **common)
+        run_training(
+            loaded, get_variant(variant), seed, profile, results, label=label, demos=demos, **common
+        )
 
 
 def _register_tracking() -> None:
@@ -114,6 +143,22 @@ def _register_tracking() -> None:
 
 
 _register_tracking()
+
+
+def _register_demo_io() -> None:
+    from serlfd_cli.minari_io import export_demos_command, import_demos_command
+
+    app.command(
+        "export-demos",
+        help="Write a demo folder as a Minari dataset (the offline-RL standard format).",
+    )(export_demos_command)
+    app.command(
+        "import-demos",
+        help="Write a Minari dataset as a demo folder, to train on it (train --demos DIR).",
+    )(import_demos_command)
+
+
+_register_demo_io()
 
 
 def _register_plots() -> None:
@@ -151,13 +196,17 @@ _register_plots()
 
 @app.command()
 def ablate(
-    domain: str = typer.Option(..., help="Domain short name."),
-    agent: str = typer.Option("td3", help="Agent: td3, sac or sql."),
+    domain: str = typer.Option(..., help="Domain short name.", autocompletion=complete_domain),
+    agent: str = typer.Option("td3", help="Agent: td3, sac or sql.", autocompletion=complete_agent),
     variants: str = typer.Option(
-        "all", help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl)."
+        "all",
+        help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl).",
+        autocompletion=complete_variants,
     ),
     seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),
-    profile: str = typer.Option("quick", help="Recipe profile: smoke, quick or paper."),
+    profile: str = typer.Option(
+        "quick", help="Recipe profile: smoke, quick or paper.", autocompletion=complete_profile
+    ),
     workers: int | None = typer.Option(
         None, help="Parallel runs (default: one per core; torch threads = cores / workers)."
     ),
@@ -180,23 +229,22 @@ def ablate(
         "e.g. --variants se --set senet.updates_per_episode=0 --label se-frozen; with several "
         "variants put {variant} in it.",
     ),
+    progress_every: int | None = typer.Option(
+        None,
+        help="Outside a terminal: a progress line per run every N episodes (default: a tenth of a run).",
+    ),
 ) -> None:
-    """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent."""
+    """Run the ablation grid (variants x seeds) as tracked runs under one parent run; idempotent.
+
+    Progress: a live table in a terminal, a line per run every --progress-every episodes
+    elsewhere, a summary table at the end."""
     from rich.console import Console
 
     from serlfd_cli.ablate import ablate as run_grid
+    from serlfd_cli.progress import GridProgress
 
     console = Console(stderr=True)
-
-    def on_done(job, result, error) -> None:
-        if error is not None:
-            console.print(f"[red]failed[/] {job.variant} seed {job.seed}: {error}")
-        else:
-            console.print(
-                f"done {job.variant} seed {job.seed}: score100 {result['score_100']:.2f}, "
-                f"success {result['success_rate_100']:.1%}, {result['wall_seconds']:.0f} s"
-            )
-
+    reporter = GridProgress(console, title=f"{domain}/{agent}", every=progress_every)
     out = run_grid(
         domain,
         agent,
@@ -210,12 +258,10 @@ def ablate(
         tracking_uri,
         tuple(set_),
         device,
-        on_done=on_done,
         label=label,
         command=shlex.join(["serlfd", *sys.argv[1:]]),
+        progress=reporter,
     )
-    for variant, seed, run_id in out["skipped"]:
-        console.print(f"skipped {variant} seed {seed}: already finished ({run_id[:12]})")
     console.print(
         f"ablation {domain}/{agent}: {len(out['ran'])} ran, {len(out['skipped'])} skipped; parent run {out['parent_run_id']}"
     )
