@@ -297,5 +297,5 @@ def main() -> None:
         # The store failed a call the command could not do without: one line, never a traceback.
         from serlfd_cli.tracking.mlflow import reason
 
-        typer.echo(f"error: the MLflow tracking store failed ({reason(exc)})", err=True)
+        typer.echo(f"error: the MLflow tracking store failed ({one_line(reason(exc))})", err=True)
         sys.exit(2)

@@ -294,7 +294,11 @@ def reason(exc: BaseException) -> str:
             return "no connection within the timeout"
         if isinstance(err, requests.exceptions.ReadTimeout):
             return "no answer within the timeout"
+        if isinstance(err, (requests.exceptions.InvalidURL, requests.exceptions.InvalidSchema)):
+            return "not a valid URL"
     text = " ".join(str(err) for err in chain)
+    if "Invalid url" in text or "No connection adapters" in text:  # (MLflow rewords requests')
+        return "not a valid URL"
     if "timed out" in text.lower() or "timeout exception" in text.lower():
         return "no answer within the timeout"
     match = _ERRNO_RE.search(text)
@@ -308,7 +312,14 @@ def reason(exc: BaseException) -> str:
 
 
 def is_remote(uri: str) -> bool:
-    return uri.split(":", 1)[0].lower() in ("http", "https")
+    """An ``http(s)://`` server, parsed as MLflow parses it (``urlsplit`` drops tabs and line
+    breaks, so ``ht<TAB>tp://host`` is one too)."""
+    from urllib.parse import urlsplit
+
+    try:
+        return urlsplit(uri).scheme.lower() in ("http", "https")
+    except ValueError:
+        return False
 
 
 _probed: dict[str, float] = {}
@@ -346,6 +357,12 @@ def probe_store(uri: str, hint: str = STORE_HINT) -> None:
         )
     if status != 200:
         raise SerlfdError(f"{where} answered HTTP {status}, not as an MLflow server; {hint}")
+    try:  # an MLflow server answers a JSON object ({} or {"experiments": [...]})
+        answer = response.json()
+    except ValueError:
+        answer = None
+    if not isinstance(answer, dict) or not isinstance(answer.get("experiments", []), list):
+        raise SerlfdError(f"{where} answered, but not as an MLflow server; {hint}")
     _probed[uri] = time.monotonic()
 
 
