@@ -273,7 +273,7 @@ def execute(
                     grid_signals.say(
                         "interrupted again: workers killed; " + interrupted(signame, running).line()
                     )
-                    os._exit(130)
+                    grid_signals.exit_now(130)
 
                 signals.on_second = kill_now
                 if pool is not None:
@@ -338,7 +338,7 @@ def execute(
                         "interrupted again: tasks killed; "
                         + interrupted(signame, [refs[r] for r in pending]).line()
                     )
-                    os._exit(130)
+                    grid_signals.exit_now(130)
 
                 signals.on_second = kill_now
                 for ref in pending:

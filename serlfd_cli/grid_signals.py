@@ -144,6 +144,15 @@ class Signals:
         return block()
 
 
-def say(line: str) -> None:
+def exit_now(code: int) -> None:
+    """Leave at once (no clean-up: the second Ctrl-C). A live table hid the terminal's cursor:
+    it is shown again."""
+    with contextlib.suppress(OSError, ValueError):
+        if sys.stderr.isatty():
+            sys.stderr.write("\x1b[?25h\n")
+            sys.stderr.flush()
+    os._exit(code)
 
+
+def say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)

@@ -72,7 +72,7 @@ class ProgressFile:
         self.clock = clock
         now = clock()
         self.record: dict[str, Any] = {
-            "state": "setup",  # setup (demos, pretraining, random steps) | training | done | failed
+            "state": "setup",  # setup (demos, pretraining, random steps) | training | done | failed | stopped
             "episode": 0,
             "total": int(total),
             "score_100": None,
@@ -127,11 +127,18 @@ class ProgressFile:
         self.write()
 
     def fail(self, error: BaseException) -> None:
+        """The run raised: ``failed``, or ``stopped`` for an interrupt (the grid was stopped; the
+        run keeps its last checkpoint)."""
         from serlfd_cli.errors import one_line
 
-        self.record.update(
-            state="failed", error=one_line(f"{type(error).__name__}: {error}"), updated=self.clock()
-        )
+        if isinstance(error, KeyboardInterrupt):
+            self.record.update(state="stopped", updated=self.clock())
+        else:
+            self.record.update(
+                state="failed",
+                error=one_line(f"{type(error).__name__}: {error}"),
+                updated=self.clock(),
+            )
         self.write()
 
 
@@ -231,7 +238,7 @@ class Row:
     total: int
     path: Path | None
     variant: str = ""
-    state: str = "queued"  # queued | setup | training | done | failed | skipped
+    state: str = "queued"  # queued | setup | training | done | failed | stopped | skipped
     episode: int = 0
     score: float | None = None
     success: float | None = None
@@ -247,7 +254,7 @@ class Row:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("done", "failed", "skipped")
+        return self.state in ("done", "failed", "stopped", "skipped")
 
     def seconds_per_episode(self) -> float | None:
         if self.first is None or self.updated is None:
@@ -263,9 +270,10 @@ class Row:
         return None if pace is None else pace * (self.total - self.episode)
 
     def update(self, record: dict[str, Any]) -> None:
-        if self.state in ("done", "failed", "skipped") and record.get("state") not in (
+        if self.state in ("done", "failed", "stopped", "skipped") and record.get("state") not in (
             "done",
             "failed",
+            "stopped",
         ):
             return  # on_done has spoken; an older file does not undo it
         self.state = str(record.get("state", self.state))
@@ -570,7 +578,9 @@ class GridProgress:
     def headline(self) -> str:
         c = self.counts()
         parts = [f"{c['done']}/{len(self.rows) - c['skipped']} done"]
-        parts += [f"{c[k]} {k}" for k in ("running", "queued", "failed", "skipped") if c[k]]
+        parts += [
+            f"{c[k]} {k}" for k in ("running", "queued", "failed", "stopped", "skipped") if c.get(k)
+        ]
         elapsed = duration(self.clock() - self.started)
         head = f"{self.title}: " if self.title else ""
         return f"{head}{', '.join(parts)}; {elapsed} elapsed, ETA {duration(self.grid_eta())}"
@@ -601,7 +611,9 @@ class GridProgress:
                     episode = "setup"
                 else:
                     episode = f"{r.episode}/{r.total}"
-                eta = {"done": "done", "failed": "[red]failed[/]"}.get(r.state, duration(r.eta()))
+                eta = {"done": "done", "failed": "[red]failed[/]", "stopped": "stopped"}.get(
+                    r.state, duration(r.eta())
+                )
                 table.add_row(
                     _escape(r.label),
                     str(r.seed),
@@ -621,9 +633,10 @@ class GridProgress:
 
         c = self.counts()
         head = f"{self.title}: " if self.title else ""
+        stopped = f", {c['stopped']} stopped" if c.get("stopped") else ""
         title = (
-            f"{head}{c['done']} done, {c['failed']} failed, {c['skipped']} skipped (finished "
-            f"before) in {duration(self.clock() - self.started)}"
+            f"{head}{c['done']} done, {c['failed']} failed{stopped}, {c['skipped']} skipped "
+            f"(finished before) in {duration(self.clock() - self.started)}"
         )
         table = Table(box=None, pad_edge=False)
         for header, right in (
@@ -636,7 +649,7 @@ class GridProgress:
             ("status", False),
         ):
             table.add_column(header, justify="right" if right else "left", no_wrap=True)
-        colours = {"done": "green", "failed": "red", "skipped": "dim"}
+        colours = {"done": "green", "failed": "red", "stopped": "yellow", "skipped": "dim"}
         with self._lock:
             rows = sorted(self.rows, key=_grid_order)
             for r in rows:

@@ -107,6 +107,23 @@ def test_a_failing_run_says_so(tmp_path):
         raise KeyError("no reporter: still raised")
 
 
+def test_a_stopped_grid_shows_its_runs_stopped_not_failed(tmp_path):
+    """Ctrl-C or SIGTERM stops a grid's runs at their checkpoints (serlfd_cli.grid_signals): the
+    summary says stopped, and the runs resume."""
+    clock = Clock()
+    grid, placed, _, out = _grid(tmp_path, clock)
+    a = ProgressFile(placed[0].progress_path, 10, interval=0, clock=clock)
+    a.episode(3, metrics(3))
+    with pytest.raises(KeyboardInterrupt), failure_reported(a):
+        raise KeyboardInterrupt
+    assert read_progress(placed[0].progress_path)["state"] == "stopped"
+    grid.end()
+    text = out.getvalue()
+    assert "push/td3: 0 done, 0 failed, 1 stopped, 1 skipped" in text, text
+    rows = [line.split() for line in text.splitlines() if line.startswith("rlfd")]
+    assert ["rlfd", "777", "3", "2.00", "3.0%", "0s", "stopped"] in rows, rows
+
+
 def test_worker_output_goes_to_the_runs_log(tmp_path):
     """Python prints, C-level writes and child processes all land in the log, then it ends."""
     progress = tmp_path / "rlfd_seed1.json"
