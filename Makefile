@@ -4,9 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PROFILE ?= quick
+FUZZ_EXAMPLES ?= 250
 export PYTHONHASHSEED := 0
 
-.PHONY: venv test lint bench reproduce-paper demos clean
+.PHONY: venv test lint fuzz bench reproduce-paper demos clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +25,12 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check serlfd_cli tests scripts
 	$(BIN)/ruff format --check serlfd_cli tests scripts
+
+fuzz: $(STAMP)
+	# Every property test (recipes, demo files, command lines, tracking URIs) with FUZZ_EXAMPLES
+	# examples each, 1,000 in all by default (`make test` runs a few dozen each); the last line
+	# gives the count and the outcome.
+	SERLFD_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(BIN)/python -m pytest -q -m fuzz -p no:cacheprovider tests/test_faults.py
 
 bench: $(STAMP)
 	# Stable-Baselines3 is the baseline of the throughput comparison: a benchmark-only extra.

@@ -40,6 +40,7 @@ import random
 import re
 import shutil
 import signal
+import socket
 import sqlite3
 import string
 import subprocess
@@ -65,6 +66,7 @@ from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_che
 from serlfd_cli.variants import VARIANTS
 
 sys.path.insert(0, str(Path(__file__).parent))
+from fuzzing import examples, tried  # noqa: E402  (a few examples here, many under `make fuzz`)
 from test_collect import PtySession, step_line  # noqa: E402  (the pty driver of the collect tests)
 
 CLI = [
@@ -654,7 +656,7 @@ def test_nan_in_pretraining_says_there_is_no_checkpoint_yet(store, capfd):
 # ---------------------------------------------------------------------------------------------
 
 PROPERTY = settings(
-    max_examples=100,
+    max_examples=examples(100),
     deadline=None,
     derandomize=True,
     database=None,
@@ -749,9 +751,11 @@ def mutated_recipe(draw):
     return domain, agent, text
 
 
-@settings(PROPERTY, max_examples=60)  # the accepted ones train for a few steps
+@pytest.mark.fuzz
+@settings(PROPERTY, max_examples=examples(60))  # the accepted ones train for a few steps
 @given(case=mutated_recipe())
 def test_mutated_recipes_are_one_line_errors_and_write_nothing(case, in_sandbox, capfd):
+    tried("recipes")
     domain, agent, text = case
     path = in_sandbox / "recipe.yaml"
     path.write_bytes(text.encode("utf-8", "surrogateescape"))
@@ -842,9 +846,11 @@ def mutated_demo(draw):
     return kind, buf.getvalue()
 
 
+@pytest.mark.fuzz
 @PROPERTY
 @given(case=mutated_demo(), as_file=st.booleans())
 def test_mutated_demo_files_are_one_line_errors(case, as_file, in_sandbox, capfd):
+    tried("demo files")
     kind, data = case
     folder = in_sandbox / "demo_case" / DOMAIN
     shutil.rmtree(folder.parent, ignore_errors=True)
@@ -1015,12 +1021,14 @@ def command_line(draw, paths):
     return args, tokens
 
 
+@pytest.mark.fuzz
 @PROPERTY
 @given(data=st.data())
 def test_random_command_lines_are_one_line_errors_and_write_nothing(
     data, in_sandbox, paths_for_options, capfd
 ):
     args, tokens = data.draw(command_line(paths_for_options))
+    tried("command lines")
     shutil.rmtree(in_sandbox / "results", ignore_errors=True)
     before = files_under(in_sandbox)
     code, _, err = cli(args, capfd)
@@ -1029,6 +1037,191 @@ def test_random_command_lines_are_one_line_errors_and_write_nothing(
     assert any(t in line for t in tokens), (args, line)
     assert files_under(in_sandbox) == before, args
     assert not list(in_sandbox.rglob("mlflow.db")), args
+
+
+# Tracking URIs. Schemes MLflow 3.18 knows as tracking stores (a scheme outside them is refused).
+KNOWN_SCHEMES = {
+    "",
+    "file",
+    "databricks",
+    "databricks-uc",
+    "uc",
+    "http",
+    "https",
+    "postgresql",
+    "mysql",
+    "sqlite",
+    "mssql",
+}
+# How the wrong server below answers, by the first part of the URI's path.
+WRONG_ANSWERS = ("e404", "e500", "e401", "e503", "html", "list", "close", "garbage", "redirect")
+
+
+class WrongServer:
+    """Something on 127.0.0.1 that is not an MLflow server (another web app, a proxy in front of
+    nothing, a process speaking another protocol): a real socket, answering as the URI's path
+    says (``/e404``, ``/html``, ``/close``, ...)."""
+
+    def __init__(self):
+        import http.server
+        import threading
+
+        refused_port = free_tcp_port()
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):
+                self.answer()
+
+            def do_POST(self):
+                self.answer()
+
+            def answer(self):
+                mode = self.path.strip("/").split("/", 1)[0]
+                if mode == "close":
+                    self.close_connection = True
+                    self.connection.shutdown(socket.SHUT_RDWR)
+                    return
+                if mode == "garbage":
+                    self.wfile.write(b"\x00\xffSSH-2.0-not-http\r\n\r\n")
+                    self.close_connection = True
+                    return
+                status, body = {
+                    "e404": (404, b"<html>Not Found</html>"),
+                    "e500": (500, b"Internal Server Error"),
+                    "e401": (401, b"login first"),
+                    "e503": (503, b"down for maintenance"),
+                    "html": (200, b"<html>a web app</html>"),
+                    "list": (200, b"[]"),
+                }.get(mode, (302, b""))
+                self.send_response(status)
+                if status == 302:
+                    self.send_header("Location", f"http://127.0.0.1:{refused_port}/")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *args):
+                pass
+
+        class Quiet(http.server.ThreadingHTTPServer):
+            def handle_error(self, request, client_address):
+                pass  # a connection the handler cut on purpose
+
+        self.httpd = Quiet(("127.0.0.1", 0), Handler)
+        self.port = self.httpd.server_address[1]
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def free_tcp_port() -> int:
+    """A port nothing listens on (bound, then released: the kernel does not hand it out again
+    at once)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def uri_places(sandbox, paths_for_options):
+    """The real things the URIs point at: closed ports, a wrong server, a good SQLite store."""
+    from serlfd_cli.tracking.mlflow import MlflowTracker
+
+    wrong = WrongServer()
+    good = sandbox / "good_store"
+    MlflowTracker(results=good)  # created once: a store's schema takes seconds
+    yield {
+        "closed": [1, 9, free_tcp_port(), free_tcp_port()],
+        "wrong": wrong.port,
+        "good": f"sqlite:///{good.resolve()}/mlflow.db",
+        **paths_for_options,
+    }
+    wrong.close()
+
+
+URI_COMMANDS = {
+    "train": ["train", "--domain", DOMAIN, "--profile", "smoke", "--threads", "1"],
+    "ablate": ["ablate", "--domain", DOMAIN, "--variants", "rlfd", "--seeds", "1"],
+    "runs": ["runs"],
+    "plot curves": ["plot", "curves"],
+    "plot table": ["plot", "table"],
+}
+
+
+@st.composite
+def tracking_uri(draw, places):
+    """(kind, URI, commands that must refuse it, what their line names: the URI or the file)."""
+    kind = draw(st.sampled_from(["refused", "wrong", "scheme", "sqlite", "text", "good"]))
+    every = list(URI_COMMANDS)
+    if kind == "refused":
+        scheme = draw(st.sampled_from(["http", "https", "HTTP"]))
+        host = draw(st.sampled_from(["127.0.0.1", "localhost", "[::1]"]))
+        port = draw(st.sampled_from(places["closed"]))
+        path = draw(st.sampled_from(["", "/", "/mlflow", "/a%20b"]))
+        uri = f"{scheme}://{host}:{port}{path}"
+        return kind, uri, every, uri
+    if kind == "wrong":
+        mode = draw(st.sampled_from(WRONG_ANSWERS))
+        uri = f"http://127.0.0.1:{places['wrong']}/{mode}"
+        return kind, uri, every, uri
+    if kind == "scheme":
+        scheme = draw(
+            st.from_regex(r"[a-z][a-z0-9+.-]{1,7}", fullmatch=True).map(
+                lambda s: s if s.split("+")[0] not in KNOWN_SCHEMES else s + "0"
+            )
+        )
+        rest = draw(st.text(string.ascii_letters + string.digits + "/._-:@", max_size=12))
+        return kind, f"{scheme}://{rest}", every, f"{scheme}://{rest}"
+    if kind == "sqlite":  # under a regular file, or a file that is no database
+        target = draw(st.sampled_from([f"{places['file']}/sub/mlflow.db", str(places["garbage"])]))
+        # A reading command finds no store under a file (nothing tracked yet: not an error).
+        readers = every if target == str(places["garbage"]) else ["train", "ablate"]
+        return kind, f"sqlite:///{target}", readers, target
+    if kind == "text":  # what a slip of the keyboard gives: MLflow takes it for a file store
+        text = draw(TEXT.filter(lambda s: s.strip() and "://" not in s))
+        return kind, text, every, text.strip()
+    return kind, places["good"], [], None
+
+
+@pytest.mark.fuzz
+@settings(PROPERTY, max_examples=examples(40))
+@given(data=st.data(), via_env=st.booleans())
+def test_random_tracking_uris_are_one_line_errors_and_write_nothing(
+    data, via_env, in_sandbox, uri_places, capfd
+):
+    """Every command that opens the store (train, ablate, runs, plot), given a store it cannot
+    use (nothing listening, a web server that is no MLflow server, an unknown scheme, an SQLite
+    path under a file or a file that is no database, a typo), by --tracking-uri or
+    MLFLOW_TRACKING_URI: exit 2 and one line naming the URI, nothing written. A good store works."""
+    kind, uri, refusing, named = data.draw(tracking_uri(uri_places))
+    command = data.draw(st.sampled_from(refusing or ["runs"]))
+    tried("tracking URIs")
+    event(f"{kind} ({command})")
+    results = in_sandbox / "results"
+    shutil.rmtree(results, ignore_errors=True)
+    args = [*URI_COMMANDS[command], "--results", results]
+    before = files_under(in_sandbox)
+    saved = os.environ.get("MLFLOW_TRACKING_URI")
+    if via_env:
+        os.environ["MLFLOW_TRACKING_URI"] = uri
+    else:
+        args += ["--tracking-uri", uri]
+    try:
+        code, _, err = cli(args, capfd)
+    finally:
+        if saved is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = saved
+    if not refusing:
+        assert code == 0 and "Traceback" not in err, (uri, err)
+        return
+    line = one_error_line(err)
+    assert code == 2, (uri, err)
+    assert shown(named) in line, (uri, line)
+    assert files_under(in_sandbox) == before, uri
 
 
 def test_bad_input_through_real_processes(tmp_path):
