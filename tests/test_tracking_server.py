@@ -477,8 +477,9 @@ def test_reason_names_the_cause_in_a_few_words():
 
 def test_server_killed_mid_run_and_restarted_30s_later(tmp_path, server):
     results = tmp_path / "results"
-    # long enough for the outage, the server's restart (seconds here) and a few more episodes
-    proc, err, episodes, run = launch_outlasting(server, results, 75, seed=5, first=3)
+    # Long enough for the outage (30 s), the writer's next try after the restart (it tries at
+    # 2, 6, 14, 29 and 44 s of an outage) and a few more episodes.
+    proc, err, episodes, run = launch_outlasting(server, results, 60, seed=5, first=3)
     try:
         run_dir = Path(run.data.tags[RUN_DIR_TAG])
         at_kill = checkpoint_episode(run_dir)
@@ -499,7 +500,7 @@ def test_server_killed_mid_run_and_restarted_30s_later(tmp_path, server):
     assert proc.returncode == 0, err.text()[-3000:]
     assert "Traceback" not in err.text()
     assert err.count("does not answer") == 1, err.text()  # one line, not one per episode
-    assert err.count("answers again") == 1, err.text()
+    assert err.count("answers again after") == 1, err.text()
     assert err.count("could not be sent") == 0, err.text()
     assert during >= at_kill + 1, "training and checkpointing went on while the server was down"
     client = server.client()
