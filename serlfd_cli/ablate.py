@@ -435,7 +435,7 @@ def ablate(
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
-    from serlfd_cli.runner import resolve_device
+    from serlfd_cli.runner import removed_if_refused, resolve_device
     from serlfd_cli.train import check_writable
 
     # Every argument is checked before anything is written: no store, no parent run, no run folder.
@@ -454,19 +454,20 @@ def ablate(
     from serlfd_cli.tracking.mlflow import probe_store, resolve_tracking_uri
 
     probe_store(resolve_tracking_uri(results, tracking_uri))  # before anything is written
-    check_writable(Path(results))
-    jobs, skipped, parent = plan(
-        recipe,
-        names,
-        seed_list,
-        profile,
-        Path(results),
-        tracking_uri,
-        workers,
-        device,
-        label,
-        threads,
-    )
+    with removed_if_refused(Path(results)):
+        check_writable(Path(results))
+        jobs, skipped, parent = plan(
+            recipe,
+            names,
+            seed_list,
+            profile,
+            Path(results),
+            tracking_uri,
+            workers,
+            device,
+            label,
+            threads,
+        )
     if progress is not None:  # each job reports to a file that the display reads
         jobs, on_done = progress.begin(
             jobs,

@@ -132,6 +132,20 @@ def make_tracker(results: Path, tracking_uri: str | None, track: bool):
     return MlflowTracker(results=results, tracking_uri=tracking_uri, hint=TRAIN_HINT)
 
 
+@contextlib.contextmanager
+def removed_if_refused(results: Path) -> Iterator[None]:
+    """A results folder this command creates is removed again when the command is refused
+    before it wrote anything there (a tracking store it cannot open): it stays only empty."""
+    existed = results.exists()
+    try:
+        yield
+    except SerlfdError:
+        if not existed:
+            with contextlib.suppress(OSError):
+                results.rmdir()  # only when empty
+        raise
+
+
 def run_training(
     recipe: Recipe | None,
     variant: Variant | None,
@@ -176,10 +190,11 @@ def run_training(
         train,
     )
 
-    check_writable(Path(results))
-    if resume is not None:
-        check_resume_target(resume, results, tracking_uri, track)
-    tracker = make_tracker(results, tracking_uri, track)
+    with removed_if_refused(Path(results)):
+        check_writable(Path(results))
+        if resume is not None:
+            check_resume_target(resume, results, tracking_uri, track)
+        tracker = make_tracker(results, tracking_uri, track)
     if resume is not None:
         run_dir = resolve_resume(resume, results, tracker)
         recipe, info = read_run_info(run_dir)

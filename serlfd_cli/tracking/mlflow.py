@@ -207,8 +207,10 @@ def open_client(tracking_uri: str, hint: str = STORE_HINT) -> MlflowClient:
     db = sqlite_path(tracking_uri)
     try:
         if db is None:
-            probe_store(tracking_uri, hint)
-            return MlflowClient(tracking_uri=tracking_uri)
+            if is_remote(tracking_uri):
+                probe_store(tracking_uri, hint)
+                return MlflowClient(tracking_uri=tracking_uri)
+            return _asked_once(MlflowClient(tracking_uri=tracking_uri))
         db.parent.mkdir(parents=True, exist_ok=True)
         _check_sqlite_file(db)
         if not db.exists():  # only a creation needs the lock: a store that exists is complete
@@ -224,6 +226,20 @@ def open_client(tracking_uri: str, hint: str = STORE_HINT) -> MlflowClient:
         raise SerlfdError(
             f"cannot open the MLflow tracking store ({_first_line(exc)})", path=tracking_uri
         ) from None
+
+
+def _asked_once(client: MlflowClient) -> MlflowClient:
+    """A store other than SQLite or an HTTP server (a database server, Databricks, a file
+    store) is asked one question now, so that one it cannot use (no driver, no credentials)
+    fails here, before a command writes anything; its log lines stay out of the error's line."""
+    logger = logging.getLogger("mlflow")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        client.search_experiments(max_results=1)
+    finally:
+        logger.setLevel(level)
+    return client
 
 
 SQLITE_HEADER = b"SQLite format 3\x00"
