@@ -1153,7 +1153,9 @@ URI_COMMANDS = {
 @st.composite
 def tracking_uri(draw, places):
     """(kind, URI, commands that must refuse it, what their line names: the URI or the file)."""
-    kind = draw(st.sampled_from(["refused", "wrong", "scheme", "sqlite", "text", "good"]))
+    kind = draw(
+        st.sampled_from(["refused", "wrong", "scheme", "database", "sqlite", "text", "good"])
+    )
     every = list(URI_COMMANDS)
     if kind == "refused":
         scheme = draw(st.sampled_from(["http", "https", "HTTP"]))
@@ -1174,6 +1176,11 @@ def tracking_uri(draw, places):
         )
         rest = draw(st.text(string.ascii_letters + string.digits + "/._-:@", max_size=12))
         return kind, f"{scheme}://{rest}", every, f"{scheme}://{rest}"
+    if kind == "database":  # a database server whose driver is not installed
+        scheme = draw(st.sampled_from(["postgresql", "mysql", "mssql", "postgresql+psycopg2"]))
+        port = draw(st.sampled_from(places["closed"]))
+        uri = f"{scheme}://user@127.0.0.1:{port}/mlflow"
+        return kind, uri, every, uri
     if kind == "sqlite":  # under a regular file, or a file that is no database
         target = draw(st.sampled_from([f"{places['file']}/sub/mlflow.db", str(places["garbage"])]))
         # A reading command finds no store under a file (nothing tracked yet: not an error).
@@ -1192,9 +1199,10 @@ def test_random_tracking_uris_are_one_line_errors_and_write_nothing(
     data, via_env, in_sandbox, uri_places, capfd
 ):
     """Every command that opens the store (train, ablate, runs, plot), given a store it cannot
-    use (nothing listening, a web server that is no MLflow server, an unknown scheme, an SQLite
-    path under a file or a file that is no database, a typo), by --tracking-uri or
-    MLFLOW_TRACKING_URI: exit 2 and one line naming the URI, nothing written. A good store works."""
+    use (nothing listening, a web server that is no MLflow server, an unknown scheme, a database
+    without its driver, an SQLite path under a file or a file that is no database, a typo), by
+    --tracking-uri or MLFLOW_TRACKING_URI: exit 2 and one line naming the URI (or the file),
+    nothing written, not even the results folder. A good store works."""
     kind, uri, refusing, named = data.draw(tracking_uri(uri_places))
     command = data.draw(st.sampled_from(refusing or ["runs"]))
     tried("tracking URIs")
@@ -1221,7 +1229,7 @@ def test_random_tracking_uris_are_one_line_errors_and_write_nothing(
     line = one_error_line(err)
     assert code == 2, (uri, err)
     assert shown(named) in line, (uri, line)
-    assert files_under(in_sandbox) == before, uri
+    assert files_under(in_sandbox) == before and not results.exists(), uri
 
 
 def test_bad_input_through_real_processes(tmp_path):
