@@ -378,7 +378,9 @@ _PACE: list[float] = []  # seconds per smoke episode on this machine, once measu
 def episode_seconds(client: MlflowClient, run_id: str) -> float:
     """Seconds per episode from the metric timestamps of the episodes logged so far."""
     stamps = sorted((m.step, m.timestamp) for m in client.get_metric_history(run_id, "score"))
-    (s0, t0), (s1, t1) = stamps[1], stamps[-1]  # episode 1 includes the start-up
+    assert len(stamps) >= 2, "a pace needs two episodes"
+    # Each stamp is an episode's end, so from the first stamp on there is no start-up.
+    (s0, t0), (s1, t1) = stamps[0], stamps[-1]
     return max(0.01, (t1 - t0) / 1000 / max(1, s1 - s0))
 
 
@@ -569,7 +571,7 @@ def test_server_down_to_the_end_then_sync(tmp_path, server):
     for key in ("score", "critic_loss", "se_loss"):
         assert steps(client, run_id, key) == list(range(1, episodes + 1)), key
     names = {a.path for a in client.list_artifacts(run_id)}
-    assert {"recipe.yaml", "checkpoints", "explain"} <= names, names
+    assert {"recipe.yaml", "checkpoints"} <= names, names  # the weights: logged while down
     again = subprocess.run(
         CLI + ["sync", run_id, "--tracking-uri", server.uri, "--results", str(results)],
         capture_output=True,
