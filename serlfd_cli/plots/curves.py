@@ -101,12 +101,12 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
     fig = Figure(figsize=(PANEL_SIZE[0] * ncols, PANEL_SIZE[1] * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
     band_name = "min/max over seeds" if minmax else "mean ± std over seeds"
+    # one colour per label across every panel, so a configuration reads the same everywhere
+    colours = label_colours(variant_keys(df["variant"].unique()), _base_variants(df))
     for ax, (domain, agent) in zip(axes.flat, panels, strict=False):
         panel = df[(df["domain"] == domain) & (df["agent"] == agent)]
         n_seeds = []
-        labels = variant_keys(panel["variant"].unique())
-        colours = label_colours(labels, _base_variants(panel))
-        for variant in labels:
+        for variant in variant_keys(panel["variant"].unique()):
             stats = curve_stats(panel[panel["variant"] == variant], smooth=smooth, minmax=minmax)
             if stats.empty:
                 continue
