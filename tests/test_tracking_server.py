@@ -621,7 +621,13 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
                     return sorted(unsent)
             return None
 
-        unsent_steps = wait_for(spooled_ahead, 900, "3 unsent episodes in the spool", proc)
+        def warned_and_spooled():
+            # both, in either order: a fast machine spools 3 episodes before the first retry
+            return spooled_ahead() if err.first("does not answer") is not None else None
+
+        unsent_steps = wait_for(
+            warned_and_spooled, 900, "the warning and 3 unsent episodes in the spool", proc
+        )
         warned = err.first("does not answer")
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
