@@ -260,7 +260,11 @@ class PyBulletSim:
     ) -> None:
         """Place the offscreen camera (degrees, pybullet's yaw/pitch convention)."""
         self._fov = float(fov)
-        self._view = pb.computeViewMatrixFromYawPitchRoll(
+        self._view = self._view_matrix(target, distance, yaw, pitch)
+        self._proj = self._projection(fov, self.render_width / self.render_height)
+
+    def _view_matrix(self, target: Sequence[float], distance: float, yaw: float, pitch: float):
+        return pb.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=list(target),
             distance=distance,
             yaw=yaw,
@@ -269,13 +273,9 @@ class PyBulletSim:
             upAxisIndex=2,
             physicsClientId=self.cid,
         )
-        self._proj = pb.computeProjectionMatrixFOV(
-            fov=fov,
-            aspect=self.render_width / self.render_height,
-            nearVal=0.05,
-            farVal=4.0,
-            physicsClientId=self.cid,
-        )
+
+    def _projection(self, fov: float, aspect: float):
+        return pb.computeProjectionMatrixFOV(fov, aspect, 0.05, 4.0, physicsClientId=self.cid)
 
     def set_rendering(self, on: bool) -> None:
         """Switch the GUI window's drawing on or off (no effect headless)."""
@@ -307,9 +307,7 @@ class PyBulletSim:
         h = self.render_height if height is None else int(height)
         proj = self._proj
         if w / h != self.render_width / self.render_height:
-            proj = pb.computeProjectionMatrixFOV(
-                self._fov, w / h, 0.05, 4.0, physicsClientId=self.cid
-            )
+            proj = self._projection(self._fov, w / h)
         return self._camera_image(w, h, self._view, proj)
 
     def render_view(
@@ -324,18 +322,8 @@ class PyBulletSim:
     ) -> np.ndarray:
         """An HxWx3 uint8 frame from a camera placed for this one call (the camera of
         ``set_camera``, which the env's observations use, is left as it is)."""
-        view = pb.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=list(target),
-            distance=distance,
-            yaw=yaw,
-            pitch=pitch,
-            roll=0.0,
-            upAxisIndex=2,
-            physicsClientId=self.cid,
-        )
-        proj = pb.computeProjectionMatrixFOV(
-            fov, int(width) / int(height), 0.05, 4.0, physicsClientId=self.cid
-        )
+        view = self._view_matrix(target, distance, yaw, pitch)
+        proj = self._projection(fov, int(width) / int(height))
         return self._camera_image(int(width), int(height), view, proj)
 
     def _camera_image(self, w: int, h: int, view, proj) -> np.ndarray:
