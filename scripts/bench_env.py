@@ -86,10 +86,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    from serlfd_cli.envs import ENV_IDS
+    from serlfd_cli.envs import DOMAINS
 
     rows, skipped = [], []
-    for env_id in ENV_IDS:
+    for env_id in (spec.env_id for spec in DOMAINS.values()):
         try:
             rows.append(bench_env(env_id, args.steps, args.rounds, args.seed))
         except (ImportError, AttributeError) as exc:  # a domain whose module is not written yet

@@ -1,9 +1,10 @@
 """Record the shipped demonstrations (``make demos``) through the keyboard path.
 
 A scripted demonstrator presses keys: ``ScriptedKeys`` feeds the key it chooses at each step
-(``robot_expert_key`` / ``pacman_expert_key``) into the same ``Collector`` a person drives from the
+(each domain's ``expert``, from the domain registry) into the same ``Collector`` a person drives from the
 terminal, then ``n`` for a success and ``x`` for a failure (that seed is skipped). Pacman demos
-must also show the paper's ambiguity: the capsule eaten while the ghost is near (else skipped).
+must also show the paper's ambiguity: the capsule eaten while the ghost is near (the domain's
+``demo_filter``; other episodes are skipped).
 The files say ``collected_by: "scripted-keys"``: no person recorded them.
 
 Seeds run 0, 1, 2, ... per domain; robot demos are all recorded in the ``blue_on_L1`` colour layout
@@ -25,27 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from serlfd_cli.collect import Collector, ScriptedKeys
-from serlfd_cli.demos import DEMOS_ROOT, is_robot, load_demos
-from serlfd_cli.envs import make_env
-from serlfd_cli.envs.pacman import pacman_expert_key
-from serlfd_cli.envs.robot_expert import robot_expert_key
+from serlfd_cli.demos import DEMOS_ROOT, load_demos
+from serlfd_cli.envs import DOMAINS, make_env
 
-COUNTS = {"robot-push-simple": 8, "robot-push": 15, "robot-remove-and-push": 16, "pacman": 5}
+COUNTS = {name: spec.paper_demos for name, spec in DOMAINS.items() if spec.paper_demos}
 LAYOUT = "blue_on_L1"
 MAX_ATTEMPTS_PER_DEMO = 10
-
-
-def capsule_eaten_with_ghost_near(collector: Collector) -> bool:
-    """Pacman demos: a success in which the capsule was eaten while the ghost was near (SPEC 5:
-    the demonstrator eats it hastily because the ghost happens to be near). An episode where the
-    expert ran out of patience and ate it with the ghost far away is skipped like a failure."""
-    if not collector.success:
-        return False
-    p = np.stack(collector.ps)  # p[0] at reset, p[t] after step t
-    eaten = np.flatnonzero(p[:, 1] > 0)  # is_eat_capsule
-    return (
-        eaten.size > 0 and eaten[0] > 0 and bool(p[eaten[0] - 1, 0] > 0)
-    )  # is_ghost_nearby before
 
 
 def record(domain: str, root: Path, first_seed: int = 0) -> dict:
@@ -53,7 +39,7 @@ def record(domain: str, root: Path, first_seed: int = 0) -> dict:
     final = root / domain
     staging = root / f".{domain}.recording"
     shutil.rmtree(staging, ignore_errors=True)
-    expert = robot_expert_key if is_robot(domain) else pacman_expert_key
+    spec = DOMAINS[domain]
     env = make_env(domain)
     transcript = io.StringIO()
     start = time.perf_counter()
@@ -62,14 +48,14 @@ def record(domain: str, root: Path, first_seed: int = 0) -> dict:
             env,
             domain,
             ScriptedKeys(
-                expert,
+                spec.load("expert"),
                 max_attempts=n * MAX_ATTEMPTS_PER_DEMO,
-                accept=None if is_robot(domain) else capsule_eaten_with_ghost_near,
+                accept=spec.load("demo_filter"),
             ),
             staging,
             seed=first_seed,
             episodes=n,
-            reset_options={"colour_layout": LAYOUT} if is_robot(domain) else None,
+            reset_options={"colour_layout": LAYOUT} if LAYOUT in spec.colour_layouts else None,
             stream=transcript,
         ).run()
     finally:

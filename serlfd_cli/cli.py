@@ -14,6 +14,7 @@ from serlfd_cli.completion import (
     complete_variant,
     complete_variants,
 )
+from serlfd_cli.envs.registry import domain_help
 from serlfd_cli.errors import SerlfdError, one_line
 
 app = typer.Typer(
@@ -43,7 +44,7 @@ _register()
 def train(
     domain: str = typer.Option(
         None,
-        help="Domain: robot-push-simple, robot-push, robot-remove-and-push or pacman.",
+        help=f"Domain: {domain_help()}.",
         autocompletion=complete_domain,
     ),
     agent: str = typer.Option(

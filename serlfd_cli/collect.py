@@ -30,14 +30,13 @@ import numpy as np
 import typer
 
 from serlfd_cli.demos import (
-    COLOUR_LAYOUTS,
-    DOMAIN_NAMES,
     DemoMeta,
     Trajectory,
     is_robot,
     next_episode_path,
     save_trajectory,
 )
+from serlfd_cli.envs.registry import DOMAINS, DomainSpec, domain_spec
 from serlfd_cli.errors import SerlfdError
 
 KEYMAP_HELP = """\
@@ -65,32 +64,23 @@ ARROWS = {"up": "w", "down": "s", "left": "a", "right": "d"}
 FRONTENDS = ("terminal", "gui")
 
 
+def collected_domain(domain: str) -> DomainSpec:
+    """The registry's entry for a domain given by short name or env id; unknown -> SerlfdError."""
+    try:
+        return domain_spec(domain)
+    except SerlfdError:
+        known = ", ".join(DOMAINS)
+        raise SerlfdError(f"unknown domain {domain!r} (known: {known})", field="--domain") from None
+
+
 def action_keymap(domain: str) -> dict[str, Any]:
-    """Key -> env action for a domain, from the env modules (imported only when needed)."""
-    if is_robot(domain):
-        from serlfd_cli.envs.robot_env import ROBOT_KEYMAP
-
-        return dict(ROBOT_KEYMAP)
-    from serlfd_cli.envs.pacman import PACMAN_KEYMAP
-
-    return dict(PACMAN_KEYMAP)
+    """Key -> env action for a domain."""
+    return dict(collected_domain(domain).load("keymap"))
 
 
 def check_domain(domain: str) -> str:
     """The short name of a domain given by short name or env id; unknown -> SerlfdError."""
-    if domain in DOMAIN_NAMES:
-        return domain
-    try:
-        from serlfd_cli.envs import DOMAINS
-
-        by_id = {env_id: name for name, env_id in DOMAINS.items()}
-    except ImportError:
-        by_id = {}
-    if domain in by_id:
-        return by_id[domain]
-    raise SerlfdError(
-        f"unknown domain {domain!r} (known: {', '.join(DOMAIN_NAMES)})", field="--domain"
-    )
+    return collected_domain(domain).name
 
 
 # --------------------------------------------------------------------------------------------------
@@ -626,7 +616,7 @@ def gui_client_id(env: Any) -> int:
 
 def collect_demos(
     domain: str = typer.Option(
-        ..., "--domain", "-d", help=f"Domain short name: {', '.join(DOMAIN_NAMES)}."
+        ..., "--domain", "-d", help=f"Domain short name: {', '.join(DOMAINS)}."
     ),
     out: Path = typer.Option(
         None,
@@ -670,14 +660,15 @@ def collect_demos(
         raise SerlfdError(f"must be >= 0, got {seed}", field="--seed")
     if episodes < 0:
         raise SerlfdError(f"must be >= 0, got {episodes}", field="--episodes")
-    if is_robot(domain) and layout not in COLOUR_LAYOUTS:
+    layouts = collected_domain(domain).colour_layouts
+    if layouts and layout not in layouts:
         raise SerlfdError(
-            f"unknown layout {layout!r} (known: {', '.join(COLOUR_LAYOUTS)})", field="--layout"
+            f"unknown layout {layout!r} (known: {', '.join(layouts)})", field="--layout"
         )
     out = Path("demos") / domain if out is None else out
     if out.exists() and not out.is_dir():
         raise SerlfdError("is not a folder", path=out, field="--out")
-    reset_options = {"colour_layout": layout} if is_robot(domain) else None
+    reset_options = {"colour_layout": layout} if layouts else None
 
     terminal = TerminalKeys() if frontend == "terminal" else None
     if terminal is not None:
@@ -718,7 +709,7 @@ def check_demos(
     targets = (
         list(paths)
         if paths
-        else [str(DEMOS_ROOT / d) for d in DOMAIN_NAMES if (DEMOS_ROOT / d).is_dir()]
+        else [str(DEMOS_ROOT / d) for d in DOMAINS if (DEMOS_ROOT / d).is_dir()]
     )
     if not targets:
         raise SerlfdError("no demonstration folders found", path=DEMOS_ROOT)

@@ -24,7 +24,7 @@ def _starting(choices: dict[str, str], incomplete: str) -> list[tuple[str, str]]
 
 
 def complete_domain(incomplete: str) -> list[tuple[str, str]]:
-    return _starting(DOMAINS, incomplete)
+    return _starting({name: spec.env_id for name, spec in DOMAINS.items()}, incomplete)
 
 
 def complete_agent(incomplete: str) -> list[tuple[str, str]]:

@@ -45,21 +45,17 @@ from typing import Any
 import numpy as np
 
 from serlfd_cli import __version__
-from serlfd_cli.envs.predicates import PREDICATE_NAMES
+from serlfd_cli.envs.registry import DOMAINS, DomainSpec
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.transitions import TRANSITION_FIELDS
 
 FORMAT_VERSION = 1
-DOMAIN_NAMES: tuple[str, ...] = tuple(PREDICATE_NAMES)
 COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-keys", "minari")
-COLOUR_LAYOUTS: tuple[str, ...] = ("blue_on_L1", "yellow_on_L1")
-PACMAN_X_SHAPE: tuple[int, ...] = (9, 36, 100)
-ROBOT_ACTION_DIM = 4
-PACMAN_N_ACTIONS = 5
 DEMOS_ROOT = Path(__file__).resolve().parent.parent / "demos"
 EPISODE_GLOB = "ep_*.npz"
 _EPISODE_RE = re.compile(r"^ep_(\d+)\.npz$")
 
-ARRAY_FIELDS: tuple[str, ...] = ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
+ARRAY_FIELDS: tuple[str, ...] = TRANSITION_FIELDS
 OPTIONAL_ARRAY_FIELDS: tuple[str, ...] = ("frames",)
 META_KEYS: tuple[str, ...] = (
     "format_version",
@@ -79,7 +75,18 @@ META_KEYS: tuple[str, ...] = (
 
 
 def is_robot(domain: str) -> bool:
-    return domain.startswith("robot-")
+    """Vector actions and colour layouts (the robot domains), as opposed to Pacman's keys."""
+    return not DOMAINS[domain].discrete
+
+
+def _check_actions(a: np.ndarray, spec: DomainSpec) -> None:
+    space = spec.action_space
+    if spec.discrete:
+        if ((a < space.start) | (a >= space.start + space.n)).any():
+            last = space.start + space.n - 1
+            raise _bad("a", f"{spec.name} actions must be integers in {space.start}..{last}")
+    elif (a < space.low).any() or (a > space.high).any():
+        raise _bad("a", f"{spec.name} actions must lie in [{space.low.min()}, {space.high.max()}]")
 
 
 def now_iso() -> str:
@@ -120,8 +127,8 @@ class DemoMeta:
         )
         want(
             "domain",
-            self.domain in PREDICATE_NAMES,
-            f"unknown domain {self.domain!r} (known: {', '.join(DOMAIN_NAMES)})",
+            self.domain in DOMAINS,
+            f"unknown domain {self.domain!r} (known: {', '.join(DOMAINS)})",
         )
         want(
             "env_id",
@@ -134,17 +141,18 @@ class DemoMeta:
             f"must be an integer, got {self.env_version!r}",
         )
         object.__setattr__(self, "predicate_names", tuple(self.predicate_names))
-        expected = PREDICATE_NAMES[self.domain]
+        spec = DOMAINS[self.domain]
+        expected = spec.predicate_names
         want(
             "predicate_names",
             self.predicate_names == expected,
             f"{list(self.predicate_names)} do not match the {self.domain} env's {list(expected)}",
         )
-        if is_robot(self.domain):
+        if spec.colour_layouts:
             want(
                 "colour_layout",
-                self.colour_layout in COLOUR_LAYOUTS,
-                f"{self.colour_layout!r} is not one of {', '.join(COLOUR_LAYOUTS)}",
+                self.colour_layout in spec.colour_layouts,
+                f"{self.colour_layout!r} is not one of {', '.join(spec.colour_layouts)}",
             )
         else:
             want("colour_layout", self.colour_layout is None, f"must be null for {self.domain}")
@@ -229,7 +237,7 @@ class Trajectory:
                 continue
             if not isinstance(value, np.ndarray):
                 raise _bad(name, f"must be a numpy array, got {type(value).__name__}")
-        domain = self.meta.domain
+        spec = DOMAINS[self.meta.domain]
         if self.x.ndim < 2:
             raise _bad("x", f"shape {self.x.shape}: expected (T, *state_shape)")
         T = self.x.shape[0]
@@ -247,17 +255,16 @@ class Trajectory:
                 raise _bad(name, f"dtype {got} != expected {np.dtype(expected)}")
 
         n_pred = len(self.meta.predicate_names)
-        if is_robot(domain):
+        if spec.state_shape is None:
             if self.x.ndim != 2:
-                raise _bad("x", f"shape {self.x.shape}: a robot state is a vector, expected (T, D)")
-            dtype("x", np.float32)
-            shape("a", (T, ROBOT_ACTION_DIM))
-            dtype("a", np.float32)
+                raise _bad(
+                    "x", f"shape {self.x.shape}: a {spec.name} state is a vector, expected (T, D)"
+                )
         else:
-            shape("x", (T, *PACMAN_X_SHAPE))
-            dtype("x", np.uint8)
-            shape("a", (T,))
-            dtype("a", np.int64)
+            shape("x", (T, *spec.state_shape))
+        dtype("x", np.dtype(spec.state_dtype))
+        shape("a", (T, *spec.action_space.shape))
+        dtype("a", np.int64 if spec.discrete else spec.action_space.dtype)
         shape("x2", self.x.shape)
         dtype("x2", self.x.dtype)
         for name in ("p", "p2"):
@@ -289,11 +296,7 @@ class Trajectory:
             if bad.any():
                 idx = tuple(int(i) for i in np.argwhere(bad)[0])
                 raise _bad(name, f"predicate value {arr[idx]} at index {idx} is not -1 or +1")
-        if is_robot(domain):
-            if np.abs(self.a).max() > 1.0:
-                raise _bad("a", "robot actions must lie in [-1, 1]")
-        elif ((self.a < 0) | (self.a >= PACMAN_N_ACTIONS)).any():
-            raise _bad("a", f"Pacman actions must be integers in 0..{PACMAN_N_ACTIONS - 1}")
+        _check_actions(self.a, spec)
         # One contiguous episode: each next state is the following step's state.
         if T > 1:
             for now, nxt in (("x", "x2"), ("p", "p2")):
@@ -425,9 +428,9 @@ def next_episode_path(folder: str | Path) -> Path:
 def demo_folder(folder_or_domain: str | Path) -> tuple[Path, str | None]:
     """Resolve a folder path or a domain short name to (folder, expected domain or None)."""
     candidate = Path(folder_or_domain)
-    if str(folder_or_domain) in PREDICATE_NAMES and not candidate.is_dir():
+    if str(folder_or_domain) in DOMAINS and not candidate.is_dir():
         return DEMOS_ROOT / str(folder_or_domain), str(folder_or_domain)
-    expected = candidate.name if candidate.name in PREDICATE_NAMES else None
+    expected = candidate.name if candidate.name in DOMAINS else None
     return candidate, expected
 
 

@@ -17,9 +17,12 @@ from dataclasses import dataclass, field
 
 import torch
 
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.train import Trainer
 from serlfd_cli.variants import get_variant
+
+CALIBRATION_STEPS = 60  # longer episodes are cut to this while calibrating
 
 
 @dataclass
@@ -65,8 +68,8 @@ def calibrate(domain: str, agent: str, profile: str, episodes: int = 2) -> tuple
         "train.pretrain_steps=0",
         "tracking.rerun_every=0",
     ]
-    if domain == "pacman":
-        overrides.append("train.max_episode_steps=60")
+    if DOMAINS[domain].max_episode_steps > CALIBRATION_STEPS:
+        overrides.append(f"train.max_episode_steps={CALIBRATION_STEPS}")
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -93,8 +96,10 @@ def estimate_grid(
     for domain, agent in panels:
         recipe = load_recipe(recipe_path(domain, agent), profile=profile)
         per_step, mean_length = calibrate(domain, agent, profile)
-        limit = recipe.train.max_episode_steps or (2000 if domain == "pacman" else 50)
-        length = mean_length if domain == "pacman" else limit
+        spec = DOMAINS[domain]
+        limit = recipe.train.max_episode_steps or spec.max_episode_steps
+        # long episodes (Pacman's) end when they end: their calibrated mean; short ones run out
+        length = mean_length if spec.max_episode_steps > CALIBRATION_STEPS else limit
         # random steps make no updates (~0.1 of a training step); pretraining is updates alone
         steps = (
             recipe.train.episodes * length

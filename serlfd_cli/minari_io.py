@@ -46,12 +46,10 @@ from serlfd_cli.demos import (
     check_against_env,
     demo_folder,
     episode_paths,
-    is_robot,
     load_demos,
     save_trajectory,
 )
-from serlfd_cli.envs import DOMAINS, domain_name, env_id
-from serlfd_cli.envs.predicates import PREDICATE_NAMES
+from serlfd_cli.envs import DOMAINS, domain_name, domain_spec, env_id
 from serlfd_cli.errors import SerlfdError
 
 FORMATS = ("minari",)
@@ -113,7 +111,7 @@ def episode_buffer(traj: Trajectory, index: int):
 
     x_all = np.concatenate([traj.x, traj.x2[-1:]])
     p_all = np.concatenate([traj.p, traj.p2[-1:]]).astype(np.float32)
-    if is_robot(traj.domain):
+    if _flat(traj.domain):
         observations: Any = np.concatenate([x_all, p_all], axis=1).astype(np.float32)
     else:
         observations = {"frames": x_all, "predicates": p_all}
@@ -174,8 +172,8 @@ def export_minari(
     description = (
         f"serlfd demonstrations of {domain} ({env_id(domain)}): {len(trajs)} episodes, "
         f"{sum(len(t) for t in trajs)} steps, collected by {', '.join(collected)}. "
-        f"Observations are the env's; infos hold the {len(PREDICATE_NAMES[domain])} predicate "
-        f"values ({', '.join(PREDICATE_NAMES[domain])}) and is_success."
+        f"Observations are the env's; infos hold the {len(domain_spec(domain).predicate_names)} predicate "
+        f"values ({', '.join(domain_spec(domain).predicate_names)}) and is_success."
     )
     staging = Path(tempfile.mkdtemp(prefix=".serlfd-export-", dir=root))
     env = gym.make(env_id(domain))
@@ -208,7 +206,7 @@ def export_minari(
             storage.update_metadata(
                 {
                     "serlfd_domain": domain,
-                    "serlfd_predicate_names": list(PREDICATE_NAMES[domain]),
+                    "serlfd_predicate_names": list(domain_spec(domain).predicate_names),
                     "serlfd_version": __version__,
                 }
             )
@@ -252,7 +250,7 @@ def open_dataset(dataset: str, root: str | Path | None = None):
 
 def _dataset_domain(dataset, domain: str | None) -> str:
     spec_id = getattr(dataset.env_spec, "id", None)
-    ours = spec_id if spec_id in set(DOMAINS.values()) else None
+    ours = spec_id if spec_id in {s.env_id for s in DOMAINS.values()} else None
     if domain is not None:
         wanted = domain_name(domain)
         if ours is not None and domain_name(ours) != wanted:
@@ -271,23 +269,19 @@ def _dataset_domain(dataset, domain: str | None) -> str:
 
 def _keys(domain: str, actions: np.ndarray) -> tuple[str, ...]:
     """The keyboard key of each action where one key gives it exactly, else ``?``."""
-    if is_robot(domain):
-        from serlfd_cli.envs.robot_env import ROBOT_KEYMAP
+    keymap = domain_spec(domain).load("keymap") or {}
+    return tuple(next((k for k, v in keymap.items() if np.array_equal(a, v)), "?") for a in actions)
 
-        found = []
-        for a in actions:
-            key = next((k for k, v in ROBOT_KEYMAP.items() if np.array_equal(a, v)), "?")
-            found.append(key)
-        return tuple(found)
-    from serlfd_cli.envs.pacman import ACTION_TO_KEY
 
-    return tuple(ACTION_TO_KEY.get(int(a), "?") for a in actions)
+def _flat(domain: str) -> bool:
+    """The env's observation is one vector [x, p] (else a dict of frames and predicates)."""
+    return domain_spec(domain).state_shape is None
 
 
 def _split(domain: str, observations: Any) -> tuple[np.ndarray, np.ndarray]:
     """(x, p) for the T+1 states of an episode's observations."""
-    n = len(PREDICATE_NAMES[domain])
-    if is_robot(domain):
+    n = len(domain_spec(domain).predicate_names)
+    if _flat(domain):
         obs = np.asarray(observations)
         if obs.ndim != 2 or obs.shape[1] <= n:
             raise SerlfdError(
@@ -296,7 +290,7 @@ def _split(domain: str, observations: Any) -> tuple[np.ndarray, np.ndarray]:
         return obs[:, :-n].astype(np.float32), obs[:, -n:].astype(np.float32)
     if not isinstance(observations, dict) or set(observations) != {"frames", "predicates"}:
         raise SerlfdError(
-            "Pacman observations must be a dict of frames and predicates", field="observations"
+            f"{domain} observations must be a dict of frames and predicates", field="observations"
         )
     return (
         np.asarray(observations["frames"], dtype=np.uint8),
@@ -324,7 +318,7 @@ def episode_trajectory(domain: str, episode, metadata: dict[str, Any], env_versi
             f"{len(x_all)} observations for {T} steps (Minari keeps T+1)", field="observations"
         )
     a = np.asarray(episode.actions)
-    a = a.astype(np.float32) if is_robot(domain) else a.astype(np.int64)
+    a = a.astype(np.int64) if domain_spec(domain).discrete else a.astype(np.float32)
     infos = episode.infos or {}
     frames = infos.get("frames")
     if META_ATTR in metadata:
@@ -334,13 +328,14 @@ def episode_trajectory(domain: str, episode, metadata: dict[str, Any], env_versi
         terminated = bool(np.asarray(episode.terminations)[-1])
         success = bool(np.asarray(infos["is_success"])[-1]) if "is_success" in infos else terminated
         seed = metadata.get("seed")
+        spec = domain_spec(domain)
         meta = DemoMeta(
             domain=domain,
             env_id=env_id(domain),
             env_version=env_version,
-            predicate_names=PREDICATE_NAMES[domain],
-            colour_layout=(options or {}).get("colour_layout", "blue_on_L1")
-            if is_robot(domain)
+            predicate_names=spec.predicate_names,
+            colour_layout=(options or {}).get("colour_layout", spec.colour_layouts[0])
+            if spec.colour_layouts
             else None,
             seed=int(seed) if seed is not None else int(episode.id),
             reset_options=options,
@@ -410,7 +405,7 @@ def import_minari(
     env = make_env(dom)
     try:
         shape = tuple(env.observation_space.shape or ())
-        if is_robot(dom) and shape != (trajs[0].x.shape[1] + trajs[0].p.shape[1],):
+        if _flat(dom) and shape != (trajs[0].x.shape[1] + trajs[0].p.shape[1],):
             raise SerlfdError(
                 f"observations of {trajs[0].x.shape[1] + trajs[0].p.shape[1]} values; "
                 f"{env_id(dom)} has {shape[0]}",

@@ -11,15 +11,19 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from serlfd_cli.agents.sac import SACConfig
-from serlfd_cli.agents.sql import SQLConfig
-from serlfd_cli.agents.td3 import TD3Config
-from serlfd_cli.demos import PACMAN_X_SHAPE
+from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.senet import SENetConfig
@@ -27,7 +31,9 @@ from serlfd_cli.explain.shaping import ShapingConfig
 from serlfd_cli.replay import ReplayConfig
 
 PROFILES = ("smoke", "quick", "paper")
-AGENTS = ("td3", "sac", "sql")
+# The agents whose unused sections the digest hashes as null: the digests of the runs tracked
+# before agents were registered. A later agent's section is hashed only when it is the one in use.
+DIGEST_AGENT_SECTIONS = ("td3", "sac", "sql")
 RECIPES_DIR = Path(
     os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes")
 )
@@ -98,12 +104,8 @@ class Recipe(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    domain: Literal["robot-push-simple", "robot-push", "robot-remove-and-push", "pacman"] = Field(
-        description="Domain short name."
-    )
-    agent: Literal["td3", "sac", "sql"] = Field(
-        description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD)."
-    )
+    domain: str = Field(description="Domain short name (a registered domain).")
+    agent: str = Field(description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD).")
     train: TrainConfig = Field(default_factory=TrainConfig)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     senet: SENetConfig = Field(default_factory=SENetConfig)
@@ -113,36 +115,51 @@ class Recipe(BaseModel):
     sac: SACConfig | None = None
     sql: SQLConfig | None = None
 
+    @field_validator("domain")
+    @classmethod
+    def _registered_domain(cls, name: str) -> str:
+        if name not in DOMAINS:
+            raise ValueError(f"unknown domain {name!r}; choose from {', '.join(DOMAINS)}")
+        return name
+
+    @field_validator("agent")
+    @classmethod
+    def _registered_agent(cls, name: str) -> str:
+        if name not in AGENTS:
+            raise ValueError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}")
+        return name
+
     @model_validator(mode="after")
     def _agent_section(self) -> Recipe:
-        if (self.agent == "sql") != (self.domain == "pacman"):
+        domain, agent = DOMAINS[self.domain], AGENTS[self.agent]
+        if not agent.fits(domain):
+            fitting = [a.name for a in AGENTS.values() if a.fits(domain)]
             raise ValueError(
-                f"agent {self.agent!r} does not fit domain {self.domain!r} (sql is for pacman, td3/sac for the robot)"
+                f"agent {self.agent!r} does not fit domain {self.domain!r} "
+                f"({domain.name} takes {' or '.join(fitting) or 'no registered agent'})"
             )
         if getattr(self, self.agent) is None:
-            setattr(
-                self,
-                self.agent,
-                {"td3": TD3Config, "sac": SACConfig, "sql": SQLConfig}[self.agent](),
-            )
-        if self.agent == "sql":  # the CNN must fit the Pacman frames
-            _, h, w = PACMAN_X_SHAPE
-            for i, (k, s) in enumerate(zip(self.sql.kernels, self.sql.strides, strict=True)):
-                h, w = (h - k) // s + 1, (w - k) // s + 1
-                if h < 1 or w < 1:
-                    raise ValueError(
-                        f"sql.kernels/sql.strides: conv layer {i + 1} (kernel {k}, stride {s}) "
-                        f"does not fit the {PACMAN_X_SHAPE[1]} x {PACMAN_X_SHAPE[2]} Pacman frames"
-                    )
+            setattr(self, self.agent, agent.config())
+        if agent.check_fits is not None:
+            agent.check_fits(self.agent_config, domain)
         return self
 
     @property
-    def agent_config(self) -> TD3Config | SACConfig | SQLConfig:
+    def agent_config(self) -> BaseModel:
         return getattr(self, self.agent)
+
+    def sections(self) -> dict[str, Any]:
+        """Every setting as plain data, without the agent sections left empty."""
+        data = self.model_dump(mode="json")
+        return {k: v for k, v in data.items() if not (k in AGENTS and v is None)}
 
     def digest(self) -> str:
         """A short hash of every resolved setting: tracked runs are reused only when it matches."""
-        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        data = self.model_dump(mode="json")
+        for name in AGENTS:
+            if name in data and data[name] is None and name not in DIGEST_AGENT_SECTIONS:
+                del data[name]
+        text = json.dumps(data, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def flat_params(self) -> dict[str, Any]:

@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from serlfd_cli.transitions import STEP_FIELDS
+
 __all__ = [
     "SumTree",
     "ReplayConfig",
@@ -328,7 +330,7 @@ class PrioritizedReplay:
     (one row per slot), ``terminated``, ``episode_end`` (terminated or truncated) and ``is_demo``.
     """
 
-    FIELDS = ("x", "p", "a", "r", "x2", "p2", "terminated", "episode_end", "is_demo")
+    FIELDS = (*STEP_FIELDS, "terminated", "episode_end", "is_demo")
 
     def __init__(
         self,
@@ -670,7 +672,7 @@ def nstep_return_torch(
 class OutcomeBuffer:
     """A plain ring buffer of (x, p, a, r, x2, p2) with uniform sampling (D_success / D_failure)."""
 
-    FIELDS = ("x", "p", "a", "r", "x2", "p2")
+    FIELDS = STEP_FIELDS
 
     def __init__(
         self,

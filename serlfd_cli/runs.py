@@ -198,13 +198,6 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 # --- `serlfd runs`: what is shown, and how ----------------------------------------------------
 FORMATS = ("table", "csv", "json", "markdown")
-# Short domain names for the narrow table (--wide and the machine formats keep the full ones).
-DOMAIN_SHORT = {
-    "robot-push-simple": "push-simple",
-    "robot-push": "push",
-    "robot-remove-and-push": "remove-push",
-    "pacman": "pacman",
-}
 SHORT_ID = 8  # characters of a run id in the narrow table; `view` and `--resume` take a prefix
 STATUS_COLOURS = {"FINISHED": "green", "RUNNING": "cyan", "FAILED": "red", "KILLED": "yellow"}
 
@@ -244,7 +237,7 @@ class Shown:
 
 
 NARROW: tuple[Shown, ...] = (
-    Shown("domain", "domain", lambda v: DOMAIN_SHORT.get(v, _fmt(v))),
+    Shown("domain", "domain", lambda v: _short_domain(v)),
     Shown("agent", "agent"),
     Shown("variant", "label"),  # the group the run is compared in: its variant, or e.g. se-frozen
     Shown("seed", "seed", right=True),
@@ -349,11 +342,18 @@ def runs_csv(df: pd.DataFrame) -> str:
     return buffer.getvalue()
 
 
+def _short_domain(name: Any) -> str:
+    """The narrow table's name of a domain (--wide and the machine formats keep the full one)."""
+    from serlfd_cli.envs import DOMAINS
+
+    return DOMAINS[name].label if name in DOMAINS else _fmt(name)
+
+
 def _full_domain(name: str) -> str:
     """A domain filter: the full name, the short one of the table, or the env id."""
-    from serlfd_cli.envs import domain_name
+    from serlfd_cli.envs import DOMAINS, domain_name
 
-    short = {v: k for k, v in DOMAIN_SHORT.items()}
+    short = {spec.label: spec.name for spec in DOMAINS.values()}
     return short.get(name) or domain_name(name)
 
 

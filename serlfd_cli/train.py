@@ -26,21 +26,19 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
-from serlfd_cli.agents.base import AgentBatch
-from serlfd_cli.agents.sac import SACfD
-from serlfd_cli.agents.sql import SQLfD
-from serlfd_cli.agents.td3 import TD3fD
+from serlfd_cli.agents import AGENTS, AgentBatch
 from serlfd_cli.demos import Trajectory, load_demos
-from serlfd_cli.envs import make_env, split_observation
-from serlfd_cli.envs.predicates import EXPLANATION_KEYS
+from serlfd_cli.envs import DOMAINS, make_env, split_observation
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer, airl_reward
-from serlfd_cli.explain.shaping import shaping_term
+from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
+from serlfd_cli.explain.rewards import agent_reward
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
 from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RERUN_PATH_TAG, RUN_DIR_TAG
+from serlfd_cli.transitions import STEP_FIELDS, TRANSITION_FIELDS, step_fields
 from serlfd_cli.variants import Variant
 
 HELDOUT_CAPACITY = 20_000  # transitions per class kept in the SE-Net's held-out slice
@@ -48,9 +46,13 @@ HELDOUT_EVAL = 512  # the newest this many held-out transitions per class are ev
 SWAPPED_LAYOUT = "yellow_on_L1"  # the demonstrations are all blue_on_L1
 
 
+# The dtypes an episode's lists become (x and a keep the env's: floats, frames or ints).
+EPISODE_DTYPES = dict(p=np.float32, r=np.float32, p2=np.float32, terminated=bool, truncated=bool)
+
+
 @dataclass
 class Episode:
-    """One rollout, as arrays ready for the buffers."""
+    """One rollout: a list per transition field (``serlfd_cli.transitions``), one item a step."""
 
     x: list = field(default_factory=list)
     p: list = field(default_factory=list)
@@ -69,39 +71,19 @@ class Episode:
     def score(self) -> float:
         return float(np.sum(self.r))
 
+    def append(self, **step) -> None:
+        """One step: a value for each transition field."""
+        for key in TRANSITION_FIELDS:
+            getattr(self, key).append(step[key])
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
-            "x": np.asarray(self.x),
-            "p": np.asarray(self.p, dtype=np.float32),
-            "a": np.asarray(self.a),
-            "r": np.asarray(self.r, dtype=np.float32),
-            "x2": np.asarray(self.x2),
-            "p2": np.asarray(self.p2, dtype=np.float32),
-            "terminated": np.asarray(self.terminated, dtype=bool),
-            "truncated": np.asarray(self.truncated, dtype=bool),
+            k: np.asarray(getattr(self, k), dtype=EPISODE_DTYPES.get(k)) for k in TRANSITION_FIELDS
         }
 
 
 def _demo_arrays(traj: Trajectory) -> dict[str, np.ndarray]:
-    return {
-        k: getattr(traj, k) for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
-    }
-
-
-def build_agent(
-    recipe: Recipe,
-    x_shape: tuple[int, ...],
-    z_dim: int,
-    env,
-    device: str,
-    generator: torch.Generator,
-):
-    cfg = recipe.agent_config
-    if recipe.agent == "td3":
-        return TD3fD(cfg, x_shape, z_dim, env.action_space, device, generator)
-    if recipe.agent == "sac":
-        return SACfD(cfg, x_shape, z_dim, env.action_space, device, generator)
-    return SQLfD(cfg, x_shape, z_dim, int(env.action_space.n), device, generator)
+    return {k: getattr(traj, k) for k in TRANSITION_FIELDS}
 
 
 class Trainer:
@@ -132,21 +114,23 @@ class Trainer:
         probe_obs, _ = self.env.reset(seed=self.rng.env_seed())
         x0, _ = split_observation(probe_obs, n_pred)
         self.x_shape, self.x_dtype = tuple(x0.shape), x0.dtype
-        self.discrete = recipe.agent == "sql"
+        self.discrete = isinstance(self.env.action_space, spaces.Discrete)
         a_shape = () if self.discrete else tuple(self.env.action_space.shape)
         a_dtype = np.int64 if self.discrete else np.float32
 
         z_dim = n_pred * (2 if variant.utilities_in_state else 1)
-        self.agent = build_agent(recipe, self.x_shape, z_dim, self.env, device, self.rng.torch)
+        self.agent = AGENTS[recipe.agent].agent(
+            recipe.agent_config, self.x_shape, z_dim, self.env.action_space, device, self.rng.torch
+        )
+        self.reward = agent_reward(variant.reward, recipe.shaping)
         self.explainer = None
         if variant.uses_se:
-            mode = "imitation" if variant.reward == "discriminator" else "outcome"
             self.explainer = SelfExplainer(
                 self.x_shape,
                 n_pred,
                 recipe.senet,
                 self.rng.torch,
-                mode=mode,
+                mode=variant.se_mode,
                 predicate_names=self.predicate_names,
                 device=device,
             )
@@ -163,8 +147,9 @@ class Trainer:
                 k: OutcomeBuffer(HELDOUT_CAPACITY, *buf, rng=self.rng.np) for k in self.heldout
             }
         self.filed = {"success": 0, "failure": 0}
-        # The task's true predicates and their distractors (None for Pacman).
-        keys = EXPLANATION_KEYS.get(recipe.domain)
+        # The task's true predicates and their distractors (None where the domain names none).
+        domain = DOMAINS[recipe.domain]
+        keys = domain.explanation_keys
         index = {name: i for i, name in enumerate(self.predicate_names)}
         self.goal_predicates = None if keys is None else [index[t] for t, _ in keys]
         self.explanation_pairs = (
@@ -172,9 +157,7 @@ class Trainer:
         )
         self.probe_x = None
         if self.explainer is not None and keys is not None:
-            from serlfd_cli.envs.robot_expert import expert_probe_states
-
-            self.probe_x = self._tensor(expert_probe_states(recipe.domain)[0])
+            self.probe_x = self._tensor(domain.load("probe_states")(recipe.domain)[0])
 
         self.demos = load_demos(
             demos if demos is not None else recipe.domain, expected_domain=recipe.domain
@@ -188,11 +171,14 @@ class Trainer:
                 "transitions",
                 field="replay.capacity",
             )
-        # SA-GAN-GCL: demonstrations (positive) against the agent's own samples (negative).
+        # What the SE-Net tells apart: successes from failures, or (SA-GAN-GCL's discriminator)
+        # the demonstrations from the agent's own samples.
         self.agent_buf = self.demo_buf = None
-        if variant.reward == "discriminator":
+        self.se_classes = (self.success_buf, self.failure_buf)
+        if variant.se_mode == "imitation":
             self.agent_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
             self.demo_buf = OutcomeBuffer(sum(len(d.r) for d in self.demos), *buf, rng=self.rng.np)
+            self.se_classes = (self.demo_buf, self.agent_buf)
         self.scores: deque[float] = deque(maxlen=tc.score_window)
         self.successes: deque[float] = deque(maxlen=tc.score_window)
         self.one_objects: deque[float] = deque(maxlen=tc.score_window)
@@ -256,19 +242,17 @@ class Trainer:
         p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
         p_next[rows, nsteps - 1] = p_last
         r_step = r_win + self.recipe.train.step_cost if self.recipe.train.step_cost else r_win
-        self.last_shaping = None
-        if self.variant.reward == "shaped" and self.shaping_on:
+        reward = self.reward if self.shaping_on else self.reward.before_shaping
+        h_s = h_next = log_q = None
+        if reward.needs_h:
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
-            shaping = shaping_term(h_s, h_next, self.recipe.shaping)
-            self.last_shaping = float((shaping * mask).sum() / mask.sum())
-            r_step = r_step + shaping
-        elif self.variant.reward == "discriminator":
-            h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
+        if reward.needs_log_q:
             z_win = self._z(p_win, u_win).reshape(B * n, -1)
             log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
                 B, n
             )
-            r_step = airl_reward(h_next - h_s, log_q)
+        r_step, shaping = reward(r_step, h_s, h_next, log_q)
+        self.last_shaping = None if shaping is None else float((shaping * mask).sum() / mask.sum())
 
         discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
         rn = (r_step * mask * discounts).sum(dim=1)
@@ -315,11 +299,7 @@ class Trainer:
     def update_explainer(self) -> dict[str, float]:
         if self.explainer is None:
             return {}
-        positive, negative = (
-            (self.demo_buf, self.agent_buf)
-            if self.variant.reward == "discriminator"
-            else (self.success_buf, self.failure_buf)
-        )
+        positive, negative = self.se_classes
         metrics: dict[str, float] = {}
         cfg = self.recipe.senet
         for _ in range(cfg.updates_per_episode):
@@ -331,7 +311,7 @@ class Trainer:
         return metrics
 
     def _outcome_batch(self, sample) -> dict[str, torch.Tensor]:
-        return {k: self._tensor(getattr(sample, k)) for k in ("x", "p", "a", "r", "x2", "p2")}
+        return {k: self._tensor(getattr(sample, k)) for k in STEP_FIELDS}
 
     def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         u = self._utilities(x) if self.variant.utilities_in_state else None
@@ -374,17 +354,16 @@ class Trainer:
                 ep.utilities.append(u)
             obs, reward, terminated, truncated, info = self.env.step(action)
             x2, p2 = split_observation(obs, n_pred)
-            for key, value in (
-                ("x", x),
-                ("p", p),
-                ("a", action),
-                ("r", float(reward)),
-                ("x2", x2),
-                ("p2", p2),
-            ):
-                getattr(ep, key).append(value)
-            ep.terminated.append(bool(terminated))
-            ep.truncated.append(bool(truncated))
+            ep.append(
+                x=x,
+                p=p,
+                a=action,
+                r=float(reward),
+                x2=x2,
+                p2=p2,
+                terminated=bool(terminated),
+                truncated=bool(truncated),
+            )
             self.env_steps += 1
             if update:
                 for _ in range(self.recipe.train.updates_per_step):
@@ -404,17 +383,17 @@ class Trainer:
 
     def shaped_rewards(self, ep: Episode) -> np.ndarray | None:
         """The shaping the agent would get for this episode's steps under the current SE-Net."""
-        if self.explainer is None or self.variant.reward != "shaped":
+        if self.explainer is None or self.reward.shaping is None:
             return None
         u = torch.as_tensor(np.stack(ep.utilities))
         p = torch.as_tensor(np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])]))
         h = self.explainer.h(u, p)
-        return (torch.as_tensor(ep.r) + shaping_term(h[:-1], h[1:], self.recipe.shaping)).numpy()
+        return self.reward(torch.as_tensor(ep.r), h[:-1], h[1:])[0].numpy()
 
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
         self.replay.add_episode(**arrays)
-        outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
+        outcome = step_fields(arrays)
         self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
             self.agent_buf.add_episode(**outcome)
@@ -481,7 +460,7 @@ class Trainer:
         for demo in self.demos:
             arrays = _demo_arrays(demo)
             self.replay.add_demos(**arrays)
-            outcome = {k: arrays[k] for k in ("x", "p", "a", "r", "x2", "p2")}
+            outcome = step_fields(arrays)
             self.file_outcome(True, outcome)
             if self.demo_buf is not None:
                 self.demo_buf.add_episode(**outcome)
@@ -543,7 +522,7 @@ class Trainer:
                     self._outcome_batch(pos),
                     self._outcome_batch(neg),
                     self._log_q,
-                    self.recipe.shaping if self.variant.reward == "shaped" else None,
+                    self.reward.shaping,
                 )
             )
         if self.probe_x is not None:
@@ -558,6 +537,8 @@ class Trainer:
         explanation figures' test); None outside the robot domains, without an SE-Net, or when
         the env renders no frames (``tracking.rerun_every = 0``)."""
         if self.explainer is None or self.goal_predicates is None or self.env.render_mode is None:
+            return None
+        if SWAPPED_LAYOUT not in DOMAINS[self.recipe.domain].colour_layouts:
             return None
         steps = self.env_steps  # an evaluation, not training: the step count stays
         ep, _ = self.rollout("greedy", record=True, options={"colour_layout": SWAPPED_LAYOUT})

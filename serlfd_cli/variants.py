@@ -22,8 +22,6 @@ from serlfd_cli.errors import SerlfdError
 
 Reward = Literal["env", "shaped", "discriminator"]
 
-AGENT_LABELS: dict[str, str] = {"td3": "TD3", "sac": "SAC", "sql": "SQL"}
-
 
 @dataclass(frozen=True)
 class Variant:
@@ -61,7 +59,10 @@ class Variant:
 
     def label_for(self, agent: str) -> str:
         """The legend label for an agent name (``"td3"`` gives ``"TD3fD+SE"``)."""
-        return self.label.format(agent=AGENT_LABELS.get(agent.lower(), agent.upper()))
+        from serlfd_cli.agents import AGENTS
+
+        spec = AGENTS.get(agent.lower())
+        return self.label.format(agent=spec.label if spec is not None else agent.upper())
 
 
 VARIANTS: dict[str, Variant] = {

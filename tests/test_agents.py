@@ -188,7 +188,7 @@ def test_image_encoder_flatten_size_and_input_encoder():
 def test_agents_satisfy_protocol():
     td3 = TD3fD(TD3Config(hidden=(8,)), (3,), 2, BOX1, "cpu", gen(0))
     sac = SACfD(SACConfig(hidden=(8,)), (3,), 2, BOX1, "cpu", gen(0))
-    sql = SQLfD(SQLConfig(hidden=(8,)), (3,), 2, 4, "cpu", gen(0))
+    sql = SQLfD(SQLConfig(hidden=(8,)), (3,), 2, gymnasium.spaces.Discrete(4), "cpu", gen(0))
     for agent in (td3, sac, sql):
         assert isinstance(agent, Agent)
     with pytest.raises(pydantic.ValidationError):
@@ -403,7 +403,9 @@ def corridor_data(rng: np.random.Generator) -> NStepData:
 
 
 def test_sql_log_q_is_log_softmax_over_alpha():
-    agent = SQLfD(SQLConfig(hidden=(16,), alpha=0.5), (4,), 2, 5, "cpu", gen(0))
+    agent = SQLfD(
+        SQLConfig(hidden=(16,), alpha=0.5), (4,), 2, gymnasium.spaces.Discrete(5), "cpu", gen(0)
+    )
     rng = np.random.default_rng(0)
     x = torch.as_tensor(rng.normal(size=(7, 4)), dtype=torch.float32)
     z = torch.ones(7, 2)
@@ -422,7 +424,7 @@ def test_sql_log_q_is_log_softmax_over_alpha():
 
 def test_sql_soft_targets_and_margin_loss_by_hand():
     cfg = SQLConfig(hidden=(16,), alpha=0.5, margin=0.8, lambda_nstep=0.7, gamma=0.9)
-    agent = SQLfD(cfg, (4,), 2, 3, "cpu", gen(0))
+    agent = SQLfD(cfg, (4,), 2, gymnasium.spaces.Discrete(3), "cpu", gen(0))
     b = random_batch(np.random.default_rng(2), 16, (4,), 2, 3)
     with torch.no_grad():
         q = agent.q(b.x, b.z).double().numpy()
@@ -453,7 +455,7 @@ def test_sql_soft_targets_and_margin_loss_by_hand():
 
 
 def test_sql_schedules_decay_per_episode_to_their_floors():
-    agent = SQLfD(SQLConfig(hidden=(8,)), (3,), 0, 2, "cpu", gen(0))
+    agent = SQLfD(SQLConfig(hidden=(8,)), (3,), 0, gymnasium.spaces.Discrete(2), "cpu", gen(0))
     agent.end_episode()
     assert agent.alpha == pytest.approx(0.1 * 0.995) and agent.margin_weight == pytest.approx(0.99)
     for _ in range(2000):
@@ -465,7 +467,7 @@ def test_sql_solves_corridor():
     rng = np.random.default_rng(0)
     data = corridor_data(rng)
     cfg = SQLConfig(hidden=(32, 32), lr=1e-3, alpha=0.01, tau=0.05, gamma=0.9, weight_decay=0.0)
-    agent = SQLfD(cfg, (N_CELLS,), 0, 3, "cpu", gen(0))
+    agent = SQLfD(cfg, (N_CELLS,), 0, gymnasium.spaces.Discrete(3), "cpu", gen(0))
     for _ in range(400):
         agent.update(data.sample(rng, 64))
     with torch.no_grad():
@@ -481,7 +483,9 @@ def test_sql_solves_corridor():
 
 
 def test_sql_cnn_path_on_pacman_frames():
-    agent = SQLfD(SQLConfig(hidden=(32,)), (9, 36, 100), 4, 5, "cpu", gen(0))
+    agent = SQLfD(
+        SQLConfig(hidden=(32,)), (9, 36, 100), 4, gymnasium.spaces.Discrete(5), "cpu", gen(0)
+    )
     b = random_batch(np.random.default_rng(0), 8, (9, 36, 100), 4, 5, frames=True)
     assert b.x.dtype == torch.uint8
     before = params(agent)
@@ -500,7 +504,12 @@ BOX2 = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
 FACTORIES = {
     "td3": (lambda g: TD3fD(TD3Config(hidden=(16, 16)), (5,), 3, BOX2, "cpu", g), BOX2),
     "sac": (lambda g: SACfD(SACConfig(hidden=(16, 16)), (5,), 3, BOX2, "cpu", g), BOX2),
-    "sql": (lambda g: SQLfD(SQLConfig(hidden=(16, 16)), (5,), 3, 4, "cpu", g), 4),
+    "sql": (
+        lambda g: SQLfD(
+            SQLConfig(hidden=(16, 16)), (5,), 3, gymnasium.spaces.Discrete(4), "cpu", g
+        ),
+        4,
+    ),
 }
 
 

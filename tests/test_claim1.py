@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from serlfd_cli.envs.predicates import EXPLANATION_KEYS, PREDICATE_NAMES
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
 from serlfd_cli.explain.senet import SENetConfig
@@ -15,11 +15,6 @@ from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.replay import OutcomeBuffer
 from serlfd_cli.train import Trainer, train
 from serlfd_cli.variants import get_variant
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
 
 
 def smoke(domain="robot-push-simple", *overrides):
@@ -80,9 +75,9 @@ def test_explanation_accuracy_ranks_true_above_distractors():
 
 
 def test_explanation_keys_name_real_predicates():
-    for domain, keys in EXPLANATION_KEYS.items():
-        names = set(PREDICATE_NAMES[domain])
-        for true, distractors in keys:
+    for spec in DOMAINS.values():
+        names = set(spec.predicate_names)
+        for true, distractors in spec.explanation_keys or ():
             assert true in names and set(distractors) <= names and true not in distractors
 
 

@@ -17,7 +17,6 @@ import pytest
 from serlfd_cli import demos as demos_mod
 from serlfd_cli.demos import (
     DEMOS_ROOT,
-    PREDICATE_NAMES,
     DemoMeta,
     Trajectory,
     episode_paths,
@@ -26,13 +25,9 @@ from serlfd_cli.demos import (
     next_episode_path,
     save_trajectory,
 )
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 
-CLI = [
-    sys.executable,
-    "-c",
-    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
-]
 SHIPPED_COUNTS = {
     "robot-push-simple": 8,
     "robot-push": 15,
@@ -45,7 +40,7 @@ def make_traj(
     domain: str = "robot-push-simple", T: int = 6, frames: bool = False, seed: int = 0
 ) -> Trajectory:
     rng = np.random.default_rng(seed)
-    n = len(PREDICATE_NAMES[domain])
+    n = len(DOMAINS[domain].predicate_names)
     if domain == "pacman":
         xs = rng.integers(0, 256, size=(T + 1, 9, 36, 100), dtype=np.uint8)
         a = rng.integers(0, 5, size=T).astype(np.int64)
@@ -64,7 +59,7 @@ def make_traj(
         domain=domain,
         env_id=f"serlfd/{domain}-v1",
         env_version=1,
-        predicate_names=PREDICATE_NAMES[domain],
+        predicate_names=DOMAINS[domain].predicate_names,
         colour_layout=layout,
         seed=7,
         reset_options={"colour_layout": layout} if layout else None,
@@ -194,7 +189,7 @@ def bad_files(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     r[2] = np.nan
     p = write_raw(folder / "ep_004.npz", traj, r=r)
     cases["nonfinite"] = (p, r"ep_004\.npz: field 'r': non-finite value nan at index \(2,\)")
-    names = list(PREDICATE_NAMES["robot-push-simple"])
+    names = list(DOMAINS["robot-push-simple"].predicate_names)
     names[0], names[1] = names[1], names[0]
     p = write_raw(folder / "ep_005.npz", traj, meta_patch={"predicate_names": names})
     cases["predicate_names"] = (
@@ -230,21 +225,17 @@ def test_each_bad_file_has_a_clear_error(tmp_path):
         load_demos(other)
 
 
-def test_bad_files_through_the_cli_exit_2_with_one_line(tmp_path):
+def test_bad_files_through_the_cli_exit_2_with_one_line(tmp_path, serlfd):
     cases = bad_files(tmp_path)
     for name in ("shape", "version", "truncated"):
         path, pattern = cases[name]
-        proc = subprocess.run(
-            [*CLI, "check-demos", str(path)], capture_output=True, text=True, timeout=60
-        )
+        proc = serlfd("check-demos", path, timeout=60)
         assert proc.returncode == 2, (name, proc.stdout, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, proc.stderr)
         assert re.search(pattern, lines[0]), (name, lines[0])
     good = tmp_path / "robot-push-simple" / "ep_002.npz"
-    proc = subprocess.run(
-        [*CLI, "check-demos", str(good)], capture_output=True, text=True, timeout=60
-    )
+    proc = serlfd("check-demos", good, timeout=60)
     assert proc.returncode == 0 and "1 episodes of robot-push-simple" in proc.stdout, proc.stderr
 
 
@@ -310,7 +301,7 @@ def test_shipped_demos_replay_to_success(domain):
 
     trajs = load_demos(domain)
     keymap = action_keymap(domain)
-    n = len(PREDICATE_NAMES[domain])
+    n = len(DOMAINS[domain].predicate_names)
     env = make_env(domain)
     try:
         for i, traj in enumerate(trajs):

@@ -56,7 +56,8 @@ from hypothesis.extra import numpy as hnp
 from mlflow.tracking import MlflowClient
 
 from serlfd_cli.cli import main
-from serlfd_cli.demos import DEMOS_ROOT, PREDICATE_NAMES, episode_paths, load_demos, load_trajectory
+from serlfd_cli.demos import DEMOS_ROOT, episode_paths, load_demos, load_trajectory
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.recipes import AGENTS, PROFILES, RECIPES_DIR, load_recipe, recipe_path
 from serlfd_cli.tracking import KIND_TAG, RESUMED_TAG, SEED_TAG, VARIANT_TAG
@@ -967,7 +968,7 @@ def command_line(draw, paths):
     if command == "check-demos":  # paths in order: the first bad one is named
         bad = st.one_of(
             st.sampled_from([str(paths["file"]), str(paths["empty"]), str(paths["garbage"])]),
-            TEXT.filter(lambda s: not Path(s).exists() and s not in PREDICATE_NAMES),
+            TEXT.filter(lambda s: not Path(s).exists() and s not in DOMAINS),
         )
         targets = draw(
             st.lists(st.one_of(bad, st.just(DOMAIN)), min_size=1, max_size=3).filter(

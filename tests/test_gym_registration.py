@@ -56,13 +56,13 @@ def test_import_package_registers_every_env_and_stays_light(tmp_path):
 
 
 def test_one_registration_loop():
-    """The ids are registered in one place: serlfd_cli/envs/__init__.py, not again elsewhere."""
+    """The ids are registered in one place: the domain registry's ``register_domain``."""
     callers = [
         p.relative_to(ROOT).as_posix()
         for p in (ROOT / "serlfd_cli").rglob("*.py")
         if re.search(r"\b(gym|gymnasium)\.register\(", p.read_text())
     ]
-    assert callers == ["serlfd_cli/envs/__init__.py"]
+    assert callers == ["serlfd_cli/envs/registry.py"]
 
 
 def test_module_prefix_make_needs_no_import(tmp_path):

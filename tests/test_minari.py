@@ -16,8 +16,7 @@ import pytest
 minari = pytest.importorskip("minari")
 
 from serlfd_cli.demos import DEMOS_ROOT, episode_paths, is_robot, load_demos  # noqa: E402
-from serlfd_cli.envs import env_id  # noqa: E402
-from serlfd_cli.envs.predicates import PREDICATE_NAMES  # noqa: E402
+from serlfd_cli.envs import DOMAINS, env_id  # noqa: E402
 from serlfd_cli.errors import SerlfdError  # noqa: E402
 from serlfd_cli.minari_io import (  # noqa: E402
     META_ATTR,
@@ -25,7 +24,6 @@ from serlfd_cli.minari_io import (  # noqa: E402
     import_minari,
 )
 
-DOMAINS = ("robot-push-simple", "robot-push", "robot-remove-and-push", "pacman")
 SERLFD = Path(sys.executable).parent / "serlfd"
 HOME_MINARI = Path.home() / ".minari"
 
@@ -99,7 +97,7 @@ def test_round_trip_every_episode_and_step(domain, tmp_path):
     for i, (traj, episode, metadata) in enumerate(zip(trajs, episodes, metadatas, strict=True)):
         _compare_episode(traj, episode, metadata, f"{domain} episode {i}")
     meta = dataset.storage.metadata
-    assert meta["serlfd_predicate_names"] == list(PREDICATE_NAMES[domain])
+    assert meta["serlfd_predicate_names"] == list(DOMAINS[domain].predicate_names)
     assert "predicate" in meta["description"] and meta["jpeg_encoding"] is False
     print(f"{domain}: {dataset.total_episodes} episodes, {dataset.total_steps} steps equal")
 

@@ -40,9 +40,9 @@ from serlfd_cli.plots.explain import (
     save_explanation,
 )
 from serlfd_cli.plots.table import (
-    PAPER_FINAL_SCORES,
     bootstrap_ci,
     interquartile_mean,
+    paper_final_scores,
     results_table,
     write_table,
 )
@@ -328,10 +328,10 @@ def test_results_table_numbers(store, histories, tmp_path):
         assert row.iqm == pytest.approx(iqm)
         assert s[0] - 1e-12 <= row.ci_low <= row.mean <= row.ci_high <= s[-1] + 1e-12
         assert row.ci_low < row.mean < row.ci_high  # seeds differ: a real interval
-        paper = PAPER_FINAL_SCORES.get((row.domain, row.agent, row.variant), np.nan)
+        paper = paper_final_scores().get((row.domain, row.agent, row.variant), np.nan)
         assert row.paper == pytest.approx(paper, nan_ok=True)
     assert table.loc[table["variant"] == "se", "final_episode"].item() == SHORT[4]
-    assert PAPER_FINAL_SCORES[("robot-push", "td3", "se")] == 29.0
+    assert paper_final_scores()[("robot-push", "td3", "se")] == 29.0
     again = results_table(histories)  # a fixed bootstrap seed: reproducible
     pd.testing.assert_frame_equal(table, again)
     md, csv = write_table(table, tmp_path / "results")

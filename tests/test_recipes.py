@@ -98,3 +98,17 @@ def test_bad_override_and_profile_and_yaml(tmp_path):
         load_recipe(tmp_path / "missing.yaml")
     with pytest.raises(SerlfdError, match="unknown domain"):
         recipe_path("atari", "td3")
+
+
+@pytest.mark.parametrize(
+    "stem, profile, digest",
+    [
+        ("robot-push-simple_td3", "quick", "f94de536b2dc3375"),
+        ("robot-push_sac", "smoke", "eba6761e0bdab0a1"),
+        ("robot-remove-and-push_td3", "paper", "ccd2f49c66e8139c"),
+        ("pacman_sql", "paper", "3b0bb3b5ce38c716"),
+    ],
+)
+def test_recipe_digests_stay_those_of_the_tracked_runs(stem, profile, digest):
+    """Finished runs are found again by their recipe's digest: a refactor must not move it."""
+    assert load_recipe(RECIPES_DIR / f"{stem}.yaml", profile=profile).digest() == digest

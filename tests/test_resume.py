@@ -4,14 +4,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
-import torch
 from mlflow.tracking import MlflowClient
 
-from serlfd_cli.envs.predicates import PREDICATE_NAMES
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.tracking import RERUN_PATH_TAG, RUN_DIR_TAG
@@ -20,18 +18,12 @@ from serlfd_cli.tracking.rerun import read_recording
 from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint, train
 from serlfd_cli.variants import get_variant
 
-CLI = [sys.executable, "-c", "from serlfd_cli.cli import main; main()"]
 LONG = [
     "train.episodes=14",
     "tracking.checkpoint_every=2",
     "tracking.log_every=1",
     "tracking.rerun_every=0",
 ]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
 
 
 def history(client, run_id, key="score"):
@@ -69,7 +61,7 @@ def test_tracked_smoke_run(tmp_path):
     ]
 
     recording = read_recording(run.data.tags[RERUN_PATH_TAG])
-    names = PREDICATE_NAMES["robot-push-simple"]
+    names = DOMAINS["robot-push-simple"].predicate_names
     expected = (
         {"camera", "utilities/bar", "reward/env", "reward/shaped"}
         | {f"predicates/{n}" for n in names}
@@ -90,10 +82,10 @@ def test_tracked_smoke_run(tmp_path):
     )
 
 
-def test_kill_and_resume_equals_uninterrupted(tmp_path):
+def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     killed = tmp_path / "killed"
     env = {**os.environ, "MLFLOW_TRACKING_URI": ""}
-    args = CLI + [
+    args = serlfd_command + [
         "train",
         "--domain",
         "robot-push-simple",
@@ -135,7 +127,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
     assert 5 <= len(before) < 14, "the kill must land mid-run"
 
     resumed = subprocess.run(
-        CLI + ["train", "--resume", run_id, "--results", str(killed), "--threads", "1"],
+        serlfd_command + ["train", "--resume", run_id, "--results", str(killed), "--threads", "1"],
         capture_output=True,
         text=True,
         timeout=300,
@@ -165,7 +157,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path):
         assert history(client, run_id, key) == history(ref_client, ref_run.info.run_id, key), key
 
 
-def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path):
+def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
     recipe = load_recipe(
         recipe_path("robot-push-simple", "td3"),
         profile="smoke",
@@ -185,7 +177,7 @@ def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path):
     assert str(run_dir) in info.value.line() and CHECKPOINT in info.value.line()
 
     result = subprocess.run(
-        CLI + ["train", "--resume", str(run_dir), "--no-track"],
+        serlfd_command + ["train", "--resume", str(run_dir), "--no-track"],
         capture_output=True,
         text=True,
         timeout=120,

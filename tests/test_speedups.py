@@ -231,3 +231,51 @@ def test_outcome_state_dict_is_tensors_and_round_trips():
     b.load_state_dict(torch.load(buf, weights_only=False))
     assert len(b) == 10
     np.testing.assert_array_equal(b.x, a.x)
+
+
+# --- the whole loop: a seed's metric history, pinned ----------------------------------------------
+# Recorded before the domain / agent registries and the transition fields were introduced (issue
+# 13), which had to leave every number of a seed unchanged; they were bit-identical on the machine
+# that recorded them. The tolerance only admits another CPU's float rounding in the torch kernels:
+# any change in what is drawn, computed or fed back moves these numbers far more.
+PINNED_HISTORIES = {
+    ("robot-push-simple", "td3", "se"): {
+        "score": (3.2131710611671416e-05, 0.4701318696300222, 1.358888374172773),
+        "critic_loss": (3020.7059692382813, 2623.8036865234376, 2195.5772201538084),
+        "se_loss": (2.429429769515991, 2.4739396572113037, 2.444060802459717),
+        "env_steps": (30.0, 40.0, 50.0),
+    },
+    ("robot-push-simple", "td3", "gan-gcl"): {
+        "score": (-6.284643646603527e-05, 0.00015835684067377898, -0.0001258890880984076),
+        "critic_loss": (164.51311187744142, 137.72412109375, 98.47634887695312),
+        "se_loss": (2.4873757362365723, 2.4988605976104736, 2.454246759414673),
+    },
+    ("robot-push-simple", "sac", "se-nrs"): {
+        "score": (0.34859348949690117, 0.00017983202889038097, -9.096684035203584e-05),
+        "critic_loss": (2941.5226348876954, 4155.367114257812, 3971.608251953125),
+        "se_loss": (3.088043689727783, 2.8855276107788086, 2.77640962600708),
+    },
+    ("pacman", "sql", "se"): {
+        "critic_loss": (0.09314494108160337, 0.04384571245561043, 0.026590051936606567),
+        "se_loss": (1.9220391511917114, 1.9365335702896118, 2.291553258895874),
+        "env_steps": (43.0, 58.0, 73.0),
+    },
+}
+
+
+@pytest.mark.parametrize("domain, agent, variant", sorted(PINNED_HISTORIES))
+def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
+    tmp_path, domain, agent, variant
+):
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.train import train
+    from serlfd_cli.variants import get_variant
+
+    recipe = load_recipe(
+        recipe_path(domain, agent), profile="smoke", overrides=["train.episodes=3"]
+    )
+    rows = []
+    train(recipe, get_variant(variant), 5, tmp_path, progress=lambda ep, m: rows.append(m))
+    for key, pinned in PINNED_HISTORIES[(domain, agent, variant)].items():
+        got = tuple(row[key] for row in rows)
+        assert got == pytest.approx(pinned, rel=1e-4, abs=1e-9), key

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import gymnasium
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -131,11 +132,12 @@ class SQLfD(AgentBase):
         config: SQLConfig,
         x_shape: Sequence[int],
         z_dim: int,
-        n_actions: int,
+        action_space: gymnasium.spaces.Discrete,
         device: str | torch.device,
         generator: torch.Generator,
     ):
         self.config = c = config
+        n_actions = int(action_space.n)
         self.x_shape, self.z_dim, self.n_actions = tuple(x_shape), int(z_dim), int(n_actions)
         self.q = init_from_generator(
             QNetwork(x_shape, z_dim, n_actions, c.hidden, c.channels, c.kernels, c.strides),
@@ -217,3 +219,17 @@ class SQLfD(AgentBase):
             "margin_weight": self.margin_weight,
         }
         return self._finish(metrics, td1.detach().abs())
+
+
+def check_fits(config: SQLConfig, domain) -> None:
+    """The CNN must fit the domain's frames (a vector state takes no CNN)."""
+    if domain.state_shape is None or len(domain.state_shape) != 3:
+        return
+    _, h, w = domain.state_shape
+    for i, (k, s) in enumerate(zip(config.kernels, config.strides, strict=True)):
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise ValueError(
+                f"sql.kernels/sql.strides: conv layer {i + 1} (kernel {k}, stride {s}) does not "
+                f"fit the {domain.state_shape[1]} x {domain.state_shape[2]} {domain.title} frames"
+            )

@@ -58,6 +58,7 @@ import numpy as np
 from gymnasium import spaces
 
 from serlfd_cli.envs.predicates import PACMAN_PREDICATES, pacman_predicates
+from serlfd_cli.envs.registry import DomainSpec, register_domain
 
 Cell = tuple[int, int]
 
@@ -683,3 +684,35 @@ def find_expert_seeds(
     raise RuntimeError(
         f"only {len(seeds)} of {n} expert demos found in seeds {start}..{start + max_tries - 1}"
     )
+
+
+def capsule_eaten_with_ghost_near(collector) -> bool:
+    """Which scripted Pacman episodes become demonstrations: a success in which the capsule was
+    eaten while the ghost was near (SPEC 5: the demonstrator eats it hastily because the ghost
+    happens to be near). An episode where the expert ran out of patience and ate it with the
+    ghost far away is skipped like a failure."""
+    if not collector.success:
+        return False
+    p = np.stack(collector.ps)  # p[0] at reset, p[t] after step t
+    eaten = np.flatnonzero(p[:, 1] > 0)  # is_eat_capsule
+    return eaten.size > 0 and eaten[0] > 0 and bool(p[eaten[0] - 1, 0] > 0)  # ghost near before
+
+
+register_domain(
+    DomainSpec(
+        name="pacman",
+        env_id="serlfd/Pacman-v0",
+        entry_point="serlfd_cli.envs.pacman:PacmanEnv",  # a name: Minari stores env specs
+        predicate_names=PACMAN_PREDICATES,
+        action_space=spaces.Discrete(len(ACTION_NAMES)),
+        max_episode_steps=MAX_EPISODE_STEPS,
+        title="Pacman",
+        state_shape=(3 * FRAME_STACK, 36, 100),
+        state_dtype="uint8",
+        keymap=PACMAN_KEYMAP,
+        expert=pacman_expert_key,
+        demo_filter=capsule_eaten_with_ghost_near,
+        paper_panels={"sql": None},  # Fig. 3's last panel; the paper gives no table row
+        paper_demos=5,
+    )
+)

@@ -44,38 +44,6 @@ REMOVE_AND_PUSH_PREDICATES: tuple[str, ...] = tuple(
 )
 PACMAN_PREDICATES: tuple[str, ...] = ("is_ghost_nearby", "is_eat_capsule")
 
-PREDICATE_NAMES: dict[str, tuple[str, ...]] = {
-    "robot-push-simple": PUSH_SIMPLE_PREDICATES,
-    "robot-push": PUSH_PREDICATES,
-    "robot-remove-and-push": REMOVE_AND_PUSH_PREDICATES,
-    "pacman": PACMAN_PREDICATES,
-}
-
-# What a correct explanation says, per domain: each object's true predicate (the task's goal) and
-# the predicates that explain the one-layout demonstrations equally well but not the task (the
-# wrong colour and the locations). ``se_explanation_accuracy`` ranks each true predicate above its
-# own distractors; ``one_object`` is "some true predicate holds at the end of the episode".
-EXPLANATION_KEYS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
-    "robot-push-simple": (
-        ("block_at_yellow", ("block_at_blue",)),
-        ("ring_at_blue", ("ring_at_yellow",)),
-    ),
-    "robot-push": (
-        ("block_at_yellow", ("block_at_blue", "block_at_L1", "block_at_L2")),
-        ("ring_at_blue", ("ring_at_yellow", "ring_at_L1", "ring_at_L2")),
-    ),
-    "robot-remove-and-push": (
-        (
-            "is_cube_pushedTo_blue",
-            ("is_cube_pushedTo_yellow", "is_cube_pushedTo_L1", "is_cube_pushedTo_L2"),
-        ),
-        (
-            "is_cylinder_pushedTo_yellow",
-            ("is_cylinder_pushedTo_blue", "is_cylinder_pushedTo_L1", "is_cylinder_pushedTo_L2"),
-        ),
-    ),
-}
-
 GHOST_NEARBY_DISTANCE = 6  # Manhattan cells; "nearby" is strictly closer than this
 
 

@@ -8,7 +8,7 @@ importing the package (and the CLI) does not pull in matplotlib or MLflow.
 - ``plot_curves(df, minmax=False, smooth=1)``, ``save_figure(fig, out_stem)`` (``plots.curves``).
 - ``plot_diagnostics(df, smooth=20)`` (``plots.diagnostics``): the SE-Net diagnostics of one
   (domain, agent) over episodes, one colour per group of runs (label).
-- ``results_table(df)``, ``write_table(table, out_stem)``, ``PAPER_FINAL_SCORES`` (``plots.table``).
+- ``results_table(df)``, ``write_table(table, out_stem)``, ``paper_final_scores()`` (``plots.table``).
 - ``load_explanation(path)``, ``save_explanation(path, ...)``, ``plot_explanation(record, max_steps=8)``
   (``plots.explain``).
 - ``curves_command``, ``diagnostics_command``, ``table_command``, ``explain_command``
@@ -29,7 +29,7 @@ _EXPORTS = {
     "plot_diagnostics": "diagnostics",
     "results_table": "table",
     "write_table": "table",
-    "PAPER_FINAL_SCORES": "table",
+    "paper_final_scores": "table",
     "ExplanationRecord": "explain",
     "load_explanation": "explain",
     "save_explanation": "explain",

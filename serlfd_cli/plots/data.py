@@ -79,21 +79,20 @@ HISTORY_COLUMNS: list[str] = [
 ]
 GROUP_KEYS: list[str] = ["domain", "agent", "variant"]
 
-# The paper's panel order (its Fig. 3 reading order, then the discrete domain).
-PANEL_ORDER: tuple[tuple[str, str], ...] = (
-    ("robot-push-simple", "td3"),
-    ("robot-push", "td3"),
-    ("robot-remove-and-push", "td3"),
-    ("robot-push-simple", "sac"),
-    ("robot-push", "sac"),
-    ("pacman", "sql"),
-)
-DOMAIN_TITLES: dict[str, str] = {
-    "robot-push-simple": "Robot-Push-Simple",
-    "robot-push": "Robot-Push",
-    "robot-remove-and-push": "Robot-Remove-and-Push",
-    "pacman": "Pacman",
-}
+
+def panel_order() -> list[tuple[str, str]]:
+    """The paper's panels in its Fig. 3 reading order: by agent, then by domain."""
+    from serlfd_cli.agents import AGENTS
+    from serlfd_cli.envs import DOMAINS
+
+    return [(d, a) for a in AGENTS for d, spec in DOMAINS.items() if a in spec.paper_panels]
+
+
+def domain_title(domain: str) -> str:
+    """``robot-push`` -> ``Robot-Push``; an unregistered name as it is."""
+    from serlfd_cli.envs import DOMAINS
+
+    return DOMAINS[domain].title if domain in DOMAINS else domain
 
 
 def store_uri(tracking_uri: str | Path) -> str:
@@ -285,7 +284,7 @@ def aligned(group: pd.DataFrame, column: str = "score_100") -> pd.DataFrame:
 def panel_keys(df: pd.DataFrame) -> list[tuple[str, str]]:
     """The (domain, agent) pairs in df, in the paper's order; unknown pairs after, sorted."""
     present = {tuple(k) for k in df[["domain", "agent"]].drop_duplicates().itertuples(index=False)}
-    ordered = [k for k in PANEL_ORDER if k in present]
+    ordered = [k for k in panel_order() if k in present]
     return ordered + sorted(present - set(ordered))
 
 
@@ -318,14 +317,15 @@ def variant_colour(variant: str) -> str | None:
 
 def agent_title(agent: str) -> str:
     """``td3`` -> ``TD3fD`` (the RLfD agent's name in the paper)."""
-    from serlfd_cli.variants import AGENT_LABELS
+    from serlfd_cli.agents import AGENTS
 
-    return f"{AGENT_LABELS.get(agent.lower(), agent.upper())}fD"
+    spec = AGENTS.get(agent.lower())
+    return spec.title if spec is not None else f"{agent.upper()}fD"
 
 
 def panel_title(domain: str, agent: str) -> str:
     """``Robot-Push-Simple (TD3fD)``."""
-    return f"{DOMAIN_TITLES.get(domain, domain)} ({agent_title(agent)})"
+    return f"{domain_title(domain)} ({agent_title(agent)})"
 
 
 def require_columns(df: pd.DataFrame, columns: Iterable[str], what: str) -> None:
@@ -339,7 +339,8 @@ def require_columns(df: pd.DataFrame, columns: Iterable[str], what: str) -> None
 __all__ = [
     "HISTORY_COLUMNS",
     "METRICS",
-    "PANEL_ORDER",
+    "panel_order",
+    "domain_title",
     "aligned",
     "load_histories",
     "panel_keys",

@@ -272,12 +272,12 @@ def _text_width_in(texts, fontsize: float) -> float:
 
 
 def _title(record: ExplanationRecord) -> str:
-    from serlfd_cli.plots.data import DOMAIN_TITLES, variant_label
+    from serlfd_cli.plots.data import domain_title, variant_label
 
     meta = record.meta
     parts = []
     if "domain" in meta:
-        parts.append(DOMAIN_TITLES.get(str(meta["domain"]), str(meta["domain"])))
+        parts.append(domain_title(str(meta["domain"])))
     if "variant" in meta:
         parts.append(variant_label(str(meta["variant"]), str(meta.get("agent", ""))))
     elif "agent" in meta:

@@ -19,7 +19,7 @@ Definitions (one group = the runs of one domain, agent and variant; one run per 
   interval does not depend on which other groups are in the table. One run: the interval is that
   score.
 - **paper**: the approximate final score read off the paper's figure (SPEC section 8,
-  ``PAPER_FINAL_SCORES``); NaN where the paper gives none (Pacman).
+  ``paper_final_scores()``); NaN where the paper gives none (Pacman).
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ import numpy as np
 import pandas as pd
 
 from serlfd_cli.plots.data import (
-    DOMAIN_TITLES,
     agent_title,
     aligned,
+    domain_title,
     panel_keys,
     require_columns,
     variant_keys,
@@ -45,21 +45,23 @@ BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 20240220
 CI_LEVEL = 0.95
 
-# SPEC section 8: approximate final scores read off the paper's Fig. 3.
-_PAPER_ROWS: dict[tuple[str, str], tuple[float, float, float, float, float]] = {
-    # (domain, agent): rlfd, se, se-nu, se-nrs, gan-gcl
-    ("robot-push-simple", "td3"): (1.0, 37.0, 23.0, 41.0, 6.0),
-    ("robot-push", "td3"): (0.5, 29.0, 4.0, 28.0, 3.0),
-    ("robot-remove-and-push", "td3"): (3.5, 11.0, 0.0, 13.0, 0.0),
-    ("robot-push-simple", "sac"): (39.5, 35.0, 26.0, 29.0, 1.0),
-    ("robot-push", "sac"): (4.5, 29.0, 4.5, 13.0, 4.0),
-}
+# SPEC section 8: approximate final scores read off the paper's Fig. 3 (each domain's
+# ``paper_panels``), in this order of variants.
 _PAPER_VARIANTS = ("rlfd", "se", "se-nu", "se-nrs", "gan-gcl")
-PAPER_FINAL_SCORES: dict[tuple[str, str, str], float] = {
-    (domain, agent, variant): value
-    for (domain, agent), row in _PAPER_ROWS.items()
-    for variant, value in zip(_PAPER_VARIANTS, row, strict=True)
-}
+
+
+def paper_final_scores() -> dict[tuple[str, str, str], float]:
+    """(domain, agent, variant) -> the paper's final score, for every registered domain."""
+    from serlfd_cli.envs import DOMAINS
+
+    return {
+        (domain, agent, variant): value
+        for domain, spec in DOMAINS.items()
+        for agent, row in spec.paper_panels.items()
+        if row is not None
+        for variant, value in zip(_PAPER_VARIANTS, row, strict=True)
+    }
+
 
 TABLE_COLUMNS = [
     "domain",
@@ -150,6 +152,7 @@ def results_table(df: pd.DataFrame) -> pd.DataFrame:
     """
     require_columns(df, ["domain", "agent", "variant", "run_id", "episode", "score_100"], "table")
     rows = []
+    paper = paper_final_scores()
     for domain, agent in panel_keys(df):
         panel = df[(df["domain"] == domain) & (df["agent"] == agent)]
         for variant in variant_keys(panel["variant"].unique()):
@@ -171,7 +174,7 @@ def results_table(df: pd.DataFrame) -> pd.DataFrame:
                     "iqm": interquartile_mean(x),
                     "ci_low": low,
                     "ci_high": high,
-                    "paper": PAPER_FINAL_SCORES.get((domain, agent, variant), float("nan")),
+                    "paper": paper.get((domain, agent, variant), float("nan")),
                 }
             )
     return pd.DataFrame(rows, columns=TABLE_COLUMNS)
@@ -204,7 +207,7 @@ def to_markdown(table: pd.DataFrame) -> str:
         std = "" if math.isnan(r.std) else f" ± {r.std:.2f}"
         paper = "–" if math.isnan(r.paper) else f"~{r.paper:g}"
         cells = [
-            DOMAIN_TITLES.get(r.domain, r.domain),
+            domain_title(r.domain),
             agent_title(r.agent),
             r.label,
             str(r.n_seeds),

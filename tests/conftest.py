@@ -1,0 +1,76 @@
+"""What many test files share: the `serlfd` command (as a subprocess and in-process), the smoke
+recipe, and one torch thread per test (the tests run on 2 cores; one thread is the fastest there
+and keeps CPU results independent of the machine's thread count)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+# The real `serlfd` console script, as a command line for subprocess / pty tests.
+SERLFD = [
+    sys.executable,
+    "-c",
+    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
+]
+# `serlfd train` of one short seed: the smoke profile, one thread, nothing tracked.
+SMOKE_TRAIN = ["train", "--profile", "smoke", "--threads", "1", "--no-track"]
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture
+def serlfd_command() -> list[str]:
+    """The `serlfd` command line, for a subprocess or a pseudo-terminal (add the arguments)."""
+    return list(SERLFD)
+
+
+@pytest.fixture
+def serlfd():
+    """``serlfd(*args, timeout=300, **kwargs)``: run the CLI in a subprocess, output captured."""
+
+    def run(*args, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*SERLFD, *map(str, args)], capture_output=True, text=True, timeout=timeout, **kwargs
+        )
+
+    return run
+
+
+@pytest.fixture
+def smoke_train() -> list[str]:
+    """The arguments of `serlfd train` for one short seed (add --domain and the rest)."""
+    return list(SMOKE_TRAIN)
+
+
+@pytest.fixture
+def cli():
+    """``cli(*args)``: invoke the CLI in this process (so that what a test registers is seen)."""
+    from serlfd_cli.cli import app
+
+    def invoke(*args):
+        return CliRunner().invoke(app, [str(a) for a in args])
+
+    return invoke
+
+
+@pytest.fixture
+def smoke_recipe():
+    """``smoke_recipe(domain, agent, *overrides)``: the smoke profile, without Rerun recording."""
+    from serlfd_cli.recipes import load_recipe, recipe_path
+
+    def load(domain: str = "robot-push-simple", agent: str = "td3", *overrides: str):
+        return load_recipe(
+            recipe_path(domain, agent),
+            profile="smoke",
+            overrides=["tracking.rerun_every=0", *overrides],
+        )
+
+    return load
