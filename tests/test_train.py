@@ -1,13 +1,10 @@
 """`serlfd train` on the smoke profile for every (domain, agent, variant) the paper uses."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 import torch
 
-from serlfd_cli.recipes import load_recipe, recipe_path
+from serlfd_cli.recipes import recipe_path
 from serlfd_cli.train import Trainer, train
 from serlfd_cli.variants import VARIANTS, get_variant
 
@@ -19,26 +16,12 @@ PANELS = [
     ("robot-push", "sac"),
     ("pacman", "sql"),
 ]
-CLI = [sys.executable, "-c", "from serlfd_cli.cli import main; main()"]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
-
-
-def smoke(domain="robot-push-simple", agent="td3", *overrides):
-    return load_recipe(
-        recipe_path(domain, agent),
-        profile="smoke",
-        overrides=["tracking.rerun_every=0", *overrides],
-    )
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 @pytest.mark.parametrize("domain, agent", PANELS)
-def test_smoke_training_finishes(tmp_path, domain, agent, variant):
-    recipe = smoke(domain, agent)
+def test_smoke_training_finishes(tmp_path, domain, agent, variant, smoke_recipe):
+    recipe = smoke_recipe(domain, agent)
     trainer_metrics = []
     summary = train(
         recipe,
@@ -61,8 +44,8 @@ def _history(rows):
     return [{k: v for k, v in m.items() if k != "steps_per_second"} for _, m in rows]
 
 
-def test_same_seed_same_numbers(tmp_path):
-    recipe = smoke()
+def test_same_seed_same_numbers(tmp_path, smoke_recipe):
+    recipe = smoke_recipe()
     a, b = [], []
     train(
         recipe,
@@ -90,9 +73,9 @@ def test_same_seed_same_numbers(tmp_path):
     assert _history(a) != _history(c)
 
 
-def test_shaped_reward_uses_current_senet(tmp_path):
+def test_shaped_reward_uses_current_senet(tmp_path, smoke_recipe):
     """Shaping is recomputed at sampling time: changing the SE-Net changes the batch's rewards."""
-    recipe = smoke("robot-push-simple", "td3", "shaping.nonpositive=false")
+    recipe = smoke_recipe("robot-push-simple", "td3", "shaping.nonpositive=false")
     trainer = Trainer(recipe, get_variant("se"), seed=5, run_dir=tmp_path)
     trainer.setup()
     state = trainer.rng.np.bit_generator.state
@@ -107,36 +90,19 @@ def test_shaped_reward_uses_current_senet(tmp_path):
     assert not torch.allclose(batch1.z, batch2.z)  # u is in the state of the +SE variant
 
 
-def test_rlfd_state_and_reward_have_no_utilities(tmp_path):
-    trainer = Trainer(smoke(), get_variant("rlfd"), seed=5, run_dir=tmp_path)
+def test_rlfd_state_and_reward_have_no_utilities(tmp_path, smoke_recipe):
+    trainer = Trainer(smoke_recipe(), get_variant("rlfd"), seed=5, run_dir=tmp_path)
     trainer.setup()
     batch, idx = trainer.agent_batch(8)
     assert batch.z.shape[1] == len(trainer.predicate_names)
     torch.testing.assert_close(batch.r1, torch.as_tensor(trainer.replay.r[idx]))
 
 
-def test_cli_train_smoke_and_bad_recipe(tmp_path):
-    ok = subprocess.run(
-        CLI
-        + [
-            "train",
-            "--domain",
-            "robot-push-simple",
-            "--agent",
-            "td3",
-            "--variant",
-            "rlfd",
-            "--profile",
-            "smoke",
-            "--results",
-            str(tmp_path),
-            "--seed",
-            "1",
-            "--no-track",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+def test_cli_train_smoke_and_bad_recipe(tmp_path, serlfd, smoke_train):
+    ok = serlfd(
+        *smoke_train,
+        *("--domain", "robot-push-simple", "--agent", "td3", "--variant", "rlfd"),
+        *("--results", tmp_path, "--seed", "1"),
     )
     assert ok.returncode == 0, ok.stderr
     assert "final 100-episode score" in ok.stderr
@@ -146,17 +112,10 @@ def test_cli_train_smoke_and_bad_recipe(tmp_path):
         .read_text()
         .replace("  batch_size: 64", "  batch_size: lots")
     )
-    err = subprocess.run(
-        CLI + ["train", "--domain", "robot-push", "--recipe", str(bad), "--profile", "paper"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    err = serlfd("train", "--domain", "robot-push", "--recipe", bad, "--profile", "paper")
     assert err.returncode == 2
     lines = err.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and "train.batch_size" in lines[0]
-    unknown = subprocess.run(
-        CLI + ["train", "--domain", "atari"], capture_output=True, text=True, timeout=120
-    )
+    unknown = serlfd("train", "--domain", "atari")
     assert unknown.returncode == 2 and "unknown domain 'atari'" in unknown.stderr
     assert "Traceback" not in err.stderr + unknown.stderr
