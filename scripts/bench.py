@@ -261,7 +261,7 @@ class OursArm(Arm):
         self.agent, self.variant, self.s, self.run_dir = agent, variant, s, run_dir
 
     def _prepare(self) -> None:
-        from serlfd_cli.train import Trainer
+        from serlfd_cli.trainer import Trainer
         from serlfd_cli.variants import get_variant
 
         recipe = load(self.agent, self.s)
@@ -989,8 +989,9 @@ def run_tracking(s: Settings, tmp: Path, log) -> Check:
 def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
     """Fresh process: a paper-setting TD3fD+SE trainer with full buffers, updates, a checkpoint."""
     configure_torch()
+    from serlfd_cli.checkpoints import save_checkpoint
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.train import Trainer, save_checkpoint
+    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     def rss() -> float:

@@ -106,9 +106,9 @@ def plan(
     threads: int | None = None,
 ) -> tuple[list[Job], list[tuple[str, int, str]], str]:
     """Find the parent run and decide, per cell, skip / resume / fresh. Returns (jobs, skipped, parent)."""
+    from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT
     from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
     from serlfd_cli.tracking.mlflow import MlflowTracker, experiment_name, find_run, with_retry
-    from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT
 
     tracker = MlflowTracker(results=results, tracking_uri=tracking_uri)
     digest = recipe.digest()
@@ -253,8 +253,8 @@ def ablate(
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
+    from serlfd_cli.checkpoints import check_writable
     from serlfd_cli.runner import resolve_device
-    from serlfd_cli.train import check_writable
 
     # Every argument is checked before anything is written: no store, no parent run, no run folder.
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)

@@ -19,7 +19,7 @@ import torch
 
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.train import Trainer
+from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 CALIBRATION_STEPS = 60  # longer episodes are cut to this while calibrating

@@ -66,7 +66,7 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
 
 def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
     """The recipe and the ``run.json`` record of a run folder; SerlfdError when it is not one."""
-    from serlfd_cli.train import RUN_INFO
+    from serlfd_cli.checkpoints import RUN_INFO
 
     try:
         info = json.loads((run_dir / RUN_INFO).read_text())
@@ -128,13 +128,13 @@ def run_training(
 
     ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own).
     ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.progress``)."""
-    from serlfd_cli.train import (
+    from serlfd_cli.checkpoints import (
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
         check_writable,
         load_checkpoint,
-        train,
     )
+    from serlfd_cli.train import train
 
     device = resolve_device(device)
     # Every argument is checked before anything is written (no results folder, store or run folder).

@@ -603,7 +603,7 @@ def test_sac_log_q_of_a_keyboard_action_is_moderate():
     import torch
 
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.train import Trainer
+    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     recipe = load_recipe(recipe_path("robot-push-simple", "sac"), profile="smoke")

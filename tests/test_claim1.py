@@ -13,7 +13,8 @@ from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.replay import OutcomeBuffer
-from serlfd_cli.train import Trainer, train
+from serlfd_cli.train import train
+from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 
@@ -282,7 +283,7 @@ def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
     """Two grids started at once (scripts/claim1.py runs two) each probe the folder."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from serlfd_cli.train import check_writable
+    from serlfd_cli.checkpoints import check_writable
 
     with ThreadPoolExecutor(4) as pool:
         list(pool.map(lambda _: check_writable(tmp_path), range(200)))

@@ -55,13 +55,13 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from mlflow.tracking import MlflowClient
 
+from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_checkpoint
 from serlfd_cli.cli import main
 from serlfd_cli.demos import DEMOS_ROOT, episode_paths, load_demos, load_trajectory
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.recipes import AGENTS, PROFILES, RECIPES_DIR, load_recipe, recipe_path
 from serlfd_cli.tracking import KIND_TAG, RESUMED_TAG, SEED_TAG, VARIANT_TAG
-from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_checkpoint
 from serlfd_cli.variants import VARIANTS
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -9,13 +9,14 @@ import time
 import pytest
 from mlflow.tracking import MlflowClient
 
+from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.tracking import RERUN_PATH_TAG, RUN_DIR_TAG
 from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.tracking.rerun import read_recording
-from serlfd_cli.train import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint, train
+from serlfd_cli.train import train
 from serlfd_cli.variants import get_variant
 
 LONG = [

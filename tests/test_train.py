@@ -1,11 +1,15 @@
 """`serlfd train` on the smoke profile for every (domain, agent, variant) the paper uses."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
 
 from serlfd_cli.recipes import recipe_path
-from serlfd_cli.train import Trainer, train
+from serlfd_cli.train import train
+from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import VARIANTS, get_variant
 
 PANELS = [
@@ -119,3 +123,14 @@ def test_cli_train_smoke_and_bad_recipe(tmp_path, serlfd, smoke_train):
     unknown = serlfd("train", "--domain", "atari")
     assert unknown.returncode == 2 and "unknown domain 'atari'" in unknown.stderr
     assert "Traceback" not in err.stderr + unknown.stderr
+
+
+def test_the_algorithm_imports_no_tracking_and_no_plotting():
+    code = (
+        "import sys, serlfd_cli.trainer, serlfd_cli.checkpoints\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'rerun', 'matplotlib')"
+        " or m.startswith(('serlfd_cli.tracking', 'serlfd_cli.plots'))))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
