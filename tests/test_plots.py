@@ -23,6 +23,7 @@ import pandas as pd
 import pytest
 import typer
 from matplotlib.colors import to_rgba
+from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from serlfd_cli.errors import SerlfdError
@@ -257,6 +258,23 @@ def test_plot_curves_panels_lines_and_legends(store, histories):
     # the short seed cuts the Robot-Push TD3fD+SE curve to its 24 episodes
     se = next(ln for ln in axes[0].get_lines() if ln.get_gid() == "se")
     assert len(se.get_xdata()) == SHORT[4]
+
+
+def test_configurations_of_one_variant_get_colours_of_their_own(histories):
+    """A labelled configuration (``se-literal``) never shares its variant's colour, nor another's."""
+    panel = histories[(histories.domain == "robot-push") & (histories.agent == "td3")].copy()
+    literal = panel[panel.variant == "se"].copy()
+    literal["variant"], literal["base_variant"] = "se-literal", "se"
+    stepcost = panel[panel.variant == "rlfd"].copy()
+    stepcost["variant"], stepcost["base_variant"] = "rlfd-stepcost", "rlfd"
+    fig = plot_curves(pd.concat([panel.assign(base_variant=panel.variant), literal, stepcost]))
+    lines = {ln.get_gid(): to_rgba(ln.get_color()) for ln in fig.axes[0].get_lines()}
+    assert lines["se"] == to_rgba(VARIANTS["se"].colour)
+    assert lines["rlfd"] == to_rgba(VARIANTS["rlfd"].colour)
+    assert len(set(lines.values())) == len(lines) >= 4
+    for label in ("se-literal", "rlfd-stepcost"):  # not a shade of a colour in use either
+        others = [np.array(c[:3]) for g, c in lines.items() if g != label]
+        assert min(np.linalg.norm(np.array(lines[label][:3]) - o) for o in others) >= 0.45
 
 
 def _band_bounds(band, x):
@@ -741,3 +759,15 @@ def test_bootstrap_difference_ci_brackets_the_difference():
     assert 15.0 < low < d < high < 35.0
     same = bootstrap_difference_ci(np.array([1.0, 1.0]), np.array([1.0, 1.0]))
     assert same == (0.0, 0.0, 0.0)
+
+
+def test_the_same_figure_saves_to_the_same_bytes(tmp_path):
+    def save(stem):
+        fig = Figure()
+        fig.subplots().plot([1, 2, 3])
+        return [p.read_bytes() for p in save_figure(fig, tmp_path / stem)]
+
+    first = save("a")
+    pdf = first[1]
+    assert b"CreationDate" not in pdf
+    assert save("b") == first

@@ -22,10 +22,10 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from serlfd_cli.plots.data import (
     aligned,
+    label_colours,
     panel_keys,
     panel_title,
     require_columns,
-    variant_colour,
     variant_keys,
     variant_label,
 )
@@ -66,6 +66,14 @@ def _episode_ticks(x: float, _pos: int) -> str:
     return f"{x:g}"
 
 
+def _base_variants(panel: pd.DataFrame) -> dict[str, str]:
+    """Each label's variant, where its runs share one (``base_variant``, from ``load_histories``)."""
+    if "base_variant" not in panel.columns:
+        return {}
+    bases = panel.groupby("variant")["base_variant"].agg(lambda b: set(b.dropna().astype(str)))
+    return {label: next(iter(b)) for label, b in bases.items() if len(b) == 1}
+
+
 def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figure:
     """The learning-curve figure from ``load_histories`` output.
 
@@ -79,7 +87,8 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
         a Figure with one Axes per (domain, agent) present, in the paper's order (Push-Simple TD3,
         Push TD3, Remove-and-Push TD3, Push-Simple SAC, Push SAC, Pacman SQL), titled e.g.
         "Robot-Push-Simple (TD3fD)". Per variant present: a line labelled ``Variant.label_for(agent)``
-        (gid ``"<variant>"``) in the variant's colour whose y-data is the mean over seeds on the
+        (gid ``"<variant>"``) in the variant's colour (``label_colours``: a configuration's
+        label gets its own) whose y-data is the mean over seeds on the
         episodes all seeds reached, and a band (gid ``"<variant>:band"``). Curves over seeds of
         different lengths are cut to the shortest (see ``curve_stats``).
     """
@@ -95,13 +104,15 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
     for ax, (domain, agent) in zip(axes.flat, panels, strict=False):
         panel = df[(df["domain"] == domain) & (df["agent"] == agent)]
         n_seeds = []
-        for variant in variant_keys(panel["variant"].unique()):
+        labels = variant_keys(panel["variant"].unique())
+        colours = label_colours(labels, _base_variants(panel))
+        for variant in labels:
             stats = curve_stats(panel[panel["variant"] == variant], smooth=smooth, minmax=minmax)
             if stats.empty:
                 continue
             n_seeds.append(int(stats["n"].iloc[0]))
             x = stats.index.to_numpy(dtype=float)
-            colour = variant_colour(variant)
+            colour = colours[variant]
             (line,) = ax.plot(
                 x,
                 stats["mean"].to_numpy(),
@@ -175,7 +186,8 @@ def save_figure(fig: Figure, out_stem: Path | str) -> list[Path]:
     """Write ``<out_stem>.png`` (dpi 150) and ``<out_stem>.pdf``; returns the two paths.
 
     The stem keeps any dots in its name (``curves.paper`` gives ``curves.paper.png``); folders are
-    created; each file is written to a temporary name first and then renamed into place.
+    created; each file is written to a temporary name first and then renamed into place. The
+    same figure gives the same bytes (the PDF carries no creation date).
     """
     out_stem = Path(out_stem)
     out_stem.parent.mkdir(parents=True, exist_ok=True)
@@ -184,7 +196,9 @@ def save_figure(fig: Figure, out_stem: Path | str) -> list[Path]:
         path = out_stem.with_name(f"{out_stem.name}.{ext}")
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
-            fig.savefig(tmp, format=ext, dpi=150)
+            # no creation date in the PDF: the same figure gives the same bytes, and git no churn
+            metadata = {"CreationDate": None} if ext == "pdf" else None
+            fig.savefig(tmp, format=ext, dpi=150, metadata=metadata)
             tmp.replace(path)
         finally:
             tmp.unlink(missing_ok=True)
