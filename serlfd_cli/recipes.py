@@ -148,11 +148,6 @@ class Recipe(BaseModel):
     def agent_config(self) -> BaseModel:
         return getattr(self, self.agent)
 
-    def sections(self) -> dict[str, Any]:
-        """Every setting as plain data, without the agent sections left empty."""
-        data = self.model_dump(mode="json")
-        return {k: v for k, v in data.items() if not (k in AGENTS and v is None)}
-
     def digest(self) -> str:
         """A short hash of every resolved setting: tracked runs are reused only when it matches."""
         data = self.model_dump(mode="json")

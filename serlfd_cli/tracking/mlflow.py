@@ -94,8 +94,6 @@ class RecipeLike(Protocol):
 
     def flat_params(self) -> dict[str, Any]: ...
 
-    def sections(self) -> dict[str, Any]: ...
-
     def model_dump(self, *args: Any, **kwargs: Any) -> dict[str, Any]: ...
 
 
@@ -324,7 +322,9 @@ def _chunks(items: Sequence[T], size: int) -> Iterator[Sequence[T]]:
 
 def recipe_yaml(recipe: RecipeLike, variant: str, seed: int, profile: str) -> str:
     """The fully resolved recipe as YAML; ``load_recipe`` reads it back to the same Recipe."""
-    data = recipe.sections()
+    data = recipe.model_dump(mode="json")
+    # Validation fills the active agent's section; the other agents' sections are None.
+    data = {k: v for k, v in data.items() if v is not None}
     header = (
         f"# serlfd {serlfd_cli.__version__}: fully resolved recipe of one run\n"
         f"# variant: {variant}  seed: {seed}  profile: {profile}  git: {git_state()[0]}\n"
