@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -18,6 +22,28 @@ from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import Variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (what a scheduler sends) stops training as Ctrl-C does: the run ends KILLED with
+    its last checkpoint, the tracker's spool keeps what is unsent. Later SIGTERMs are ignored so
+    that the clean-up is not cut short (SIGKILL still ends it). Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hits = []
+
+    def handler(signum, frame):
+        hits.append(signum)
+        if len(hits) == 1:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def resolve_device(device: str) -> str:
@@ -101,9 +127,23 @@ def check_resume_target(ref: str, results: Path, tracking_uri: str | None, track
 def make_tracker(results: Path, tracking_uri: str | None, track: bool):
     if not track:
         return None
-    from serlfd_cli.tracking.mlflow import MlflowTracker
+    from serlfd_cli.tracking.mlflow import TRAIN_HINT, MlflowTracker
 
-    return MlflowTracker(results=results, tracking_uri=tracking_uri)
+    return MlflowTracker(results=results, tracking_uri=tracking_uri, hint=TRAIN_HINT)
+
+
+@contextlib.contextmanager
+def removed_if_refused(results: Path) -> Iterator[None]:
+    """A results folder this command creates is removed again when the command is refused
+    before it wrote anything there (a tracking store it cannot open): it stays only empty."""
+    existed = results.exists()
+    try:
+        yield
+    except SerlfdError:
+        if not existed:
+            with contextlib.suppress(OSError):
+                results.rmdir()  # only when empty
+        raise
 
 
 def run_training(
@@ -128,14 +168,6 @@ def run_training(
 
     ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own).
     ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.progress``)."""
-    from serlfd_cli.checkpoints import (
-        CHECKPOINT,
-        PREVIOUS_CHECKPOINT,
-        check_writable,
-        load_checkpoint,
-    )
-    from serlfd_cli.train import train
-
     device = resolve_device(device)
     # Every argument is checked before anything is written (no results folder, store or run folder).
     if threads is not None and threads < 1:
@@ -146,10 +178,24 @@ def run_training(
     torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(threads)
-    check_writable(Path(results))
-    if resume is not None:
-        check_resume_target(resume, results, tracking_uri, track)
-    tracker = make_tracker(results, tracking_uri, track)
+    if track:  # a server that does not answer is one line now, before anything is written
+        from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
+
+        probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
+    # (after the probe: importing the trainer takes seconds)
+    from serlfd_cli.checkpoints import (
+        CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
+        check_writable,
+        load_checkpoint,
+    )
+    from serlfd_cli.train import train
+
+    with removed_if_refused(Path(results)):
+        check_writable(Path(results))
+        if resume is not None:
+            check_resume_target(resume, results, tracking_uri, track)
+        tracker = make_tracker(results, tracking_uri, track)
     if resume is not None:
         run_dir = resolve_resume(resume, results, tracker)
         recipe, info = read_run_info(run_dir)
@@ -201,20 +247,28 @@ def run_training(
             if reporter is not None:
                 reporter.episode(episode, metrics)
 
-        summary = train(
-            recipe,
-            variant,
-            seed,
-            run_dir,
-            profile=profile,
-            device=device,
-            tracker=tracker,
-            parent_run_id=parent_run_id,
-            resume=resume is not None,
-            progress=progress,
-            label=label,
-            demos=demos,
-        )
+        try:
+            summary = train(
+                recipe,
+                variant,
+                seed,
+                run_dir,
+                profile=profile,
+                device=device,
+                tracker=tracker,
+                parent_run_id=parent_run_id,
+                resume=resume is not None,
+                progress=progress,
+                label=label,
+                demos=demos,
+            )
+        except KeyboardInterrupt:
+            if (run_dir / CHECKPOINT).exists() or (run_dir / PREVIOUS_CHECKPOINT).exists():
+                console.print(
+                    f"stopped: {run_dir} keeps its last checkpoint; resume with: "
+                    f"serlfd train --resume {run_dir}"
+                )
+            raise
     if reporter is not None:
         reporter.finish(summary)
     where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"

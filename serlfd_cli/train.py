@@ -119,7 +119,7 @@ def _resume(recipe, variant, seed, run_dir, device, tracker) -> tuple[Trainer, i
     trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=info.get("demos"))
     state, _ = load_checkpoint(run_dir)
     trainer.load_state_dict(state)
-    return trainer, 0 if tracker is None else tracker.resume(info["run_id"])
+    return trainer, 0 if tracker is None else tracker.resume(info["run_id"], spool_dir=run_dir)
 
 
 def _start(
@@ -132,7 +132,13 @@ def _start(
     run_id = None
     if tracker is not None:
         run_id = tracker.start(
-            recipe, variant.name, seed, profile, parent_run_id=parent_run_id, label=label
+            recipe,
+            variant.name,
+            seed,
+            profile,
+            parent_run_id=parent_run_id,
+            label=label,
+            spool_dir=run_dir,
         )
         tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()})
     info = {

@@ -1,15 +1,20 @@
 """What many test files share: the `serlfd` command (as a subprocess and in-process), the smoke
 recipe, and one torch thread per test (the tests run on 2 cores; one thread is the fastest there
-and keeps CPU results independent of the machine's thread count)."""
+and keeps CPU results independent of the machine's thread count); and the session-wide report of
+how many fuzz examples ran, and with what outcome (see fuzzing.py)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
 from typer.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).parent))
+import fuzzing  # noqa: E402
 
 # The real `serlfd` console script, as a command line for subprocess / pty tests.
 SERLFD = [
@@ -74,3 +79,30 @@ def smoke_recipe():
         )
 
     return load
+
+
+# --------------------------------------------------------------------------------------------------
+# Fuzzing: how many examples ran, and with what outcome
+
+_OUTCOMES: dict[str, str] = {}
+
+
+def pytest_runtest_logreport(report) -> None:
+    if "fuzz" in report.keywords and (report.when == "call" or report.outcome != "passed"):
+        _OUTCOMES[report.nodeid] = report.outcome
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if not fuzzing.TRIED:
+        return
+    counts = ", ".join(f"{target} {n:,}" for target, n in sorted(fuzzing.TRIED.items()))
+    failed = sorted(node for node, outcome in _OUTCOMES.items() if outcome == "failed")
+    outcome = (
+        f"{len(failed)} of {len(_OUTCOMES)} property tests FAILED ({', '.join(failed)}); "
+        "hypothesis printed the falsifying example above"
+        if failed
+        else f"all {len(_OUTCOMES)} property tests passed"
+    )
+    terminalreporter.write_line(
+        f"fuzz: {sum(fuzzing.TRIED.values()):,} examples ({counts}); {outcome}"
+    )
