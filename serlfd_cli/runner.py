@@ -92,7 +92,7 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
 
 def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
     """The recipe and the ``run.json`` record of a run folder; SerlfdError when it is not one."""
-    from serlfd_cli.train import RUN_INFO
+    from serlfd_cli.checkpoints import RUN_INFO
 
     try:
         info = json.loads((run_dir / RUN_INFO).read_text())
@@ -182,13 +182,14 @@ def run_training(
         from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
 
         probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
-    from serlfd_cli.train import (  # (after the probe: importing the trainer takes seconds)
+    # (after the probe: importing the trainer takes seconds)
+    from serlfd_cli.checkpoints import (
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
         check_writable,
         load_checkpoint,
-        train,
     )
+    from serlfd_cli.train import train
 
     with removed_if_refused(Path(results)):
         check_writable(Path(results))

@@ -6,20 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from serlfd_cli.envs.predicates import EXPLANATION_KEYS, PREDICATE_NAMES
+from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.replay import OutcomeBuffer
-from serlfd_cli.train import Trainer, train
+from serlfd_cli.train import train
+from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
 
 
 def smoke(domain="robot-push-simple", *overrides):
@@ -80,9 +76,9 @@ def test_explanation_accuracy_ranks_true_above_distractors():
 
 
 def test_explanation_keys_name_real_predicates():
-    for domain, keys in EXPLANATION_KEYS.items():
-        names = set(PREDICATE_NAMES[domain])
-        for true, distractors in keys:
+    for spec in DOMAINS.values():
+        names = set(spec.predicate_names)
+        for true, distractors in spec.explanation_keys or ():
             assert true in names and set(distractors) <= names and true not in distractors
 
 
@@ -287,7 +283,7 @@ def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
     """Two grids started at once (scripts/claim1.py runs two) each probe the folder."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from serlfd_cli.train import check_writable
+    from serlfd_cli.checkpoints import check_writable
 
     with ThreadPoolExecutor(4) as pool:
         list(pool.map(lambda _: check_writable(tmp_path), range(200)))

@@ -408,7 +408,7 @@ def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int
 
 def checkpoint_episode(run_dir: Path) -> int:
     """The episode of the newest checkpoint (run.json's neighbour), from its mtime-ordered copy."""
-    from serlfd_cli.train import load_checkpoint
+    from serlfd_cli.checkpoints import load_checkpoint
 
     state, _ = load_checkpoint(run_dir)
     return int(state["episode"])
@@ -838,8 +838,8 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
 )
 def test_interrupt_stops_the_grid_cleanly(tmp_path, executor, how):
     from serlfd_cli.ablate import plan
+    from serlfd_cli.checkpoints import load_checkpoint
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.train import load_checkpoint
 
     results = tmp_path / "results"
     uri = f"sqlite:///{results.resolve()}/mlflow.db"

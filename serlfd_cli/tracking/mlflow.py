@@ -460,7 +460,7 @@ def recipe_yaml(recipe: RecipeLike, variant: str, seed: int, profile: str) -> st
     """The fully resolved recipe as YAML; ``load_recipe`` reads it back to the same Recipe."""
     data = recipe.model_dump(mode="json")
     # Validation fills the active agent's section; the other agents' sections are None.
-    data = {k: v for k, v in data.items() if not (k in ("td3", "sac", "sql") and v is None)}
+    data = {k: v for k, v in data.items() if v is not None}
     header = (
         f"# serlfd {serlfd_cli.__version__}: fully resolved recipe of one run\n"
         f"# variant: {variant}  seed: {seed}  profile: {profile}  git: {git_state()[0]}\n"
