@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from serlfd_cli import grid_signals
 from serlfd_cli.checkpoints import (
     RUN_INFO,
     check_finite,
@@ -91,6 +92,10 @@ def train(
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
+        raise
+    except BaseException:
+        if grid_signals.worker.stopping:  # the grid's stop, surfacing as another library's error
+            status = "KILLED"
         raise
     finally:
         for observer in reversed(observers):
