@@ -32,6 +32,7 @@ from serlfd_cli.envs import DOMAINS, make_env, split_observation
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
+from serlfd_cli.explain.utility_cache import ReplayUtilities
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
@@ -144,6 +145,10 @@ class Trainer:
                 k: OutcomeBuffer(HELDOUT_CAPACITY, *buf, rng=self.rng.np) for k in self.heldout
             }
         self.filed = {"success": 0, "failure": 0}
+        # u of the replay's rows under the current SE-Net (None: every update runs the net anew)
+        self.replay_utilities = None
+        if self.explainer is not None:
+            self.replay_utilities = ReplayUtilities(self.replay, self._utilities, self.device)
         # The task's true predicates and their distractors (None where the domain names none).
         domain = DOMAINS[recipe.domain]
         keys = domain.explanation_keys
@@ -216,7 +221,14 @@ class Trainer:
         gamma = self.recipe.replay.gamma
         B, n = rb.nidx.shape
         t = self._tensor
-        x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
+        reward = self.reward if self.shaping_on else self.reward.before_shaping
+        # the whole window's states only where log q needs them; else its first state
+        x_win = x0 = None
+        if reward.needs_log_q or (self.explainer is not None and self.replay_utilities is None):
+            x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
+            x0 = x_win[:, 0]
+        else:
+            x0 = t(self.replay.gather("x", rb.nidx[:, 0]))
         p_win = t(self.replay.gather("p", rb.nidx.reshape(-1))).reshape(B, n, -1)
         a_win = t(self.replay.gather("a", rb.nidx.reshape(-1)))
         r_win = t(self.replay.gather("r", rb.nidx.reshape(-1))).reshape(B, n)
@@ -229,8 +241,12 @@ class Trainer:
         # u of every state of the window and of the state after it: window step k goes from
         # state k to state k+1 (or to the state after the window at its last valid step).
         if self.explainer is not None:
-            u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
-            u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]
+            if self.replay_utilities is not None:
+                u_win = self.replay_utilities("x", rb.nidx.reshape(-1)).reshape(B, n, -1)
+                u_last = self.replay_utilities("x2", rb.nlast)
+            else:  # the reference: one forward over every state of the windows
+                u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
+                u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]
             u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1).clone()
             u_next[rows, nsteps - 1] = u_last
         else:
@@ -239,7 +255,6 @@ class Trainer:
         p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
         p_next[rows, nsteps - 1] = p_last
         r_step = r_win + self.recipe.train.step_cost if self.recipe.train.step_cost else r_win
-        reward = self.reward if self.shaping_on else self.reward.before_shaping
         h_s = h_next = log_q = None
         if reward.needs_h:
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
@@ -256,7 +271,7 @@ class Trainer:
         x1 = t(rb.x2)
         z1 = self._z(t(rb.p2), None if u_next is None else u_next[:, 0])
         batch = AgentBatch(
-            x=x_win[:, 0],
+            x=x0,
             z=self._z(p_win[:, 0], None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
             r1=r_step[:, 0],
@@ -305,7 +320,13 @@ class Trainer:
             pos = self._outcome_batch(positive.sample(cfg.batch_size))
             neg = self._outcome_batch(negative.sample(cfg.batch_size))
             metrics = self.explainer.update(pos, neg, self._log_q)
+            self._replay_changed()
         return metrics
+
+    def _replay_changed(self) -> None:
+        """The replay or the SE-Net changed: the remembered utilities of its rows are stale."""
+        if self.replay_utilities is not None:
+            self.replay_utilities.forget()
 
     def _outcome_batch(self, sample) -> dict[str, torch.Tensor]:
         return {k: self._tensor(getattr(sample, k)) for k in STEP_FIELDS}
@@ -390,6 +411,7 @@ class Trainer:
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
         self.replay.add_episode(**arrays)
+        self._replay_changed()
         outcome = step_fields(arrays)
         self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
@@ -449,6 +471,7 @@ class Trainer:
         for key, buf in self.buffers().items():
             if buf is not None and state["buffers"].get(key) is not None:
                 buf.load_state_dict(state["buffers"][key])
+        self._replay_changed()
 
     # ---- Algorithm 1 ----------------------------------------------------------------------
     def setup(self) -> None:
@@ -457,6 +480,7 @@ class Trainer:
         for demo in self.demos:
             arrays = _demo_arrays(demo)
             self.replay.add_demos(**arrays)
+            self._replay_changed()
             outcome = step_fields(arrays)
             self.file_outcome(True, outcome)
             if self.demo_buf is not None:
@@ -479,6 +503,8 @@ class Trainer:
         steps0 = self.env_steps
         se_metrics = self.update_explainer()
         ep, agent_metrics = self.rollout("agent", record=record)
+        if self.replay_utilities is not None:
+            agent_metrics["se_cache_reuse"] = self.replay_utilities.reuse
         self.file_episode(ep)
         self.agent.end_episode()
         self.episode += 1

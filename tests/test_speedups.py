@@ -279,3 +279,56 @@ def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
     for key, pinned in PINNED_HISTORIES[(domain, agent, variant)].items():
         got = tuple(row[key] for row in rows)
         assert got == pytest.approx(pinned, rel=1e-4, abs=1e-9), key
+
+
+# --- the SE-Net's utilities of replay rows, remembered within an episode ----------------------------
+@pytest.mark.parametrize("x_shape", [(25,), (9, 36, 100)])
+def test_senet_rows_are_bitwise_the_same_in_any_batch_of_min_rows_or_more(x_shape):
+    from serlfd_cli.explain.utility_cache import MIN_ROWS
+
+    g = torch.Generator().manual_seed(0)
+    net = SENet(x_shape, 6, SENetConfig(), g)
+    n = 200 if len(x_shape) == 1 else 48
+    x = torch.randn(n, *x_shape, generator=g) * 3
+    if len(x_shape) == 3:
+        x = (x.abs() * 40).clamp(0, 255).to(torch.uint8)
+    with torch.no_grad():
+        whole = net(x)
+        for m in (MIN_ROWS, MIN_ROWS + 1, 33, n - 1):
+            rows = torch.randperm(n, generator=g)[:m]
+            assert torch.equal(net(x[rows]), whole[rows]), m
+
+
+@pytest.mark.parametrize(
+    "domain, agent, variant, profile",
+    [
+        ("robot-push-simple", "td3", "se", "paper"),
+        ("robot-push-simple", "td3", "gan-gcl", "paper"),
+        ("robot-push", "sac", "se-nrs", "paper"),
+        ("pacman", "sql", "se", "smoke"),
+    ],
+)
+def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
+    tmp_path, domain, agent, variant, profile
+):
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.trainer import Trainer
+    from serlfd_cli.variants import get_variant
+
+    overrides = ["tracking.rerun_every=0"]
+    if profile == "paper":  # the paper's batch of 64, a short start
+        overrides += ["train.initial_random_steps=200", "train.pretrain_steps=10"]
+    histories = []
+    for remember in (True, False):
+        recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
+        trainer = Trainer(recipe, get_variant(variant), 3, tmp_path / str(remember))
+        if not remember:
+            trainer.replay_utilities = None
+        trainer.setup()
+        rows = [trainer.train_episode()[0] for _ in range(3)]
+        for row in rows:
+            row.pop("steps_per_second")
+            reuse = row.pop("se_cache_reuse", None)
+            assert (reuse is not None) == remember
+        histories.append(rows)
+    assert histories[0] == histories[1]
