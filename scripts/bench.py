@@ -72,6 +72,12 @@ DOMAIN = "robot-push"
 SEED = 0
 GIB = 1024**3
 SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory")
+# the targets of issue 14
+SB3_TARGET = 1.2  # ours TD3fD steps/s over SB3's TD3, at least
+FLOOR_TARGET = 1.15  # ours over the bare floor, time per step, at most
+SE_TARGET = 1.15  # +SE over without, time per step, at most
+TRACKING_TARGET = 1.02  # tracking on over off at the recipe's rerun_every, time per step, at most
+LATE_REPLAY_ROWS = 50_000  # the replay of the "later in a run" +SE arms
 
 
 def configure_torch() -> None:
@@ -255,10 +261,12 @@ class Arm:
 class OursArm(Arm):
     """``Trainer.setup()`` then ``Trainer.train_episode()`` until the chunk's steps are done."""
 
-    def __init__(self, agent: str, variant: str, s: Settings, run_dir: Path):
+    def __init__(self, agent: str, variant: str, s: Settings, run_dir: Path, replay_rows: int = 0):
         super().__init__()
-        self.name = f"ours_{agent}_{variant}"
+        self.name = f"ours_{agent}_{variant}" + (f"_{replay_rows}" if replay_rows else "")
         self.agent, self.variant, self.s, self.run_dir = agent, variant, s, run_dir
+        self.replay_rows = replay_rows
+        self.reuse: list[float] = []
 
     def _prepare(self) -> None:
         from serlfd_cli.trainer import Trainer
@@ -269,6 +277,8 @@ class OursArm(Arm):
             recipe, get_variant(self.variant), SEED, self.run_dir, demos=self.s.demos
         )
         self.trainer.setup()
+        if self.replay_rows:
+            grow_replay(self.trainer.replay, self.replay_rows)
         tc = recipe.train
         self.extra.update(
             batch_size=tc.batch_size,
@@ -283,11 +293,37 @@ class OursArm(Arm):
         s0 = tr.env_steps
         t0 = time.perf_counter()
         while tr.env_steps - s0 < n:
-            tr.train_episode()
+            metrics, _ = tr.train_episode()
+            if "se_cache_reuse" in metrics:
+                self.reuse.append(metrics["se_cache_reuse"])
         return tr.env_steps - s0, time.perf_counter() - t0
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        if self.reuse:
+            out["se_cache_reuse_mean"] = float(np.mean(self.reuse))
+        out["replay_rows"] = len(self.trainer.replay)
+        return out
 
     def close(self) -> None:
         self.trainer.env.close()
+
+
+def grow_replay(replay, rows: int, episode_steps: int = 50) -> None:
+    """Fill the replay to ``rows`` with copies of its agent rows, as 50-step episodes: the state of
+    a run some hundreds of episodes in, where the n-step windows an episode samples meet each other
+    less (what the SE-Net's remembered utilities save depends on it)."""
+    arrays = replay._arrays
+    start = int(arrays["is_demo"].sum())  # the demonstrations fill the first rows
+    have = len(replay)
+    i = start
+    while len(replay) < rows:
+        j = min(i + episode_steps, have)
+        chunk = {k: arrays[k][i:j] for k in ("x", "p", "a", "r", "x2", "p2", "terminated")}
+        trunc = np.zeros(j - i, dtype=bool)
+        trunc[-1] = not chunk["terminated"][-1]
+        replay.add_episode(**chunk, truncated=trunc)
+        i = start if j >= have else j
 
 
 class SB3Arm(Arm):
@@ -771,26 +807,26 @@ class Check:
     def passed(self) -> bool | None:
         if self.skipped or self.ratio is None or not math.isfinite(self.ratio):
             return None
+        if not math.isfinite(self.target):  # an informative line
+            return None
         return self.ratio >= self.target if self.direction == "min" else self.ratio <= self.target
 
     def line(self) -> str:
         if self.skipped:
-            return f"{self.title:<44} SKIPPED  ({self.skipped})"
+            return f"{self.title:<52} SKIPPED  ({self.skipped})"
         op = ">=" if self.direction == "min" else "<="
-        verdict = "PASS" if self.passed else "FAIL"
+        verdict = {True: "PASS", False: "FAIL", None: "INFO"}[self.passed]
         u = self.unit
         cpu = f"{self.cpu_ratio:6.3f}x" if self.cpu_ratio is not None else " " * 7
-        return (
-            f"{self.title:<44} {self.ratio:6.3f}{u:<3} {cpu}  target {op} {self.target:.2f}{u:<3} {verdict}   "
-            f"{self.detail}"
-        )
+        target = f"target {op} {self.target:.2f}{u:<3}" if math.isfinite(self.target) else " " * 17
+        return f"{self.title:<52} {self.ratio:6.3f}{u:<3} {cpu}  {target} {verdict}   {self.detail}"
 
     def as_json(self) -> dict[str, Any]:
         return {
             "title": self.title,
             "cpu_ratio": self.cpu_ratio,
             "ratio": self.ratio,
-            "target": self.target,
+            "target": self.target if math.isfinite(self.target) else None,
             "unit": self.unit,
             "target_rule": f"ratio {'>=' if self.direction == 'min' else '<='} target",
             "passed": self.passed,
@@ -821,6 +857,10 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
         arms["td3_se"] = OursArm("td3", "se", s, tmp / "td3_se")
         arms["sac_rlfd"] = OursArm("sac", "rlfd", s, tmp / "sac_rlfd")
         arms["sac_se"] = OursArm("sac", "se", s, tmp / "sac_se")
+        # later in a run: the same two TD3 arms with a replay of LATE_REPLAY_ROWS rows
+        late = s.capacity // 4 if s.tiny else LATE_REPLAY_ROWS
+        arms["td3_rlfd_late"] = OursArm("td3", "rlfd", s, tmp / "td3_rlfd_late", late)
+        arms["td3_se_late"] = OursArm("td3", "se", s, tmp / "td3_se_late", late)
     interleave(list(arms.values()), s, log)
     ours = arms["td3_rlfd"]
     checks = []
@@ -831,7 +871,7 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
                     "sb3",
                     "1 ours TD3fD vs SB3 TD3 (steps/s)",
                     None,
-                    1.3,
+                    SB3_TARGET,
                     "min",
                     "",
                     {},
@@ -845,7 +885,7 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
                     "sb3",
                     "1 ours TD3fD vs SB3 TD3 (steps/s)",
                     time_ratio(sb3, ours),
-                    1.3,
+                    SB3_TARGET,
                     "min",
                     f"ours {ours.steps_per_s:.1f} vs SB3 {sb3.steps_per_s:.1f} steps/s",
                     {"ours": ours.summary(), "sb3": sb3.summary(), **ratio_numbers(sb3, ours)},
@@ -860,7 +900,7 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
                 "floor",
                 "2 ours TD3fD vs bare floor (time/step)",
                 time_ratio(ours, fl),
-                1.15,
+                FLOOR_TARGET,
                 "max",
                 f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step; "
                 f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step",
@@ -876,17 +916,25 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
             )
         )
     if "se" in want:
-        for agent in ("td3", "sac"):
-            base, se = arms[f"{agent}_rlfd"], arms[f"{agent}_se"]
+        for key, agent, suffix in (
+            ("td3", "td3", ""),
+            ("sac", "sac", ""),
+            ("td3_late", "td3", "_late"),
+        ):
+            base, se = arms[f"{agent}_rlfd{suffix}"], arms[f"{agent}_se{suffix}"]
             label = agent.upper()
+            rows = se.summary()["replay_rows"]
+            reuse = se.summary().get("se_cache_reuse_mean", float("nan"))
             checks.append(
                 Check(
-                    f"se_{agent}",
-                    f"3 {label}fD+SE vs {label}fD (time/step)",
+                    f"se_{key}",
+                    f"3 {label}fD+SE vs {label}fD (time/step)"
+                    + (f", {rows:,} rows" if suffix else ""),
                     time_ratio(se, base),
-                    1.2,
+                    SE_TARGET,
                     "max",
-                    f"+SE {se.steps_per_s:.1f} vs {base.steps_per_s:.1f} steps/s",
+                    f"+SE {se.steps_per_s:.1f} vs {base.steps_per_s:.1f} steps/s; replay "
+                    f"{rows:,} rows, {100 * reuse:.0f}% of window states remembered",
                     {
                         "with_se": se.summary(),
                         "without_se": base.summary(),
@@ -914,28 +962,30 @@ def run_env(s: Settings, log) -> Check:
     )
 
 
-def run_tracking(s: Settings, tmp: Path, log) -> Check:
-    # every chunk is rerun_every episodes, so each round holds exactly one recording
-    chunk_eps = s.rerun_every
-    rounds = max(2, (s.reps + 1) // 3)
+def run_tracking(s: Settings, tmp: Path, log, every: int, verdict: bool) -> Check:
+    """Tracking on (MLflow, Rerun every ``every`` episodes) against off; ``verdict``: the check
+    with the target (at the recipe's own ``rerun_every``), else an informative line."""
+    # every chunk is `every` episodes, so each round holds exactly one recording
+    chunk_eps = every
+    rounds = max(2, (s.reps + 1) // 3) if not verdict or s.tiny else 2
     episodes = 1 + chunk_eps * rounds
-    s = Settings(**{**s.__dict__, "reps": rounds})
+    s = Settings(**{**s.__dict__, "reps": rounds, "rerun_every": every})
     extra = [f"train.episodes={episodes}"]
     off = TrainThreadArm(
-        "tracking_off",
+        f"tracking_off_{every}",
         load("td3", s, [*extra, "tracking.rerun_every=0"]),
         "se",
         False,
-        tmp / "off",
+        tmp / f"off_{every}",
         s,
         chunk_eps,
     )
     on = TrainThreadArm(
-        "tracking_on",
-        load("td3", s, [*extra, f"tracking.rerun_every={s.rerun_every}"]),
+        f"tracking_on_{every}",
+        load("td3", s, [*extra, f"tracking.rerun_every={every}"]),
         "se",
         True,
-        tmp / "on",
+        tmp / f"on_{every}",
         s,
         chunk_eps,
     )
@@ -959,10 +1009,10 @@ def run_tracking(s: Settings, tmp: Path, log) -> Check:
     c = max(0.0, float(np.mean(rec)) - (t_off + m)) if rec else float("nan")
     projected = (m + c / recipe_every) / t_off if recipe_every else m / t_off
     return Check(
-        "tracking",
-        "5 tracking on vs off (time/step)",
+        "tracking" if verdict else f"tracking_every{every}",
+        f"5 tracking on vs off, Rerun every {every} (time/step)",
         ratio,
-        1.03,
+        TRACKING_TARGET if verdict else math.inf,
         "max",
         f"MLflow + Rerun every {s.rerun_every} episodes: +{100 * (ratio - 1):.1f}%; one recording "
         f"~{c:.2f} s, MLflow ~{1e3 * m:.0f} ms/episode (episode {t_off:.2f} s) -> at the recipe's "
@@ -970,7 +1020,7 @@ def run_tracking(s: Settings, tmp: Path, log) -> Check:
         {
             "on": on.summary(),
             "off": off.summary(),
-            "rerun_every": s.rerun_every,
+            "rerun_every": every,
             "variant": "se",
             "episodes_timed": episodes - 1,
             "seconds_per_recording": c,
@@ -1262,14 +1312,20 @@ def main(argv: list[str] | None = None) -> int:
             log("[4] environment step vs raw IK + physics")
             checks.append(run_env(s, log))
         if "tracking" in want:
-            log("[5] tracking on vs off")
-            checks.append(run_tracking(s, tmp, log))
+            from serlfd_cli.recipes import load_recipe, recipe_path
+
+            every = load_recipe(recipe_path(DOMAIN, "td3"), profile="paper").tracking.rerun_every
+            every = s.rerun_every * 5 if s.tiny else every
+            log(f"[5] tracking on vs off, recording every {every} episodes (the recipe's)")
+            checks.append(run_tracking(s, tmp, log, every, verdict=True))
+            log(f"[5] tracking on vs off, recording every {s.rerun_every} episodes")
+            checks.append(run_tracking(s, tmp, log, s.rerun_every, verdict=False))
 
     info["load_average_end"] = os.getloadavg()
     total = time.perf_counter() - t_start
     log("")
     log(
-        f"{'comparison':<44} {'ratio':>7}   {'(cpu)':>7}  target   (ratio: median over rounds of wall-clock ratios)"
+        f"{'comparison':<52} {'ratio':>7}   {'(cpu)':>7}  target   (ratio: median over rounds of wall-clock ratios)"
     )
     log("-" * 100)
     for c in sorted(checks, key=lambda c: c.title):

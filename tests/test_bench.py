@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("sb3", "floor", "se_td3", "se_sac", "env", "tracking", "memory")
+SECTIONS = ("sb3", "floor", "se_td3", "se_sac", "se_td3_late", "env", "tracking", "memory")
 
 
 @pytest.mark.slow
@@ -46,3 +46,6 @@ def test_bench_tiny_writes_every_section(tmp_path):
             assert section["skipped"] is None, key
             assert section["ratio"] is not None and section["ratio"] > 0, key
     assert "PASS" in proc.stdout or "FAIL" in proc.stdout
+    # the tracking cost at the recipe's rerun_every has the verdict, the one at --rerun-every is shown
+    informative = [k for k in report["sections"] if k.startswith("tracking_every")]
+    assert informative and report["sections"][informative[0]]["passed"] is None
