@@ -278,6 +278,8 @@ class OursArm(Arm):
         )
         self.trainer.setup()
         if self.replay_rows:
+            from serlfd_cli.estimate import grow_replay
+
             grow_replay(self.trainer.replay, self.replay_rows)
         tc = recipe.train
         self.extra.update(
@@ -307,23 +309,6 @@ class OursArm(Arm):
 
     def close(self) -> None:
         self.trainer.env.close()
-
-
-def grow_replay(replay, rows: int, episode_steps: int = 50) -> None:
-    """Fill the replay to ``rows`` with copies of its agent rows, as 50-step episodes: the state of
-    a run some hundreds of episodes in, where the n-step windows an episode samples meet each other
-    less (what the SE-Net's remembered utilities save depends on it)."""
-    arrays = replay._arrays
-    start = int(arrays["is_demo"].sum())  # the demonstrations fill the first rows
-    have = len(replay)
-    i = start
-    while len(replay) < rows:
-        j = min(i + episode_steps, have)
-        chunk = {k: arrays[k][i:j] for k in ("x", "p", "a", "r", "x2", "p2", "terminated")}
-        trunc = np.zeros(j - i, dtype=bool)
-        trunc[-1] = not chunk["terminated"][-1]
-        replay.add_episode(**chunk, truncated=trunc)
-        i = start if j >= have else j
 
 
 class SB3Arm(Arm):

@@ -197,7 +197,7 @@ def main() -> None:
     )
     with output_to(results / PROGRESS_DIR / "estimate.log"):  # the calibration's pybullet banner
         estimate = estimate_grid(
-            panels, profile, n_variants=len(variants), n_seeds=n_seeds, workers=args.workers
+            panels, profile, list(variants), n_seeds=n_seeds, workers=args.workers
         )
     print(estimate.describe())
     if profile == "paper" and not args.yes and sys.stdin.isatty():

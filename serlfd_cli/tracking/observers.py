@@ -112,6 +112,9 @@ class RerunObserver(Observer):
                 None if shaped_at is None else float(shaped_at[t]),
             )
 
+    def before_checkpoint(self) -> None:
+        self.recorder.flush()  # the diagnostics up to the checkpoint are in the file
+
     def close(self, status: str) -> None:
         self.recorder.close()
 

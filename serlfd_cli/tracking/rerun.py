@@ -46,6 +46,7 @@ UTILITIES_BAR = "utilities/bar"
 REWARD_ENV = "reward/env"
 REWARD_SHAPED = "reward/shaped"
 DIAGNOSTICS = "diagnostics"
+DIAGNOSTICS_EVERY = 10  # episodes of diagnostics sent together
 EPISODE_TIMELINE = "episode"
 STEP_TIMELINE = "step"
 
@@ -119,6 +120,9 @@ class RerunRecorder:
         self._rec.save(self.path)
         self._closed = False
         self.steps_logged = 0
+        # diagnostics waiting to be sent, per metric: (episodes, values); sent as columns
+        self._pending: dict[str, tuple[list[int], list[float]]] = {}
+        self._pending_episodes = 0
         self._log_series_names()
 
     def _log_series_names(self) -> None:
@@ -178,21 +182,41 @@ class RerunRecorder:
 
     def log_diagnostics(self, episode: int, metrics: dict[str, float]) -> None:
         """One point per metric on the ``episode`` timeline, under ``diagnostics/<name>``: the
-        SE-Net's held-out and explanation numbers, logged every episode (not only recorded ones)."""
-        rec = self._rec
-        rec.reset_time()  # no step time: these are per episode
-        rec.set_time(EPISODE_TIMELINE, sequence=int(episode))
+        SE-Net's held-out and explanation numbers, every episode (not only recorded ones).
+
+        They are kept and sent every ``DIAGNOSTICS_EVERY`` episodes (and on ``flush`` / ``close``)
+        as one column per metric: one ``rr.log`` a metric and episode cost more than the rest of
+        a run's tracking."""
+        if self._closed:
+            raise SerlfdError("recording is closed", path=self.path)
         for name, value in metrics.items():
-            rec.log(f"{DIAGNOSTICS}/{rr.escape_entity_path_part(name)}", rr.Scalars(float(value)))
+            episodes, values = self._pending.setdefault(name, ([], []))
+            episodes.append(int(episode))
+            values.append(float(value))
+        self._pending_episodes += 1
+        if self._pending_episodes >= DIAGNOSTICS_EVERY:
+            self._send_diagnostics()
+
+    def _send_diagnostics(self) -> None:
+        for name, (episodes, values) in self._pending.items():
+            self._rec.send_columns(
+                f"{DIAGNOSTICS}/{rr.escape_entity_path_part(name)}",
+                indexes=[rr.TimeColumn(EPISODE_TIMELINE, sequence=episodes)],
+                columns=rr.Scalars.columns(scalars=values),
+            )
+        self._pending.clear()
+        self._pending_episodes = 0
 
     def flush(self) -> None:
         if not self._closed:
+            self._send_diagnostics()
             self._rec.flush()
 
     def close(self) -> None:
         """Flush, write the footer and close the file (idempotent)."""
         if self._closed:
             return
+        self._send_diagnostics()
         self._closed = True
         self._rec.flush()
         self._rec.disconnect()
