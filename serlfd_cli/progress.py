@@ -379,21 +379,21 @@ class GridProgress:
 
     def _fill_skipped(self, results: Path, tracking_uri: str | None) -> None:
         try:
-            from serlfd_cli.runs import _latest, _store_missing
             from serlfd_cli.tracking import LABEL_TAG
+            from serlfd_cli.tracking.lookup import latest_metric, store_missing
             from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri, with_retry
 
             uri = resolve_tracking_uri(results, tracking_uri)
-            if _store_missing(uri):
+            if store_missing(uri):
                 return
             client = open_client(uri)
             for row in self.rows:
                 if row.state == "skipped" and row.run_id:
                     run = with_retry(client.get_run, row.run_id)
                     row.label = run.data.tags.get(LABEL_TAG) or row.label
-                    row.episode = _latest(run, "score")[1] or 0
-                    row.score = _number(_latest(run, "score_100")[0])
-                    row.success = _number(_latest(run, "success_rate_100")[0])
+                    row.episode = latest_metric(run, "score")[1] or 0
+                    row.score = _number(latest_metric(run, "score_100")[0])
+                    row.success = _number(latest_metric(run, "success_rate_100")[0])
                     info = run.info
                     if info.start_time and info.end_time:
                         row.wall = (info.end_time - info.start_time) / 1000

@@ -79,7 +79,7 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
         raise SerlfdError(
             f"no run folder {ref!r} (without tracking, --resume takes a folder)", field="--resume"
         )
-    from serlfd_cli.runs import find_tracked_run
+    from serlfd_cli.tracking.lookup import find_tracked_run
 
     run = find_tracked_run(tracker.client, ref)
     folder = run.data.tags.get(RUN_DIR_TAG)

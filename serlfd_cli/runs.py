@@ -25,7 +25,6 @@ from serlfd_cli.errors import SerlfdError
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
-    KIND_SEED,
     KIND_TAG,
     LABEL_TAG,
     MLFLOW_PARENT_TAG,
@@ -34,6 +33,7 @@ from serlfd_cli.tracking import (
     SEED_TAG,
     VARIANT_TAG,
 )
+from serlfd_cli.tracking.lookup import find_tracked_run, latest_metric, store_missing, tracked_runs
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -71,66 +71,11 @@ ResultsOption = Annotated[
 ]
 
 
-def _latest(run: Run, key: str) -> tuple[float, int | None]:
-    """(value, step) of the run's latest ``key`` (MLflow keeps the value at the largest step)."""
-    for metric in run.data.to_proto().metrics:
-        if metric.key == key:
-            return float(metric.value), int(metric.step)
-    return math.nan, None
-
-
 def _seed(text: str | None) -> Any:
     try:
         return int(text) if text is not None else None
     except ValueError:
         return text
-
-
-def _all_experiments(client: MlflowClient) -> list:
-    from mlflow.entities import ViewType
-
-    from serlfd_cli.tracking.mlflow import with_retry
-
-    experiments, token = [], None
-    while True:
-        page = with_retry(
-            client.search_experiments, view_type=ViewType.ACTIVE_ONLY, page_token=token
-        )
-        experiments.extend(page)
-        token = page.token
-        if not token:
-            return experiments
-
-
-def tracked_runs(client: MlflowClient, include_parents: bool = False) -> list[tuple[Run, str]]:
-    """Every serlfd run in the store (seed runs; parents too when asked), with its experiment name."""
-    from mlflow.entities import ViewType
-
-    from serlfd_cli.tracking.mlflow import with_retry
-
-    experiments = _all_experiments(client)
-    names = {e.experiment_id: e.name for e in experiments}
-    ids = list(names)
-    filter_string = "" if include_parents else f"tags.`{KIND_TAG}` = '{KIND_SEED}'"
-    found: list[tuple[Run, str]] = []
-    for start in range(0, len(ids), 100):
-        token = None
-        while True:
-            page = with_retry(
-                client.search_runs,
-                ids[start : start + 100],
-                filter_string=filter_string,
-                run_view_type=ViewType.ACTIVE_ONLY,
-                max_results=1000,
-                page_token=token,
-            )
-            found.extend(
-                (r, names.get(r.info.experiment_id, "")) for r in page if KIND_TAG in r.data.tags
-            )
-            token = page.token
-            if not token:
-                break
-    return found
 
 
 def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame:
@@ -145,7 +90,7 @@ def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame
     rows = []
     for run, experiment in tracked_runs(client, include_parents=include_parents):
         tags = run.data.tags
-        _, episodes = _latest(run, "score")
+        _, episodes = latest_metric(run, "score")
         rows.append(
             {
                 "domain": tags.get(DOMAIN_TAG),
@@ -155,8 +100,8 @@ def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame
                 "seed": _seed(tags.get(SEED_TAG)),
                 "profile": tags.get(PROFILE_TAG),
                 "episodes": episodes or 0,
-                "score_100": _latest(run, "score_100")[0],
-                "success_rate_100": _latest(run, "success_rate_100")[0],
+                "score_100": latest_metric(run, "score_100")[0],
+                "success_rate_100": latest_metric(run, "success_rate_100")[0],
                 "status": run.info.status,
                 "run_id": run.info.run_id,
                 "start_time": pd.to_datetime(run.info.start_time, unit="ms", utc=True),
@@ -179,13 +124,6 @@ def runs_table(tracking_uri: str, include_parents: bool = False) -> pd.DataFrame
 
 def _sort_key(col: pd.Series) -> pd.Series:
     return col.astype(str) if col.name in ("domain", "agent", "variant", "label") else col
-
-
-def _store_missing(tracking_uri: str) -> bool:
-    from serlfd_cli.tracking.mlflow import sqlite_path
-
-    db = sqlite_path(tracking_uri)
-    return db is not None and not db.exists()
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -395,7 +333,7 @@ def runs_command(
     console = Console()
     notes = Console(stderr=True) if fmt in ("csv", "json") else console  # stdout stays parseable
     uri = resolve_tracking_uri(results, tracking_uri)
-    if _store_missing(uri):
+    if store_missing(uri):
         notes.print(f"no runs tracked yet ({uri} does not exist)")
         df = None
     else:
@@ -436,35 +374,6 @@ def fit_table(table, console):
 def natural_width(table, console) -> int:
     """The width the table takes when nothing is cut (rich otherwise caps it at the console's)."""
     return console.measure(table, options=console.options.update_width(10_000)).maximum
-
-
-def find_tracked_run(client: MlflowClient, ref: str) -> Run:
-    """A run by id, unique id prefix or run name; SerlfdError when none or several match."""
-    from mlflow.exceptions import MlflowException
-
-    from serlfd_cli.tracking.mlflow import with_retry
-
-    ref = ref.strip()
-    if not ref:
-        raise SerlfdError("give a run id, id prefix or run name", field="RUN")
-    try:
-        return with_retry(client.get_run, ref)
-    except MlflowException:
-        pass
-    matches = [
-        r
-        for r, _ in tracked_runs(client, include_parents=True)
-        if r.info.run_id.startswith(ref) or r.info.run_name == ref
-    ]
-    if not matches:
-        raise SerlfdError(f"no tracked run matches {ref!r} (see `serlfd runs`)", field="RUN")
-    if len(matches) > 1:
-        listed = ", ".join(f"{r.info.run_id[:12]} ({r.info.run_name})" for r in matches[:5])
-        more = f" and {len(matches) - 5} more" if len(matches) > 5 else ""
-        raise SerlfdError(
-            f"{ref!r} matches {len(matches)} runs: {listed}{more}; give more of the id", field="RUN"
-        )
-    return matches[0]
 
 
 def recording_path(client: MlflowClient, run: Run, results: Path) -> Path:
@@ -521,7 +430,7 @@ def view_command(
     from serlfd_cli.tracking.rerun import open_viewer
 
     uri = resolve_tracking_uri(results, tracking_uri)
-    if _store_missing(uri):
+    if store_missing(uri):
         raise SerlfdError(f"no runs tracked yet ({uri} does not exist)", field="--tracking-uri")
     client = open_client(uri)
     found = find_tracked_run(client, run)
@@ -558,7 +467,7 @@ def sync_command(
     folder = Path(run)
     if not folder.is_dir():
         uri = resolve_tracking_uri(results, tracking_uri)
-        if _store_missing(uri):
+        if store_missing(uri):
             raise SerlfdError(f"no run folder {run!r} and no tracking store {uri}", field="RUN")
         found = find_tracked_run(open_client(uri), run)
         tagged = found.data.tags.get(RUN_DIR_TAG)

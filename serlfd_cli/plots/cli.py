@@ -412,7 +412,7 @@ def explain_command(
     """Self-explanations of one recorded episode (the paper's Figs. 5-6): frames, predicates, utilities."""
     if max_steps < 1:
         raise SerlfdError(f"must be >= 1, got {max_steps}", field="--max-steps")
-    from serlfd_cli.runs import find_tracked_run
+    from serlfd_cli.tracking.lookup import find_tracked_run
     from serlfd_cli.tracking.mlflow import open_client, with_retry
 
     uri = _store(results, tracking_uri)
