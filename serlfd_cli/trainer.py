@@ -8,8 +8,8 @@
    augmented with p (and u) and whose rewards are shaped with the *current* SE-Net; file the episode
    into D_RL and into D_success or D_failure by its outcome.
 
-The variant (``serlfd_cli.variants``) decides what the agent sees and which reward it gets
-(``serlfd_cli.explain.rewards``). Running it to the end, checkpointed and tracked, is
+The variant (``serlfd_cli.variants``) decides what the agent sees (``serlfd_cli.explain.state``)
+and which reward it gets (``serlfd_cli.explain.rewards``), each chosen once as a small object. Running it to the end, checkpointed and tracked, is
 ``serlfd_cli.train``; this module imports nothing from ``tracking/`` or ``plots/``.
 """
 
@@ -32,6 +32,7 @@ from serlfd_cli.envs import DOMAINS, make_env, split_observation
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
+from serlfd_cli.explain.state import agent_state
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
@@ -115,9 +116,14 @@ class Trainer:
         a_shape = () if self.discrete else tuple(self.env.action_space.shape)
         a_dtype = np.int64 if self.discrete else np.float32
 
-        z_dim = n_pred * (2 if variant.utilities_in_state else 1)
+        self.agent_state = agent_state(variant.state, recipe.senet)
         self.agent = AGENTS[recipe.agent].agent(
-            recipe.agent_config, self.x_shape, z_dim, self.env.action_space, device, self.rng.torch
+            recipe.agent_config,
+            self.x_shape,
+            self.agent_state.z_dim(n_pred),
+            self.env.action_space,
+            device,
+            self.rng.torch,
         )
         self.reward = agent_reward(variant.reward, recipe.shaping)
         self.explainer = None
@@ -194,19 +200,13 @@ class Trainer:
             return None
         return self.explainer.utilities(x)
 
-    def _z(self, p: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
-        """The agent's extra state: ``p``, or ``[p, u]`` with ``u`` as ``senet.u_in_state`` says."""
-        if self.variant.utilities_in_state:
-            return torch.cat([p, self.explainer.state_utilities(u, p)], dim=-1)
-        return p
-
     def act(
         self, x: np.ndarray, p: np.ndarray, explore: bool
     ) -> tuple[np.ndarray | int, np.ndarray | None]:
         u = None
         if self.explainer is not None:
             u = self._utilities(self._tensor(x[None]))[0]
-        z = self._z(self._tensor(p[None]), None if u is None else u[None])[0]
+        z = self.agent_state(self._tensor(p[None]), None if u is None else u[None])[0]
         action = self.agent.act(x, z.cpu().numpy(), explore)
         return action, None if u is None else u.cpu().numpy()
 
@@ -244,7 +244,7 @@ class Trainer:
         if reward.needs_h:
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
         if reward.needs_log_q:
-            z_win = self._z(p_win, u_win).reshape(B * n, -1)
+            z_win = self.agent_state(p_win, u_win).reshape(B * n, -1)
             log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
                 B, n
             )
@@ -254,10 +254,10 @@ class Trainer:
         discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
         rn = (r_step * mask * discounts).sum(dim=1)
         x1 = t(rb.x2)
-        z1 = self._z(t(rb.p2), None if u_next is None else u_next[:, 0])
+        z1 = self.agent_state(t(rb.p2), None if u_next is None else u_next[:, 0])
         batch = AgentBatch(
             x=x_win[:, 0],
-            z=self._z(p_win[:, 0], None if u_win is None else u_win[:, 0]),
+            z=self.agent_state(p_win[:, 0], None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
             r1=r_step[:, 0],
             x1=x1,
@@ -265,7 +265,7 @@ class Trainer:
             done1=t(rb.terminated).float(),
             rn=rn,
             xn=x_last,
-            zn=self._z(p_last, u_last),
+            zn=self.agent_state(p_last, u_last),
             donen=t(self.replay.gather("terminated", rb.nlast)).float(),
             gamma_n=gamma ** nsteps.float(),
             weights=t(rb.weights).float(),
@@ -311,8 +311,8 @@ class Trainer:
         return {k: self._tensor(getattr(sample, k)) for k in STEP_FIELDS}
 
     def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        u = self._utilities(x) if self.variant.utilities_in_state else None
-        return self.agent.log_q(x, self._z(p, u), a)
+        u = self._utilities(x) if self.agent_state.needs_u else None
+        return self.agent.log_q(x, self.agent_state(p, u), a)
 
     # ---- rollouts -------------------------------------------------------------------------
     def rollout(

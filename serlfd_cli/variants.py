@@ -33,7 +33,8 @@ class Variant:
         colour: the curve's colour in every figure (hex).
         uses_se: an SE-Net is trained (as the outcome discriminator for +SE variants, as the
             demonstration-vs-agent discriminator for SA-GAN-GCL).
-        utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``.
+        utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``
+            (``serlfd_cli.explain.state``).
         reward: what the agent maximises: ``"env"`` (r), ``"shaped"`` (r plus the bounded shaping
             term) or ``"discriminator"`` (the AIRL reward f - log q, no environment reward).
     """

@@ -215,6 +215,23 @@ def test_log_q_fn_sees_the_stored_action_and_the_agents_z():
             np.testing.assert_allclose(z[:, 3:].numpy(), u_before, rtol=1e-5)
 
 
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_each_variant_state_is_one_augmentation_chosen_once(name):
+    from serlfd_cli.explain.state import PredicateState, UtilityState, agent_state
+
+    variant = get_variant(name)
+    aug = agent_state(variant.state, SMALL)
+    assert isinstance(aug, UtilityState if variant.utilities_in_state else PredicateState)
+    ex = explainer()
+    p = torch.tensor([[1.0, 0.0, 1.0]])
+    u = ex.utilities(torch.zeros(1, 4))
+    z = aug(p, u if aug.needs_u else None)
+    assert z.shape == (1, aug.z_dim(3))
+    assert torch.equal(z[:, :3], p)
+    if aug.needs_u:
+        assert torch.equal(z[:, 3:], ex.state_utilities(u, p))
+
+
 # --- the sign convention and the authors' bugs ---------------------------------------------------
 
 

@@ -51,13 +51,13 @@ import torch.nn.functional as F
 from serlfd_cli.explain.senet import SENet, SENetConfig
 from serlfd_cli.explain.shaping import (
     ShapingConfig,
-    active_utilities,
     encode,
     n_utilities,
     per_predicate,
     potential,
     shaping_term,
 )
+from serlfd_cli.explain.state import agent_state, state_utilities
 
 Mode = Literal["outcome", "imitation"]
 MODES: tuple[str, ...] = ("outcome", "imitation")
@@ -247,7 +247,7 @@ class SelfExplainer:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.config = config
         self.mode: Mode = mode
-        self.utilities_in_state = bool(utilities_in_state)
+        self.agent_state = agent_state("<s,p,u>" if utilities_in_state else "<s,p>", config)
         self.device = torch.device(device)
         self.n_predicates = int(n_predicates)
         self.encoding = config.encoding
@@ -274,14 +274,7 @@ class SelfExplainer:
     def state_utilities(self, u: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         """The ``u`` of the agent's state ``<s,p,u>``: each predicate's active utility, then raw,
         clipped or normalised (``senet.u_in_state``)."""
-        v = active_utilities(u, p, self.encoding)
-        how = self.config.u_in_state
-        if how == "clip":
-            return torch.clamp(v, -self.config.u_clip, self.config.u_clip)
-        if how == "normalise":
-            norm = v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-            return v / norm * (v.shape[-1] ** 0.5)
-        return v
+        return state_utilities(u, p, self.config)
 
     # -- inference (no gradient) for the trainer --
 
@@ -318,14 +311,9 @@ class SelfExplainer:
 
     # -- training --
 
-    def _z(self, p: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        if not self.utilities_in_state:
-            return p
-        return torch.cat([p, self.state_utilities(u, p)], dim=-1)
-
     @torch.no_grad()
     def _log_q(self, log_q_fn: LogQFn, b: SEBatch, u: torch.Tensor) -> torch.Tensor:
-        return _as_log_q(log_q_fn(b.x, self._z(b.p, u.detach()), b.a), len(b), self.device)
+        return _as_log_q(log_q_fn(b.x, self.agent_state(b.p, u.detach()), b.a), len(b), self.device)
 
     def _f(self, b: SEBatch, u: torch.Tensor, u2: torch.Tensor) -> torch.Tensor:
         r = b.r if self.mode == "outcome" else None
