@@ -157,6 +157,29 @@ def test_panel_tells_how_far_each_object_has_to_go_and_when_it_is_in():
     assert "OFF THE TABLE" in text
 
 
+def test_a_new_robot_domain_gets_its_map_from_its_spec():
+    """The map reads a domain's predicates and scene kind from the registry, never its name."""
+    from dataclasses import replace
+
+    from serlfd_cli.envs import DOMAINS, register_domain
+    from serlfd_cli.envs.registry import unregister_domain
+    from serlfd_cli.views.robot_map import PUSH_VIEW, legend
+
+    spec = DOMAINS["robot-push-simple"]
+    register_domain(replace(spec, name="robot-push-copy", env_id="test/RobotPushCopy-v0"))
+    try:
+        x, p = push_observation()
+        p[5] = 1.0  # ring_at_blue
+        scene = scene_from_observation("robot-push-copy", x, p)
+        assert [o.name for o in scene.objects] == ["block", "ring"]
+        assert scene.true_predicates == [spec.predicate_names[5]]
+        assert legend("robot-push-copy") == PUSH_VIEW.legend
+    finally:
+        unregister_domain("robot-push-copy")
+    with pytest.raises(ValueError, match="no top-down map"):
+        scene_from_observation("pacman", x, p)
+
+
 def test_remove_and_push_shows_the_present_object_and_its_cover():
     env = make_env("robot-remove-and-push")
     try:

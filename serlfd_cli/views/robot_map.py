@@ -22,15 +22,12 @@ Glyphs (the same with or without colour):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from serlfd_cli.envs.predicates import (
-    PUSH_PREDICATES,
-    PUSH_SIMPLE_PREDICATES,
-    REMOVE_AND_PUSH_PREDICATES,
-)
+from serlfd_cli.envs import domain_spec
 from serlfd_cli.envs.robot_tasks import TABLE_X, TABLE_Y, PushSimpleTask, RemoveAndPushTask
 from serlfd_cli.views.canvas import Canvas, Style
 
@@ -142,62 +139,62 @@ def _regions(s: dict[str, np.ndarray]) -> dict[str, tuple[np.ndarray, str]]:
     return out
 
 
-def scene_from_observation(
-    domain: str,
-    x: np.ndarray,
-    p: np.ndarray,
-    *,
-    fingertip_offset: float = FINGERTIP_OFFSET,
-) -> RobotScene:
-    """What the map shows, from a robot observation's raw state ``x`` and predicates ``p``."""
-    names = {
-        "robot-push-simple": PUSH_SIMPLE_PREDICATES,
-        "robot-push": PUSH_PREDICATES,
-        "robot-remove-and-push": REMOVE_AND_PUSH_PREDICATES,
-    }[domain]
-    truth = {n: bool(v > 0) for n, v in zip(names, np.asarray(p).reshape(-1), strict=True)}
-    remove = domain == "robot-remove-and-push"
-    s = _slots(x, REMOVE_SLOTS if remove else PUSH_SLOTS)
-    ee = s["ee"][:3].copy()
-    scene = RobotScene(
-        domain=domain,
-        ee=ee,
-        yaw=float(s["ee"][5]),
-        tip_z=float(ee[2] - fingertip_offset),
-        regions=_regions(s),
-        objects=[],
-        true_predicates=[n for n in names if truth[n]],
-    )
-    centre = {"blue": s["blue"][:3], "yellow": s["yellow"][:3]}
-    if not remove:
-        t = PushSimpleTask
-        b, r = s["block"], s["ring"]
-        scene.objects = [
-            MapObject(
-                "block",
-                b[:3].copy(),
-                float(b[5]),
-                t.BLOCK_HALF[0],
-                False,
-                float(b[2] + t.BLOCK_HALF[2]),
-                "yellow",
-                centre["yellow"],
-                truth["block_at_yellow"],
-            ),
-            MapObject(
-                "ring",
-                r[:3].copy(),
-                float(r[5]),
-                t.RING_OUTER,
-                True,
-                float(r[2] + t.RING_HALF_H),
-                "blue",
-                centre["blue"],
-                truth["ring_at_blue"],
-            ),
-        ]
-        return scene
+# The objects of a scene, from its raw-state slots, its true predicates and the regions' centres;
+# and whether an object must be uncovered first (Remove-and-Push: it started on the left).
+ObjectReader = Callable[
+    [dict[str, np.ndarray], dict[str, bool], dict[str, np.ndarray]], tuple[list[MapObject], bool]
+]
+
+
+@dataclass(frozen=True)
+class TopView:
+    """How one kind of robot scene is read and labelled; a domain names its own
+    (``DomainSpec.top_view``, e.g. ``"serlfd_cli.views.robot_map:PUSH_VIEW"``).
+
+    Attributes:
+        slots: the raw state's 6-float slots, in order (``robot_tasks``' docstring).
+        objects: reads the scene's objects (``ObjectReader``).
+        legend: the line under the map.
+    """
+
+    slots: tuple[str, ...]
+    objects: ObjectReader
+    legend: str
+
+
+def _push_objects(s, truth, centre) -> tuple[list[MapObject], bool]:
+    t = PushSimpleTask
+    b, r = s["block"], s["ring"]
+    objects = [
+        MapObject(
+            "block",
+            b[:3].copy(),
+            float(b[5]),
+            t.BLOCK_HALF[0],
+            False,
+            float(b[2] + t.BLOCK_HALF[2]),
+            "yellow",
+            centre["yellow"],
+            truth["block_at_yellow"],
+        ),
+        MapObject(
+            "ring",
+            r[:3].copy(),
+            float(r[5]),
+            t.RING_OUTER,
+            True,
+            float(r[2] + t.RING_HALF_H),
+            "blue",
+            centre["blue"],
+            truth["ring_at_blue"],
+        ),
+    ]
+    return objects, False
+
+
+def _remove_and_push_objects(s, truth, centre) -> tuple[list[MapObject], bool]:
     t = RemoveAndPushTask
+    objects, uncover_first = [], False
     for name, goal in (("cube", "blue"), ("cylinder", "yellow")):
         pose, cover = s[name], s[f"{name}_cover"]
         if pose[2] < ABSENT_Z:
@@ -209,7 +206,7 @@ def scene_from_observation(
         else:
             state = "off"
         lid = 2 * t.COVER_HALF_T if state == "on" else 0.0
-        scene.objects.append(
+        objects.append(
             MapObject(
                 name,
                 pose[:3].copy(),
@@ -224,7 +221,52 @@ def scene_from_observation(
                 cover_position=cover[:3].copy(),
             )
         )
-        scene.uncover_first = truth[f"is_{name}_initially_on_left"]
+        uncover_first = truth[f"is_{name}_initially_on_left"]
+    return objects, uncover_first
+
+
+PUSH_VIEW = TopView(
+    PUSH_SLOTS, _push_objects, "# block  O ring  X gripper low (x: raised)  b/y blue/yellow region"
+)
+REMOVE_AND_PUSH_VIEW = TopView(
+    REMOVE_SLOTS,
+    _remove_and_push_objects,
+    "# cube  C cylinder  = cover  X gripper low (x: raised)  b/y blue/yellow",
+)
+
+
+def top_view(domain: str) -> TopView:
+    """The registered domain's ``TopView``; ValueError for a domain without one."""
+    view = domain_spec(domain).load("top_view")
+    if view is None:
+        raise ValueError(f"domain {domain!r} has no top-down map (DomainSpec.top_view)")
+    return view
+
+
+def scene_from_observation(
+    domain: str,
+    x: np.ndarray,
+    p: np.ndarray,
+    *,
+    fingertip_offset: float = FINGERTIP_OFFSET,
+) -> RobotScene:
+    """What the map shows, from a robot observation's raw state ``x`` and predicates ``p``."""
+    names = domain_spec(domain).predicate_names
+    view = top_view(domain)
+    truth = {n: bool(v > 0) for n, v in zip(names, np.asarray(p).reshape(-1), strict=True)}
+    s = _slots(x, view.slots)
+    ee = s["ee"][:3].copy()
+    scene = RobotScene(
+        domain=domain,
+        ee=ee,
+        yaw=float(s["ee"][5]),
+        tip_z=float(ee[2] - fingertip_offset),
+        regions=_regions(s),
+        objects=[],
+        true_predicates=[n for n in names if truth[n]],
+    )
+    centre = {"blue": s["blue"][:3], "yellow": s["yellow"][:3]}
+    scene.objects, scene.uncover_first = view.objects(s, truth, centre)
     return scene
 
 
@@ -380,6 +422,4 @@ def panel_lines(scene: RobotScene, scale: int = 1) -> list[tuple[str, Style]]:
 
 
 def legend(domain: str) -> str:
-    if domain == "robot-remove-and-push":
-        return "# cube  C cylinder  = cover  X gripper low (x: raised)  b/y blue/yellow"
-    return "# block  O ring  X gripper low (x: raised)  b/y blue/yellow region"
+    return top_view(domain).legend
