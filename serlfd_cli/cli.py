@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from serlfd_cli.agents.registry import agent_help
 from serlfd_cli.completion import (
     complete_agent,
     complete_domain,
@@ -52,7 +53,7 @@ def train(
     ),
     agent: str = typer.Option(
         "td3",
-        help="Agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD, Pacman).",
+        help=f"Agent: {agent_help()}, one that fits the domain's actions.",
         autocompletion=complete_agent,
     ),
     variant: str = typer.Option(
@@ -200,7 +201,7 @@ _register_plots()
 @app.command()
 def ablate(
     domain: str = typer.Option(..., help="Domain short name.", autocompletion=complete_domain),
-    agent: str = typer.Option("td3", help="Agent: td3, sac or sql.", autocompletion=complete_agent),
+    agent: str = typer.Option("td3", help=f"Agent: {agent_help()}.", autocompletion=complete_agent),
     variants: str = typer.Option(
         "all",
         help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl).",

@@ -2,16 +2,17 @@
 
 Typer gives every command ``--install-completion`` and ``--show-completion`` (bash, zsh, fish,
 PowerShell); these functions complete the values of the options that take a name. They run on
-every TAB press, so they import nothing heavy (no torch, no MLflow): the agent and profile names
-are listed here and a test checks them against ``serlfd_cli.recipes``.
+every TAB press, so they import nothing heavy (no torch, no MLflow): the domains and agents come
+from their registries (which import neither), the profile names are listed here and a test checks
+them against ``serlfd_cli.recipes``.
 """
 
 from __future__ import annotations
 
+from serlfd_cli.agents import AGENTS
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.variants import VARIANTS
 
-AGENTS = {"td3": "TD3fD", "sac": "SACfD", "sql": "SQLfD (Pacman)"}
 PROFILES = {
     "smoke": "seconds, for tests",
     "quick": "a 2-core CPU budget",
@@ -28,7 +29,12 @@ def complete_domain(incomplete: str) -> list[tuple[str, str]]:
 
 
 def complete_agent(incomplete: str) -> list[tuple[str, str]]:
-    return _starting(AGENTS, incomplete)
+    """Each agent with its title and the domains it fits: ``("sql", "SQLfD (pacman)")``."""
+    described = {
+        name: f"{spec.title} ({', '.join(DOMAINS[d].label for d in spec.domains)})"
+        for name, spec in AGENTS.items()
+    }
+    return _starting(described, incomplete)
 
 
 def complete_variant(incomplete: str) -> list[tuple[str, str]]:

@@ -105,7 +105,7 @@ class Recipe(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     domain: str = Field(description="Domain short name (a registered domain).")
-    agent: str = Field(description="RLfD agent: td3 (TD3fD), sac (SACfD) or sql (SQLfD).")
+    agent: str = Field(description="RLfD agent (a registered agent).")
     train: TrainConfig = Field(default_factory=TrainConfig)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     senet: SENetConfig = Field(default_factory=SENetConfig)
@@ -139,9 +139,9 @@ class Recipe(BaseModel):
                 f"({domain.name} takes {' or '.join(fitting) or 'no registered agent'})"
             )
         if getattr(self, self.agent) is None:
-            setattr(self, self.agent, agent.config())
+            setattr(self, self.agent, agent.load("config")())
         if agent.check_fits is not None:
-            agent.check_fits(self.agent_config, domain)
+            agent.load("check_fits")(self.agent_config, domain)
         return self
 
     @property

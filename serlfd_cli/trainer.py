@@ -117,7 +117,7 @@ class Trainer:
         a_dtype = np.int64 if self.discrete else np.float32
 
         self.agent_state = agent_state(variant.state, recipe.senet)
-        self.agent = AGENTS[recipe.agent].agent(
+        self.agent = AGENTS[recipe.agent].load("agent")(
             recipe.agent_config,
             self.x_shape,
             self.agent_state.z_dim(n_pred),

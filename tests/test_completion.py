@@ -122,7 +122,8 @@ def test_the_bash_script_completes_in_bash(tmp_path):
 def test_completion_lists_match_the_project():
     from serlfd_cli.recipes import AGENTS, PROFILES
 
-    assert tuple(completion.AGENTS) == tuple(AGENTS)
+    assert [a for a, _ in completion.complete_agent("")] == list(AGENTS)
+    assert completion.complete_agent("sq") == [("sql", "SQLfD (pacman)")]
     assert tuple(completion.PROFILES) == tuple(PROFILES)
     assert [d for d, _ in completion.complete_domain("")] == list(DOMAINS)
     assert [v for v, _ in completion.complete_variant("")] == list(VARIANTS)

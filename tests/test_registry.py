@@ -47,3 +47,31 @@ def test_a_domain_spec_matches_its_env(name):
             assert env.unwrapped.colour_layout == layout
     finally:
         env.close()
+
+
+def test_the_agent_registry_is_light_and_writes_the_cli_s_agent_lists():
+    """``--agent``'s help and completion come from the registry, which imports no torch."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import serlfd_cli.cli, serlfd_cli.completion; "
+        "from serlfd_cli.agents import AGENTS; "
+        "assert 'torch' not in sys.modules, 'torch imported'; print(list(AGENTS))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["['td3',", "'sac',", "'sql']"]
+
+    from serlfd_cli.agents import AgentSpec, agent_help, register_agent
+    from serlfd_cli.completion import complete_agent
+
+    assert agent_help() == "td3 (TD3fD), sac (SACfD) or sql (SQLfD)"
+    register_agent(
+        AgentSpec("toy", "ToyfD", "Toy", "x:Config", "x:Toy", type(DOMAINS["pacman"].action_space))
+    )
+    try:
+        assert agent_help().endswith(", sql (SQLfD) or toy (ToyfD)")
+        assert complete_agent("to") == [("toy", "ToyfD (pacman)")]
+    finally:
+        AGENTS.pop("toy")

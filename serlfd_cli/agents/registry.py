@@ -1,19 +1,24 @@
-"""The agent registry: one :class:`AgentSpec` per RLfD agent, registered by the agent's module.
+"""The agent registry: one :class:`AgentSpec` per RLfD agent (the paper's are registered by
+``serlfd_cli.agents``).
 
-Every agent is built the same way, ``spec.agent(config, x_shape, z_dim, action_space, device,
-generator)``: the config section of the recipe, the agent's observation (the raw state x of that
-shape and the extra vector z of ``z_dim`` values: p, or [p, u]), the domain's action space, the
+Every agent is built the same way, ``spec.load("agent")(config, x_shape, z_dim, action_space,
+device, generator)``: the config section of the recipe, the agent's observation (the raw state x of
+that shape and the extra vector z of ``z_dim`` values: p, or [p, u]), the domain's action space, the
 torch device, and the generator its networks are initialised from.
+
+Like the domain registry it imports no torch: ``config``, ``agent`` and ``check_fits`` may be given
+as ``"module:attribute"`` strings, resolved on use, so the CLI's help and the shell completion list
+the agents from here at no cost.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
-from pydantic import BaseModel
 
+from serlfd_cli.envs.registry import DOMAINS, Ref, one_of, resolve
 from serlfd_cli.errors import SerlfdError
 
 
@@ -25,8 +30,9 @@ class AgentSpec:
         name: the recipe's ``agent:`` and the name of its config section (``td3:``).
         title: the paper's name for it (TD3fD), in help texts and figures.
         label: what ``{agent}`` becomes in a variant's legend (TD3fD+SE).
-        config: its config model (the recipe section).
-        agent: its class (or any callable with the constructor signature above).
+        config: its config model (the recipe section), or ``"module:Class"``.
+        agent: its class (or any callable with the constructor signature above), or
+            ``"module:Class"``.
         action_space: the kind of action space it acts in; it fits the domains with one.
         check_fits: ``check_fits(config, domain) -> None`` raises ValueError when a config cannot
             work on a domain (a CNN too deep for its frames); None: every config fits.
@@ -35,13 +41,22 @@ class AgentSpec:
     name: str
     title: str
     label: str
-    config: type[BaseModel]
-    agent: Callable
+    config: Ref
+    agent: Ref
     action_space: type[gym.spaces.Space]
-    check_fits: Callable | None = None
+    check_fits: Ref = None
 
     def fits(self, domain) -> bool:
         return isinstance(domain.action_space, self.action_space)
+
+    def load(self, attribute: str) -> Any:
+        """The object behind a reference field (``"module:name"`` strings imported now)."""
+        return resolve(getattr(self, attribute))
+
+    @property
+    def domains(self) -> tuple[str, ...]:
+        """The registered domains it fits."""
+        return tuple(name for name, spec in DOMAINS.items() if self.fits(spec))
 
 
 AGENTS: dict[str, AgentSpec] = {}  # name -> spec, in registration order
@@ -56,3 +71,8 @@ def agent_spec(name: str) -> AgentSpec:
     if name not in AGENTS:
         raise SerlfdError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}", field="agent")
     return AGENTS[name]
+
+
+def agent_help() -> str:
+    """``"td3 (TD3fD), sac (SACfD) or sql (SQLfD)"``: the registered agents, for help texts."""
+    return one_of([f"{name} ({spec.title})" for name, spec in AGENTS.items()])

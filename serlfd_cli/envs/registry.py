@@ -94,11 +94,16 @@ class DomainSpec:
 
     def load(self, attribute: str) -> Any:
         """The object behind a reference field (``"module:name"`` strings imported now)."""
-        ref = getattr(self, attribute)
-        if not isinstance(ref, str):
-            return ref
-        module, _, name = ref.partition(":")
-        return getattr(importlib.import_module(module), name)
+        return resolve(getattr(self, attribute))
+
+
+def resolve(ref: Ref) -> Any:
+    """The object a reference names: a ``"module:attribute"`` string is imported, anything else is
+    the object itself."""
+    if not isinstance(ref, str):
+        return ref
+    module, _, name = ref.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 DOMAINS: dict[str, DomainSpec] = {}  # short name -> spec, in registration order
@@ -135,5 +140,9 @@ def domain_names() -> tuple[str, ...]:
 
 def domain_help() -> str:
     """``"a, b, c or d"``: the registered domains, for help texts."""
-    names = list(DOMAINS)
-    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+    return one_of(list(DOMAINS))
+
+
+def one_of(items: list[str]) -> str:
+    """``["a", "b", "c"]`` -> ``"a, b or c"``."""
+    return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
