@@ -17,11 +17,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import fuzzing  # noqa: E402
 
 # The real `serlfd` console script, as a command line for subprocess / pty tests.
-SERLFD = [
-    sys.executable,
-    "-c",
-    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
-]
+from terminal_session import CLI as SERLFD  # noqa: E402
+
 # `serlfd train` of one short seed: the smoke profile, one thread, nothing tracked.
 SMOKE_TRAIN = ["train", "--profile", "smoke", "--threads", "1", "--no-track"]
 

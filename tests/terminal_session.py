@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pyte
 
+# The real `serlfd` console script as a command line (conftest's `serlfd` fixtures run it too).
 CLI = [
     sys.executable,
     "-c",

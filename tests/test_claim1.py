@@ -11,20 +11,10 @@ from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
-from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.replay import OutcomeBuffer
 from serlfd_cli.train import train
 from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
-
-
-def smoke(domain="robot-push-simple", *overrides):
-    return load_recipe(
-        recipe_path(domain, "td3"),
-        profile="smoke",
-        overrides=["tracking.rerun_every=0", *overrides],
-    )
-
 
 # --- the formulas ----------------------------------------------------------------------------
 
@@ -126,8 +116,8 @@ def test_outcome_buffer_newest_wraps_and_draws_nothing():
 # --- the agent's side ------------------------------------------------------------------------
 
 
-def test_td3_gaussian_log_q_is_the_exploration_density():
-    recipe = smoke("robot-push-simple", "td3.log_q=gaussian")
+def test_td3_gaussian_log_q_is_the_exploration_density(smoke_recipe):
+    recipe = smoke_recipe("robot-push-simple", "td3", "td3.log_q=gaussian")
     trainer = Trainer(recipe, get_variant("se"), 0, run_dir="/tmp")
     agent = trainer.agent
     x = torch.randn(3, *trainer.x_shape)
@@ -139,18 +129,21 @@ def test_td3_gaussian_log_q_is_the_exploration_density():
     assert torch.allclose(agent.log_q(x, z, a), want, atol=1e-4)
 
 
-def test_target_noise_follows_the_exploration_schedule_when_asked():
-    recipe = smoke("robot-push-simple", "td3.target_noise_schedule=exploration")
+def test_target_noise_follows_the_exploration_schedule_when_asked(smoke_recipe):
+    recipe = smoke_recipe("robot-push-simple", "td3", "td3.target_noise_schedule=exploration")
     agent = Trainer(recipe, get_variant("rlfd"), 0, run_dir="/tmp").agent
     assert agent.target_sigma == agent.exploration_sigma == recipe.td3.expl_noise
     agent.n_explore = recipe.td3.expl_noise_decay_steps
     assert agent.target_sigma == pytest.approx(recipe.td3.expl_noise_final)
-    assert Trainer(smoke(), get_variant("rlfd"), 0, run_dir="/tmp").agent.target_sigma == 0.2
+    assert Trainer(smoke_recipe(), get_variant("rlfd"), 0, run_dir="/tmp").agent.target_sigma == 0.2
 
 
-def test_step_cost_reaches_the_agent_reward_not_the_score(tmp_path):
+def test_step_cost_reaches_the_agent_reward_not_the_score(tmp_path, smoke_recipe):
     trainer = Trainer(
-        smoke("robot-push-simple", "train.step_cost=-0.5"), get_variant("rlfd"), 5, run_dir=tmp_path
+        smoke_recipe("robot-push-simple", "td3", "train.step_cost=-0.5"),
+        get_variant("rlfd"),
+        5,
+        run_dir=tmp_path,
     )
     trainer.setup()
     state = trainer.rng.state()
@@ -165,21 +158,24 @@ def test_step_cost_reaches_the_agent_reward_not_the_score(tmp_path):
     assert ep.score == pytest.approx(float(np.sum(ep.r)))
 
 
-def test_bad_suspect_fields_name_the_field():
+def test_bad_suspect_fields_name_the_field(smoke_recipe):
     with pytest.raises(SerlfdError, match="senet.encoding"):
-        smoke("robot-push-simple", "senet.encoding=binary")
+        smoke_recipe("robot-push-simple", "td3", "senet.encoding=binary")
     with pytest.raises(SerlfdError, match="td3.log_q"):
-        smoke("robot-push-simple", "td3.log_q=uniform")
+        smoke_recipe("robot-push-simple", "td3", "td3.log_q=uniform")
     with pytest.raises(SerlfdError, match="senet.u_in_state"):
-        smoke("robot-push-simple", "senet.u_in_state=tanh")
+        smoke_recipe("robot-push-simple", "td3", "senet.u_in_state=tanh")
 
 
 # --- the trainer: held-out slice, diagnostics, frozen SE-Net, the swapped episode -----------
 
 
-def test_holdout_slice_takes_every_kth_episode_of_each_class(tmp_path):
+def test_holdout_slice_takes_every_kth_episode_of_each_class(tmp_path, smoke_recipe):
     trainer = Trainer(
-        smoke("robot-push-simple", "senet.holdout_every=2"), get_variant("se"), 1, run_dir=tmp_path
+        smoke_recipe("robot-push-simple", "td3", "senet.holdout_every=2"),
+        get_variant("se"),
+        1,
+        run_dir=tmp_path,
     )
     trainer.setup()  # the 8 demos are successes: 4 held out, 4 trained on
     n_demo = sum(len(d.r) for d in trainer.demos)
@@ -188,16 +184,20 @@ def test_holdout_slice_takes_every_kth_episode_of_each_class(tmp_path):
     held = sum(len(d.r) for i, d in enumerate(trainer.demos) if i % 2 == 1)
     assert len(trainer.heldout["success"]) == held
     off = Trainer(
-        smoke("robot-push-simple", "senet.holdout_every=0"), get_variant("se"), 1, run_dir=tmp_path
+        smoke_recipe("robot-push-simple", "td3", "senet.holdout_every=0"),
+        get_variant("se"),
+        1,
+        run_dir=tmp_path,
     )
     off.setup()
     assert len(off.success_buf) == n_demo and off.heldout["success"] is None
 
 
 @pytest.mark.parametrize("encoding", ["signed", "onehot"])
-def test_diagnostics_every_episode(tmp_path, encoding):
-    recipe = smoke(
+def test_diagnostics_every_episode(tmp_path, encoding, smoke_recipe):
+    recipe = smoke_recipe(
         "robot-push-simple",
+        "td3",
         f"senet.encoding={encoding}",
         "senet.holdout_every=2",
         "train.episodes=3",
@@ -224,8 +224,10 @@ def test_diagnostics_every_episode(tmp_path, encoding):
     assert "one_object_rate_100" in baseline[-1] and "se_heldout_auc" not in baseline[-1]
 
 
-def test_frozen_senet_keeps_its_initial_weights(tmp_path):
-    recipe = smoke("robot-push-simple", "senet.updates_per_episode=0", "train.episodes=2")
+def test_frozen_senet_keeps_its_initial_weights(tmp_path, smoke_recipe):
+    recipe = smoke_recipe(
+        "robot-push-simple", "td3", "senet.updates_per_episode=0", "train.episodes=2"
+    )
     trainer = Trainer(recipe, get_variant("se"), 4, run_dir=tmp_path)
     before = [t.clone() for t in trainer.explainer.net.parameters()]
     trainer.setup()
@@ -236,9 +238,12 @@ def test_frozen_senet_keeps_its_initial_weights(tmp_path):
     )
 
 
-def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path):
+def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path, smoke_recipe):
     trainer = Trainer(
-        smoke("robot-push-simple", "tracking.rerun_every=2"), get_variant("se"), 6, run_dir=tmp_path
+        smoke_recipe("robot-push-simple", "td3", "tracking.rerun_every=2"),
+        get_variant("se"),
+        6,
+        run_dir=tmp_path,
     )
     trainer.setup()
     sigma_calls = trainer.agent.n_explore
@@ -246,9 +251,13 @@ def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path):
     assert trainer.env.unwrapped.colour_layout == "yellow_on_L1"
     assert trainer.agent.n_explore == sigma_calls  # no exploration noise drawn
     assert len(ep.frames) == len(ep.r) + 1 and len(ep.utilities) == len(ep.frames)
-    assert Trainer(smoke(), get_variant("se"), 6, run_dir=tmp_path).swapped_layout_episode() is None
     assert (
-        Trainer(smoke(), get_variant("rlfd"), 6, run_dir=tmp_path).swapped_layout_episode() is None
+        Trainer(smoke_recipe(), get_variant("se"), 6, run_dir=tmp_path).swapped_layout_episode()
+        is None
+    )
+    assert (
+        Trainer(smoke_recipe(), get_variant("rlfd"), 6, run_dir=tmp_path).swapped_layout_episode()
+        is None
     )
 
 

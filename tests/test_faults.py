@@ -68,13 +68,9 @@ from serlfd_cli.variants import VARIANTS
 
 sys.path.insert(0, str(Path(__file__).parent))
 from fuzzing import examples, tried  # noqa: E402  (a few examples here, many under `make fuzz`)
+from terminal_session import CLI  # noqa: E402  (the real `serlfd`, as conftest runs it)
 from test_collect import PtySession, step_line  # noqa: E402  (the pty driver of the collect tests)
 
-CLI = [
-    sys.executable,
-    "-c",
-    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
-]
 DOMAIN, AGENT = "robot-push-simple", "td3"
 EPISODES = 8
 RUN_SETS = [

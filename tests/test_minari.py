@@ -24,7 +24,6 @@ from serlfd_cli.minari_io import (  # noqa: E402
     import_minari,
 )
 
-SERLFD = Path(sys.executable).parent / "serlfd"
 HOME_MINARI = Path.home() / ".minari"
 
 
@@ -219,37 +218,18 @@ def test_foreign_dataset_without_seeds_or_success_info(tmp_path):
     assert all(t.meta.success for t in got)  # every episode ends terminated
 
 
-def test_imported_dataset_trains_an_agent(tmp_path):
+def test_imported_dataset_trains_an_agent(tmp_path, serlfd, smoke_train):
     root = tmp_path / "datasets"
     _foreign_dataset("robot-push-simple", root, with_success=True, seeds=True)
     env = {**os.environ, "MINARI_DATASETS_PATH": str(root), "MLFLOW_TRACKING_URI": ""}
     demos = tmp_path / "from-minari"
-    proc = subprocess.run(
-        [str(SERLFD), "import-demos", "other/robot-push-simple-v1", "--out", str(demos)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-    )
+    proc = serlfd("import-demos", "other/robot-push-simple-v1", "--out", demos, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "8 episodes, 140 steps of robot-push-simple" in proc.stdout
     results = tmp_path / "results"
-    proc = subprocess.run(
-        [
-            str(SERLFD),
-            "train",
-            "--domain",
-            "robot-push-simple",
-            "--profile",
-            "smoke",
-            "--no-track",
-            "--results",
-            str(results),
-            "--demos",
-            str(demos),
-        ],
-        capture_output=True,
-        text=True,
+    proc = serlfd(
+        *smoke_train,
+        *("--domain", "robot-push-simple", "--results", results, "--demos", demos),
         timeout=600,
         env=env,
     )
@@ -259,24 +239,13 @@ def test_imported_dataset_trains_an_agent(tmp_path):
     assert info["demos"] == str(demos.resolve())
 
 
-def test_cli_export_and_its_errors(tmp_path):
+def test_cli_export_and_its_errors(tmp_path, serlfd):
     root = tmp_path / "datasets"
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "unused")}
-
-    def serlfd(*args):
-        return subprocess.run(
-            [str(SERLFD), *args], capture_output=True, text=True, timeout=300, env=env
-        )
-
     ok = serlfd(
-        "export-demos",
-        str(DEMOS_ROOT / "pacman"),
-        "--to",
-        "minari",
-        "--out",
-        str(root),
-        "--name",
-        "mine/pacman-v3",
+        *("export-demos", DEMOS_ROOT / "pacman", "--to", "minari", "--out", root),
+        *("--name", "mine/pacman-v3"),
+        env=env,
     )
     assert ok.returncode == 0, ok.stderr
     assert "5 episodes, 86 steps" in ok.stdout and (root / "mine" / "pacman-v3" / "data").is_dir()
@@ -288,7 +257,7 @@ def test_cli_export_and_its_errors(tmp_path):
         (("export-demos", str(tmp_path / "nothing"), "--out", str(root)), "no such"),
         (("import-demos", "mine/pacman-v9", "--root", str(root), "--out", "x"), "no Minari"),
     ):
-        bad = serlfd(*args)
+        bad = serlfd(*args, env=env)
         assert bad.returncode == 2, (args, bad.stderr)
         assert bad.stderr.count("\n") == 1 and words in bad.stderr, (args, bad.stderr)
 

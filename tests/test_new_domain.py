@@ -11,9 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
-from typer.testing import CliRunner
 
-from serlfd_cli.cli import app
 from serlfd_cli.demos import DemoMeta, Trajectory, load_demos, save_trajectory
 from serlfd_cli.envs import DOMAINS, DomainSpec, make_env, register_domain, split_observation
 from serlfd_cli.envs.registry import unregister_domain
@@ -164,7 +162,7 @@ def record_demo(env, seed: int) -> Trajectory:
     )
 
 
-def test_a_domain_defined_in_a_test_trains_lists_and_plots(tmp_path, point_domain):
+def test_a_domain_defined_in_a_test_trains_lists_and_plots(tmp_path, point_domain, cli):
     assert DOMAINS["point-colour"] is point_domain
     env = make_env("point-colour")
     demos = tmp_path / "demos" / "point-colour"
@@ -177,23 +175,19 @@ def test_a_domain_defined_in_a_test_trains_lists_and_plots(tmp_path, point_domai
     recipe.write_text(yaml.safe_dump(RECIPE))
     results = tmp_path / "results"
 
-    cli = CliRunner()
-    trained = cli.invoke(
-        app,
-        ["train", "--domain", "point-colour", "--agent", "td3", "--profile", "smoke"]
-        + ["--recipe", str(recipe), "--demos", str(demos), "--results", str(results)],
+    trained = cli(
+        *("train", "--domain", "point-colour", "--agent", "td3", "--profile", "smoke"),
+        *("--recipe", recipe, "--demos", demos, "--results", results),
     )
     assert trained.exit_code == 0, (trained.output, trained.exception)
 
-    listed = cli.invoke(app, ["runs", "--results", str(results), "--format", "csv"])
+    listed = cli("runs", "--results", results, "--format", "csv")
     assert listed.exit_code == 0, (listed.output, listed.exception)
     row = next(line for line in listed.output.splitlines() if "point-colour" in line)
     assert ",td3," in row and ",FINISHED," in row
 
     out = tmp_path / "curves"
-    plotted = cli.invoke(
-        app, ["plot", "curves", "--results", str(results), "--out", str(out), "--no-log-to-mlflow"]
-    )
+    plotted = cli("plot", "curves", "--results", results, "--out", out, "--no-log-to-mlflow")
     assert plotted.exit_code == 0, (plotted.output, plotted.exception)
     assert (tmp_path / "curves.png").stat().st_size > 0
 

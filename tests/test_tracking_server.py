@@ -35,15 +35,11 @@ from pathlib import Path
 import pytest
 import torch
 from mlflow.tracking import MlflowClient
+from terminal_session import CLI  # the real `serlfd`, as conftest runs it
 
 from serlfd_cli.tracking import KIND_TAG, RUN_DIR_TAG, SEED_TAG, VARIANT_TAG
 from serlfd_cli.tracking.spool import SPOOL_NAME, Spool
 
-CLI = [
-    sys.executable,
-    "-c",
-    "import sys; sys.argv[0] = 'serlfd'; from serlfd_cli.cli import main; main()",
-]
 DOMAIN, AGENT = "robot-push-simple", "td3"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MLFLOW_TRACKING_URI": ""}
 for _name in ("MLFLOW_HTTP_REQUEST_TIMEOUT", "MLFLOW_HTTP_REQUEST_MAX_RETRIES"):
