@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -28,6 +29,30 @@ class SerlfdError(Exception):
             parts.append(f"field '{self.field}':")
         parts.append(self.message)
         return one_line(" ".join(parts))
+
+
+def unknown_choice(
+    what: str, value: object, choices: Iterable[str], verb: str = "choose from"
+) -> str:
+    """The message for a value that is none of ``choices``:
+    ``unknown agent 'x'; choose from td3, sac, sql``."""
+    return f"unknown {what} {value!r}; {verb} {', '.join(choices)}"
+
+
+def check_choice(
+    value: str,
+    choices: Iterable[str],
+    what: str,
+    *,
+    field: str | None = None,
+    verb: str = "choose from",
+) -> str:
+    """``value`` when it is one of ``choices`` (a registry's names, a command's formats); else a
+    SerlfdError with ``unknown_choice``'s message, naming ``field``."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise SerlfdError(unknown_choice(what, value, choices, verb), field=field)
+    return value
 
 
 # Line breaks (for str.splitlines and for terminals) and every other control character.

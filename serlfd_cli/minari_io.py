@@ -50,7 +50,7 @@ from serlfd_cli.demos import (
     save_trajectory,
 )
 from serlfd_cli.envs import DOMAINS, domain_name, domain_spec, env_id
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, check_choice
 
 FORMATS = ("minari",)
 META_ATTR = "serlfd_meta"  # episode metadata: the demo's JSON meta record
@@ -473,8 +473,7 @@ def export_demos_command(
 ) -> None:
     """Export demonstrations as a Minari dataset: observations, actions, rewards, terminations,
     truncations, the predicates in the infos and our env's spec (recover_environment works)."""
-    if to not in FORMATS:
-        raise SerlfdError(f"unknown format {to!r}; use {', '.join(FORMATS)}", field="--to")
+    check_choice(to, FORMATS, "format", field="--to", verb="use")
     result = export_minari(demo_dir, out, name, author=author, author_email=author_email)
     typer.echo(describe_export(result))
 
@@ -503,7 +502,6 @@ def import_demos_command(
     ] = None,
 ) -> None:
     """Import a Minari dataset as demonstrations, to train on it: serlfd train --demos OUT."""
-    if source not in FORMATS:
-        raise SerlfdError(f"unknown format {source!r}; use {', '.join(FORMATS)}", field="--from")
+    check_choice(source, FORMATS, "format", field="--from", verb="use")
     result = import_minari(dataset, out, root=root, domain=domain)
     typer.echo(describe_import(result, out))

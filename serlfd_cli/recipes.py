@@ -25,7 +25,7 @@ from pydantic import (
 
 from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
 from serlfd_cli.envs import DOMAINS
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import ShapingConfig
 from serlfd_cli.replay import ReplayConfig
@@ -119,14 +119,14 @@ class Recipe(BaseModel):
     @classmethod
     def _registered_domain(cls, name: str) -> str:
         if name not in DOMAINS:
-            raise ValueError(f"unknown domain {name!r}; choose from {', '.join(DOMAINS)}")
+            raise ValueError(unknown_choice("domain", name, DOMAINS))
         return name
 
     @field_validator("agent")
     @classmethod
     def _registered_agent(cls, name: str) -> str:
         if name not in AGENTS:
-            raise ValueError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}")
+            raise ValueError(unknown_choice("agent", name, AGENTS))
         return name
 
     @model_validator(mode="after")
@@ -199,14 +199,8 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def recipe_path(domain: str, agent: str) -> Path:
-    if domain not in DOMAINS:
-        raise SerlfdError(
-            f"unknown domain {domain!r}; choose from {', '.join(DOMAINS)}", field="domain"
-        )
-    if agent not in AGENTS:
-        raise SerlfdError(
-            f"unknown agent {agent!r}; choose from {', '.join(AGENTS)}", field="agent"
-        )
+    check_choice(domain, DOMAINS, "domain", field="domain")
+    check_choice(agent, AGENTS, "agent", field="agent")
     path = RECIPES_DIR / f"{domain}_{agent}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in RECIPES_DIR.glob("*.yaml"))
@@ -234,10 +228,7 @@ def load_recipe(
     profiles = data.pop("profiles", {}) or {}
     if not isinstance(profiles, dict):
         raise SerlfdError("must map profile names to overrides", path=path, field="profiles")
-    if profile not in PROFILES:
-        raise SerlfdError(
-            f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}", field="profile"
-        )
+    check_choice(profile, PROFILES, "profile", field="profile")
     profile_overrides = profiles.get(profile, {}) or {}
     if not isinstance(profile_overrides, dict):
         raise SerlfdError(

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, check_choice
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
@@ -327,8 +327,7 @@ def runs_command(
 
     from serlfd_cli.tracking.mlflow import resolve_tracking_uri
 
-    if fmt not in FORMATS:
-        raise SerlfdError(f"unknown format {fmt!r}; use {', '.join(FORMATS)}", field="--format")
+    check_choice(fmt, FORMATS, "format", field="--format", verb="use")
     wanted_domain = _full_domain(domain) if domain is not None else None
     console = Console()
     notes = Console(stderr=True) if fmt in ("csv", "json") else console  # stdout stays parseable

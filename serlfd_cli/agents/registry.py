@@ -19,7 +19,7 @@ from typing import Any
 import gymnasium as gym
 
 from serlfd_cli.envs.registry import DOMAINS, Ref, one_of, resolve
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import check_choice
 
 
 @dataclass(frozen=True)
@@ -68,9 +68,7 @@ def register_agent(spec: AgentSpec) -> AgentSpec:
 
 
 def agent_spec(name: str) -> AgentSpec:
-    if name not in AGENTS:
-        raise SerlfdError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}", field="agent")
-    return AGENTS[name]
+    return AGENTS[check_choice(name, AGENTS, "agent", field="agent")]
 
 
 def agent_help() -> str:

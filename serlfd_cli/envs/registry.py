@@ -23,7 +23,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, unknown_choice
 
 Ref = Callable | Mapping | str | None  # an object, or "module:attribute" naming it
 
@@ -131,7 +131,7 @@ def domain_spec(name: str) -> DomainSpec:
     for spec in DOMAINS.values():
         if name == spec.env_id:
             return spec
-    raise SerlfdError(f"unknown domain {name!r}; choose from {', '.join(DOMAINS)}", field="domain")
+    raise SerlfdError(unknown_choice("domain", name, DOMAINS), field="domain")
 
 
 def domain_names() -> tuple[str, ...]:
