@@ -29,7 +29,7 @@ def complete_domain(incomplete: str) -> list[tuple[str, str]]:
 
 
 def complete_agent(incomplete: str) -> list[tuple[str, str]]:
-    """Each agent with its title and the domains it fits: ``("sql", "SQLfD (pacman)")``."""
+    """Each agent with its title and the labels of the domains it fits (``TD3fD (push, ...)``)."""
     described = {
         name: f"{spec.title} ({', '.join(DOMAINS[d].label for d in spec.domains)})"
         for name, spec in AGENTS.items()
