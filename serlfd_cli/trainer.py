@@ -154,7 +154,9 @@ class Trainer:
         # u of the replay's rows under the current SE-Net (None: every update runs the net anew)
         self.replay_utilities = None
         if self.explainer is not None:
-            self.replay_utilities = ReplayUtilities(self.replay, self._utilities, self.device)
+            self.replay_utilities = ReplayUtilities(
+                self.replay, self._utilities, list(self.explainer.net.parameters()), self.device
+            )
         # The task's true predicates and their distractors (None where the domain names none).
         domain = DOMAINS[recipe.domain]
         keys = domain.explanation_keys
@@ -320,11 +322,12 @@ class Trainer:
             pos = self._outcome_batch(positive.sample(cfg.batch_size))
             neg = self._outcome_batch(negative.sample(cfg.batch_size))
             metrics = self.explainer.update(pos, neg, self._log_q)
-            self._replay_changed()
+            self._utilities_stale()  # an optimizer step leaves the weights' version counters
         return metrics
 
-    def _replay_changed(self) -> None:
-        """The replay or the SE-Net changed: the remembered utilities of its rows are stale."""
+    def _utilities_stale(self) -> None:
+        """The replay was written or the SE-Net learned: the remembered utilities are stale (an
+        in-place edit or a load of the SE-Net's weights the cache notices itself)."""
         if self.replay_utilities is not None:
             self.replay_utilities.forget()
 
@@ -411,7 +414,7 @@ class Trainer:
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
         self.replay.add_episode(**arrays)
-        self._replay_changed()
+        self._utilities_stale()
         outcome = step_fields(arrays)
         self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
@@ -471,7 +474,7 @@ class Trainer:
         for key, buf in self.buffers().items():
             if buf is not None and state["buffers"].get(key) is not None:
                 buf.load_state_dict(state["buffers"][key])
-        self._replay_changed()
+        self._utilities_stale()
 
     # ---- Algorithm 1 ----------------------------------------------------------------------
     def setup(self) -> None:
@@ -480,7 +483,7 @@ class Trainer:
         for demo in self.demos:
             arrays = _demo_arrays(demo)
             self.replay.add_demos(**arrays)
-            self._replay_changed()
+            self._utilities_stale()
             outcome = step_fields(arrays)
             self.file_outcome(True, outcome)
             if self.demo_buf is not None:

@@ -30,23 +30,35 @@ class ReplayUtilities:
         self,
         replay,
         utilities: Callable[[torch.Tensor], torch.Tensor],
+        parameters: list[torch.Tensor],
         device: torch.device,
         fields: tuple[str, ...] = ("x", "x2"),
     ):
         self.replay, self.utilities, self.device = replay, utilities, device
+        # the SE-Net's weights: an in-place edit or a load bumps their version counters, and
+        # everything remembered is dropped (optimizer steps do not: the owner calls forget())
+        self.parameters = list(parameters)
+        self._versions = self._weights_version()
         capacity = replay.config.capacity
         self.known = {f: np.zeros(capacity, dtype=bool) for f in fields}
         self.values: dict[str, torch.Tensor | None] = {f: None for f in fields}
         self.asked = self.computed = 0  # states asked for / sent through the net since forget()
 
     def forget(self) -> None:
-        """The SE-Net learned or the replay was written: nothing remembered holds any more."""
+        """The replay was written or the SE-Net learned: nothing remembered holds any more."""
         for known in self.known.values():
             known[:] = False
         self.asked = self.computed = 0
 
+    def _weights_version(self) -> tuple[int, ...]:
+        return tuple(p._version for p in self.parameters)
+
     def __call__(self, field: str, rows: np.ndarray) -> torch.Tensor:
         """``SE-Net(replay.gather(field, rows))`` for a flat array of rows, ``(len(rows), U)``."""
+        versions = self._weights_version()
+        if versions != self._versions:
+            self.forget()
+            self._versions = versions
         known = self.known[field]
         new = np.unique(rows[~known[rows]])
         self.asked += rows.size
