@@ -8,8 +8,8 @@
    augmented with p (and u) and whose rewards are shaped with the *current* SE-Net; file the episode
    into D_RL and into D_success or D_failure by its outcome.
 
-The variant (``serlfd_cli.variants``) decides what the agent sees and which reward it gets
-(``serlfd_cli.explain.rewards``). Running it to the end, checkpointed and tracked, is
+The variant (``serlfd_cli.variants``) decides what the agent sees (``serlfd_cli.explain.state``)
+and which reward it gets (``serlfd_cli.explain.rewards``), each chosen once as a small object. Running it to the end, checkpointed and tracked, is
 ``serlfd_cli.train``; this module imports nothing from ``tracking/`` or ``plots/``.
 """
 
@@ -32,6 +32,8 @@ from serlfd_cli.envs import DOMAINS, make_env, split_observation
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
+from serlfd_cli.explain.state import agent_state
+from serlfd_cli.explain.utility_cache import ReplayUtilities
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
@@ -115,9 +117,14 @@ class Trainer:
         a_shape = () if self.discrete else tuple(self.env.action_space.shape)
         a_dtype = np.int64 if self.discrete else np.float32
 
-        z_dim = n_pred * (2 if variant.utilities_in_state else 1)
-        self.agent = AGENTS[recipe.agent].agent(
-            recipe.agent_config, self.x_shape, z_dim, self.env.action_space, device, self.rng.torch
+        self.agent_state = agent_state(variant.state, recipe.senet)
+        self.agent = AGENTS[recipe.agent].load("agent")(
+            recipe.agent_config,
+            self.x_shape,
+            self.agent_state.z_dim(n_pred),
+            self.env.action_space,
+            device,
+            self.rng.torch,
         )
         self.reward = agent_reward(variant.reward, recipe.shaping)
         self.explainer = None
@@ -144,6 +151,12 @@ class Trainer:
                 k: OutcomeBuffer(HELDOUT_CAPACITY, *buf, rng=self.rng.np) for k in self.heldout
             }
         self.filed = {"success": 0, "failure": 0}
+        # u of the replay's rows under the current SE-Net (None: every update runs the net anew)
+        self.replay_utilities = None
+        if self.explainer is not None:
+            self.replay_utilities = ReplayUtilities(
+                self.replay, self._utilities, list(self.explainer.net.parameters()), self.device
+            )
         # The task's true predicates and their distractors (None where the domain names none).
         domain = DOMAINS[recipe.domain]
         keys = domain.explanation_keys
@@ -194,19 +207,13 @@ class Trainer:
             return None
         return self.explainer.utilities(x)
 
-    def _z(self, p: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
-        """The agent's extra state: ``p``, or ``[p, u]`` with ``u`` as ``senet.u_in_state`` says."""
-        if self.variant.utilities_in_state:
-            return torch.cat([p, self.explainer.state_utilities(u, p)], dim=-1)
-        return p
-
     def act(
         self, x: np.ndarray, p: np.ndarray, explore: bool
     ) -> tuple[np.ndarray | int, np.ndarray | None]:
         u = None
         if self.explainer is not None:
             u = self._utilities(self._tensor(x[None]))[0]
-        z = self._z(self._tensor(p[None]), None if u is None else u[None])[0]
+        z = self.agent_state(self._tensor(p[None]), None if u is None else u[None])[0]
         action = self.agent.act(x, z.cpu().numpy(), explore)
         return action, None if u is None else u.cpu().numpy()
 
@@ -216,7 +223,14 @@ class Trainer:
         gamma = self.recipe.replay.gamma
         B, n = rb.nidx.shape
         t = self._tensor
-        x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
+        reward = self.reward if self.shaping_on else self.reward.before_shaping
+        # the whole window's states only where log q needs them; else its first state
+        x_win = x0 = None
+        if reward.needs_log_q or (self.explainer is not None and self.replay_utilities is None):
+            x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
+            x0 = x_win[:, 0]
+        else:
+            x0 = t(self.replay.gather("x", rb.nidx[:, 0]))
         p_win = t(self.replay.gather("p", rb.nidx.reshape(-1))).reshape(B, n, -1)
         a_win = t(self.replay.gather("a", rb.nidx.reshape(-1)))
         r_win = t(self.replay.gather("r", rb.nidx.reshape(-1))).reshape(B, n)
@@ -229,8 +243,12 @@ class Trainer:
         # u of every state of the window and of the state after it: window step k goes from
         # state k to state k+1 (or to the state after the window at its last valid step).
         if self.explainer is not None:
-            u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
-            u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]
+            if self.replay_utilities is not None:
+                u_win = self.replay_utilities("x", rb.nidx.reshape(-1)).reshape(B, n, -1)
+                u_last = self.replay_utilities("x2", rb.nlast)
+            else:  # the reference: one forward over every state of the windows
+                u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
+                u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]
             u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1).clone()
             u_next[rows, nsteps - 1] = u_last
         else:
@@ -239,12 +257,11 @@ class Trainer:
         p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
         p_next[rows, nsteps - 1] = p_last
         r_step = r_win + self.recipe.train.step_cost if self.recipe.train.step_cost else r_win
-        reward = self.reward if self.shaping_on else self.reward.before_shaping
         h_s = h_next = log_q = None
         if reward.needs_h:
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
         if reward.needs_log_q:
-            z_win = self._z(p_win, u_win).reshape(B * n, -1)
+            z_win = self.agent_state(p_win, u_win).reshape(B * n, -1)
             log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
                 B, n
             )
@@ -254,10 +271,10 @@ class Trainer:
         discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
         rn = (r_step * mask * discounts).sum(dim=1)
         x1 = t(rb.x2)
-        z1 = self._z(t(rb.p2), None if u_next is None else u_next[:, 0])
+        z1 = self.agent_state(t(rb.p2), None if u_next is None else u_next[:, 0])
         batch = AgentBatch(
-            x=x_win[:, 0],
-            z=self._z(p_win[:, 0], None if u_win is None else u_win[:, 0]),
+            x=x0,
+            z=self.agent_state(p_win[:, 0], None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
             r1=r_step[:, 0],
             x1=x1,
@@ -265,7 +282,7 @@ class Trainer:
             done1=t(rb.terminated).float(),
             rn=rn,
             xn=x_last,
-            zn=self._z(p_last, u_last),
+            zn=self.agent_state(p_last, u_last),
             donen=t(self.replay.gather("terminated", rb.nlast)).float(),
             gamma_n=gamma ** nsteps.float(),
             weights=t(rb.weights).float(),
@@ -305,14 +322,21 @@ class Trainer:
             pos = self._outcome_batch(positive.sample(cfg.batch_size))
             neg = self._outcome_batch(negative.sample(cfg.batch_size))
             metrics = self.explainer.update(pos, neg, self._log_q)
+            self._utilities_stale()  # an optimizer step leaves the weights' version counters
         return metrics
+
+    def _utilities_stale(self) -> None:
+        """The replay was written or the SE-Net learned: the remembered utilities are stale (an
+        in-place edit or a load of the SE-Net's weights the cache notices itself)."""
+        if self.replay_utilities is not None:
+            self.replay_utilities.forget()
 
     def _outcome_batch(self, sample) -> dict[str, torch.Tensor]:
         return {k: self._tensor(getattr(sample, k)) for k in STEP_FIELDS}
 
     def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        u = self._utilities(x) if self.variant.utilities_in_state else None
-        return self.agent.log_q(x, self._z(p, u), a)
+        u = self._utilities(x) if self.agent_state.needs_u else None
+        return self.agent.log_q(x, self.agent_state(p, u), a)
 
     # ---- rollouts -------------------------------------------------------------------------
     def rollout(
@@ -390,6 +414,7 @@ class Trainer:
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
         self.replay.add_episode(**arrays)
+        self._utilities_stale()
         outcome = step_fields(arrays)
         self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
@@ -449,6 +474,7 @@ class Trainer:
         for key, buf in self.buffers().items():
             if buf is not None and state["buffers"].get(key) is not None:
                 buf.load_state_dict(state["buffers"][key])
+        self._utilities_stale()
 
     # ---- Algorithm 1 ----------------------------------------------------------------------
     def setup(self) -> None:
@@ -457,6 +483,7 @@ class Trainer:
         for demo in self.demos:
             arrays = _demo_arrays(demo)
             self.replay.add_demos(**arrays)
+            self._utilities_stale()
             outcome = step_fields(arrays)
             self.file_outcome(True, outcome)
             if self.demo_buf is not None:
@@ -479,6 +506,8 @@ class Trainer:
         steps0 = self.env_steps
         se_metrics = self.update_explainer()
         ep, agent_metrics = self.rollout("agent", record=record)
+        if self.replay_utilities is not None:
+            agent_metrics["se_cache_reuse"] = self.replay_utilities.reuse
         self.file_episode(ep)
         self.agent.end_episode()
         self.episode += 1

@@ -10,7 +10,8 @@ the CLI's help) looks the domain up here. A new domain is one module, one recipe
                                max_episode_steps=30, title="Point-Colour"))
 
 The references that would import heavy modules (``entry_point``, ``keymap``, ``expert``,
-``probe_states``, ``demo_filter``) may be given as ``"module:attribute"`` strings, resolved on use.
+``probe_states``, ``demo_filter``, ``top_view``) may be given as ``"module:attribute"`` strings,
+resolved on use.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from serlfd_cli.errors import SerlfdError
+from serlfd_cli.errors import SerlfdError, unknown_choice
 
 Ref = Callable | Mapping | str | None  # an object, or "module:attribute" naming it
 
@@ -53,6 +54,8 @@ class DomainSpec:
             demonstrations equally well (``se_explanation_accuracy``, ``one_object``); None: none.
         probe_states: ``probe_states(name) -> (x, p)``, the fixed states the explanation accuracy
             is measured on (used where ``explanation_keys`` is set).
+        top_view: how ``serlfd collect``'s terminal map reads a robot scene from the raw state
+            (a ``serlfd_cli.views.robot_map.TopView``); None: no map (Pacman draws its maze).
         paper_panels: agent -> the final scores the paper's Fig. 3 shows for it on this domain
             (rlfd, se, se-nu, se-nrs, gan-gcl; SPEC section 8), or None for a panel without a
             table row. Its order is the figure's reading order within an agent.
@@ -76,6 +79,7 @@ class DomainSpec:
     colour_layouts: tuple[str, ...] = ()
     explanation_keys: tuple[tuple[str, tuple[str, ...]], ...] | None = None
     probe_states: Ref = None
+    top_view: Ref = None
     paper_panels: Mapping[str, tuple[float, ...] | None] = field(default_factory=dict)
     paper_demos: int = 0
 
@@ -90,11 +94,16 @@ class DomainSpec:
 
     def load(self, attribute: str) -> Any:
         """The object behind a reference field (``"module:name"`` strings imported now)."""
-        ref = getattr(self, attribute)
-        if not isinstance(ref, str):
-            return ref
-        module, _, name = ref.partition(":")
-        return getattr(importlib.import_module(module), name)
+        return resolve(getattr(self, attribute))
+
+
+def resolve(ref: Ref) -> Any:
+    """The object a reference names: a ``"module:attribute"`` string is imported, anything else is
+    the object itself."""
+    if not isinstance(ref, str):
+        return ref
+    module, _, name = ref.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 DOMAINS: dict[str, DomainSpec] = {}  # short name -> spec, in registration order
@@ -122,7 +131,7 @@ def domain_spec(name: str) -> DomainSpec:
     for spec in DOMAINS.values():
         if name == spec.env_id:
             return spec
-    raise SerlfdError(f"unknown domain {name!r}; choose from {', '.join(DOMAINS)}", field="domain")
+    raise SerlfdError(unknown_choice("domain", name, DOMAINS), field="domain")
 
 
 def domain_names() -> tuple[str, ...]:
@@ -131,5 +140,9 @@ def domain_names() -> tuple[str, ...]:
 
 def domain_help() -> str:
     """``"a, b, c or d"``: the registered domains, for help texts."""
-    names = list(DOMAINS)
-    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+    return one_of(list(DOMAINS))
+
+
+def one_of(items: list[str]) -> str:
+    """``["a", "b", "c"]`` -> ``"a, b or c"``."""
+    return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
