@@ -148,7 +148,9 @@ def load_histories(
 
     uri = store_uri(tracking_uri)
     client = open_client(uri)
-    known = {e.name: e for e in _experiments(client)}
+    from serlfd_cli.tracking.lookup import all_experiments
+
+    known = {e.name: e for e in all_experiments(client)}
     if experiments is None:
         chosen = [e for name, e in sorted(known.items()) if "/" in name]
     else:
@@ -201,22 +203,6 @@ def load_histories(
     return df.sort_values(["domain", "agent", "variant", "seed", "run_id", "episode"]).reset_index(
         drop=True
     )[HISTORY_COLUMNS]
-
-
-def _experiments(client) -> list:
-    from mlflow.entities import ViewType
-
-    from serlfd_cli.tracking.mlflow import with_retry
-
-    found, token = [], None
-    while True:
-        page = with_retry(
-            client.search_experiments, view_type=ViewType.ACTIVE_ONLY, page_token=token
-        )
-        found.extend(page)
-        token = page.token
-        if not token:
-            return found
 
 
 def _dtype(column: str) -> str:

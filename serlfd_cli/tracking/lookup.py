@@ -34,7 +34,8 @@ def store_missing(tracking_uri: str) -> bool:
     return db is not None and not db.exists()
 
 
-def _all_experiments(client: MlflowClient) -> list:
+def all_experiments(client: MlflowClient) -> list:
+    """Every active experiment of the store, page by page."""
     from mlflow.entities import ViewType
 
     from serlfd_cli.tracking.mlflow import with_retry
@@ -56,7 +57,7 @@ def tracked_runs(client: MlflowClient, include_parents: bool = False) -> list[tu
 
     from serlfd_cli.tracking.mlflow import with_retry
 
-    experiments = _all_experiments(client)
+    experiments = all_experiments(client)
     names = {e.experiment_id: e.name for e in experiments}
     ids = list(names)
     filter_string = "" if include_parents else f"tags.`{KIND_TAG}` = '{KIND_SEED}'"
