@@ -1,13 +1,16 @@
 """Claim 3 for SAC (issue 16): SACfD against SACfD+SE once SAC's q(a|s) is sound at the bounds.
 
 On Push-Simple and Push, seeds 777, 92, 450, the quick profile (1,000 episodes at the paper's
-settings), three groups per domain, two runs at a time, every run tracked and resumable:
+settings), four groups per domain, two runs at a time, every run tracked and resumable:
 
 - ``rlfd``: SACfD (it never evaluates q, so the fix cannot touch it);
 - ``se``: SACfD+SE with stored actions clipped 1e-3 inside the bounds (``sac.log_q_epsilon``,
   the default);
 - ``se-q1e-6``: SACfD+SE as the first build ran it (clipped 1e-6 inside: log q of a keyboard
-  action about -17), the blown-up discriminator of issue 16.
+  action about -17), the blown-up discriminator of issue 16;
+- ``se-logq-floor``: SACfD+SE with the discriminator's log q floored at -10 (``sac.log_q_min``),
+  added once the first Push-Simple runs showed the 1e-3 clip alone still blows up (log q of
+  stored actions down to -6,000 as the policy narrows).
 
     python scripts/claim3_sac.py run       # the grid (rerun after a kill: finished runs skip)
     python scripts/claim3_sac.py report    # results/claim3-sac/, in the format of results/claim1/
@@ -31,16 +34,20 @@ CELLS = [
         ("rlfd", "rlfd", []),
         ("se", "se", []),
         ("se", "se-q1e-6", ["sac.log_q_epsilon=1e-6"]),
+        # planned after the first Push-Simple runs (issue 16 note): log q floored at -10
+        ("se", "se-logq-floor", ["sac.log_q_min=-10"]),
     )
 ]
 
 
 def report() -> None:
     uri, df = claim1_report.load("sac")
-    pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6")]
+    pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6"), ("se-logq-floor", "rlfd")]
     claim1_report.write_tables(df, OUT, pairs)
     claim1_report.write_figures(df, OUT)
-    claim1_report.explanation_figures(uri, OUT, "sac", {"se": "fixed", "se-q1e-6": "q1e-6"})
+    claim1_report.explanation_figures(
+        uri, OUT, "sac", {"se": "fixed", "se-q1e-6": "q1e-6", "se-logq-floor": "logq-floor"}
+    )
 
 
 def main() -> None:

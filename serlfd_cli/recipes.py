@@ -34,6 +34,9 @@ PROFILES = ("smoke", "quick", "paper")
 # The agents whose unused sections the digest hashes as null: the digests of the runs tracked
 # before agents were registered. A later agent's section is hashed only when it is the one in use.
 DIGEST_AGENT_SECTIONS = ("td3", "sac", "sql")
+# Fields added after runs were tracked, with the value that leaves behaviour as it was: at that
+# value the digest leaves them out, so those runs are still found (and skipped) by their digest.
+DIGEST_NEUTRAL = {("sac", "log_q_min"): None}
 RECIPES_DIR = Path(
     os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes")
 )
@@ -154,6 +157,9 @@ class Recipe(BaseModel):
         for name in AGENTS:
             if name in data and data[name] is None and name not in DIGEST_AGENT_SECTIONS:
                 del data[name]
+        for (section, key), neutral in DIGEST_NEUTRAL.items():
+            if isinstance(data.get(section), dict) and data[section].get(key, neutral) == neutral:
+                data[section].pop(key, None)
         text = json.dumps(data, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

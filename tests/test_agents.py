@@ -615,3 +615,31 @@ def test_sac_log_q_of_a_keyboard_action_is_moderate():
     lq_edge, lq_inside = agent.log_q(x, z, edge), agent.log_q(x, z, inside)
     assert torch.isfinite(lq_edge).all()
     assert (lq_inside - lq_edge).max() < 8.0  # about 13 nats with the first build's 1e-6
+
+
+def test_sac_log_q_min_bounds_the_discriminators_log_q_only_below(tmp_path):
+    """``sac.log_q_min`` floors a stored action's log q (issue 16's next group); above it, and by
+    default, log q is unchanged."""
+    import torch
+
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.trainer import Trainer
+    from serlfd_cli.variants import get_variant
+
+    def agent(*overrides):
+        recipe = load_recipe(
+            recipe_path("robot-push-simple", "sac"), profile="smoke", overrides=list(overrides)
+        )
+        return Trainer(recipe, get_variant("se"), 0, run_dir=tmp_path).agent
+
+    plain = agent()
+    x = torch.zeros(3, plain.x_shape[0])
+    z = torch.zeros(3, plain.z_dim)
+    a = torch.tensor([[1.0, -1.0, 1.0, -1.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    lq = plain.log_q(x, z, a)
+    floor = float(lq[0] + lq.max()) / 2  # the +-1 action scores lowest
+    lq_floored = agent(f"sac.log_q_min={floor}").log_q(x, z, a)
+    assert lq[0] < floor and lq_floored[0] == pytest.approx(floor)
+    keep = lq > floor
+    assert keep.any()
+    assert torch.equal(lq[keep], lq_floored[keep])

@@ -105,6 +105,8 @@ def test_bad_override_and_profile_and_yaml(tmp_path):
     [
         ("robot-push-simple_td3", "quick", "f94de536b2dc3375"),
         ("robot-push_sac", "smoke", "eba6761e0bdab0a1"),
+        ("robot-push-simple_sac", "quick", "1393c435fc3d104e"),  # issue 16's grid
+        ("robot-push_sac", "quick", "61b26b2a67ed38c8"),
         ("robot-remove-and-push_td3", "paper", "ccd2f49c66e8139c"),
         ("pacman_sql", "paper", "3b0bb3b5ce38c716"),
     ],

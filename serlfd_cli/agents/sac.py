@@ -102,6 +102,12 @@ class SACConfig(BaseModel):
         "q(a|s) is taken for the discriminator (the squashed Gaussian has none at +-1); "
         "1e-6 was the first build's choice.",
     )
+    log_q_min: float | None = Field(
+        None,
+        description="Lower bound of the discriminator's log q(a|s) of a stored action; null: none "
+        "(the paper). As the policy narrows, stored actions far from its mean get a log q of "
+        "hundreds below zero and -log q swamps the logit (issue 16); SACfD never evaluates q.",
+    )
     weight_decay: float = Field(
         1e-5,
         ge=0,
@@ -208,11 +214,13 @@ class SACfD(AgentBase):
     @torch.no_grad()
     def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """log pi(a|s) of the stored action a, clipped ``log_q_epsilon`` inside the bounds (see
-        the module docstring), computed in float64."""
+        the module docstring), computed in float64; at least ``log_q_min`` when that is set."""
         mean, log_std = (t.double() for t in self.actor(x, z))
         bound = 1.0 - self.config.log_q_epsilon
         a_unit = ((a.double() - self.bias.double()) / self.scale.double()).clamp(-bound, bound)
-        return squashed_gaussian_log_prob(mean, log_std, a_unit).float() - self.log_scale_sum
+        log_q = squashed_gaussian_log_prob(mean, log_std, a_unit).float() - self.log_scale_sum
+        floor = self.config.log_q_min
+        return log_q if floor is None else log_q.clamp_min(floor)
 
     @torch.no_grad()
     def _target(
