@@ -9,8 +9,9 @@
    into D_RL and into D_success or D_failure by its outcome.
 
 The variant (``serlfd_cli.variants``) decides what the agent sees (``serlfd_cli.explain.state``)
-and which reward it gets (``serlfd_cli.explain.rewards``), each chosen once as a small object. Running it to the end, checkpointed and tracked, is
-``serlfd_cli.train``; this module imports nothing from ``tracking/`` or ``plots/``.
+and which reward it gets (``serlfd_cli.explain.rewards``), each chosen once as a small object.
+Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``; this module imports
+nothing from ``tracking/`` or ``plots/``.
 """
 
 from __future__ import annotations
@@ -224,13 +225,10 @@ class Trainer:
         B, n = rb.nidx.shape
         t = self._tensor
         reward = self.reward if self.shaping_on else self.reward.before_shaping
-        # the whole window's states only where log q needs them; else its first state
-        x_win = x0 = None
+        # the whole window's states only where log q (or the uncached SE-Net) needs them
+        x_win = None
         if reward.needs_log_q or (self.explainer is not None and self.replay_utilities is None):
             x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
-            x0 = x_win[:, 0]
-        else:
-            x0 = t(self.replay.gather("x", rb.nidx[:, 0]))
         p_win = t(self.replay.gather("p", rb.nidx.reshape(-1))).reshape(B, n, -1)
         a_win = t(self.replay.gather("a", rb.nidx.reshape(-1)))
         r_win = t(self.replay.gather("r", rb.nidx.reshape(-1))).reshape(B, n)
@@ -273,7 +271,7 @@ class Trainer:
         x1 = t(rb.x2)
         z1 = self.agent_state(t(rb.p2), None if u_next is None else u_next[:, 0])
         batch = AgentBatch(
-            x=x0,
+            x=t(rb.x),  # the window's first state
             z=self.agent_state(p_win[:, 0], None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
             r1=r_step[:, 0],
@@ -322,7 +320,7 @@ class Trainer:
             pos = self._outcome_batch(positive.sample(cfg.batch_size))
             neg = self._outcome_batch(negative.sample(cfg.batch_size))
             metrics = self.explainer.update(pos, neg, self._log_q)
-            self._utilities_stale()  # an optimizer step leaves the weights' version counters
+            self._utilities_stale()  # optimizer steps do not bump the weights' version counters
         return metrics
 
     def _utilities_stale(self) -> None:
