@@ -3,14 +3,16 @@
 Within an episode the SE-Net is fixed (it learns at the episode's start) and the replay only grows
 at its end, yet every agent update runs the net over the states of 64 n-step windows (6 states a
 row at n = 5, twice per env step). Those windows meet the same rows again and again: about 75% of
-the states an episode asks for were asked before in that episode at 5,000 replay rows, about 20%
-at 50,000. ``ReplayUtilities`` keeps ``u`` per (field, row) and sends only the rows it does not
+the states an episode asks for were asked before in that episode at 5,000 replay rows, about a
+quarter at 50,000 (the ``se_cache_reuse`` metric). ``ReplayUtilities`` keeps ``u`` per (field, row) and sends only the rows it does not
 know through the net.
 
 The numbers stay those of one forward over the whole window: on the CPU, a matmul of 16 rows or
 more gives every row the same bits whatever the other rows are (below 16 torch takes another
 kernel), so rows are computed at least ``MIN_ROWS`` at a time, padded with repeats.
 ``tests/test_speedups.py`` checks both that property and whole runs with the cache on and off.
+On a GPU the kernel may depend on the batch's size, so there a run with the cache can differ in
+the last bits from one without it; the same seed still gives the same numbers.
 """
 
 from __future__ import annotations
