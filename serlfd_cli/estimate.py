@@ -24,6 +24,7 @@ import torch
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.trainer import Trainer
+from serlfd_cli.transitions import TRANSITION_FIELDS
 from serlfd_cli.variants import get_variant
 
 CALIBRATION_STEPS = 60  # longer episodes are cut to this while calibrating
@@ -79,7 +80,7 @@ def grow_replay(replay, rows: int, episode_steps: int = 50) -> None:
     i = start
     while len(replay) < rows:
         j = min(i + episode_steps, have, i + rows - len(replay))
-        chunk = {k: arrays[k][i:j] for k in ("x", "p", "a", "r", "x2", "p2", "terminated")}
+        chunk = {k: arrays[k][i:j] for k in TRANSITION_FIELDS if k != "truncated"}
         truncated = np.zeros(j - i, dtype=bool)
         truncated[-1] = not chunk["terminated"][-1]
         replay.add_episode(**chunk, truncated=truncated)
