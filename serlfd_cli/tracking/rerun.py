@@ -186,7 +186,8 @@ class RerunRecorder:
 
         They are kept and sent every ``DIAGNOSTICS_EVERY`` episodes (and on ``flush`` / ``close``)
         as one column per metric: one ``rr.log`` a metric and episode cost more than the rest of
-        a run's tracking."""
+        a run's tracking. A killed run's recording lacks at most the last 9 episodes' points
+        (its MLflow run has them; a resumed run logs them again)."""
         if self._closed:
             raise SerlfdError("recording is closed", path=self.path)
         for name, value in metrics.items():
