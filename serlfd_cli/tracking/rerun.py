@@ -187,7 +187,7 @@ class RerunRecorder:
         They are kept and sent every ``DIAGNOSTICS_EVERY`` episodes (and on ``flush`` / ``close``)
         as one column per metric: one ``rr.log`` a metric and episode cost more than the rest of
         a run's tracking. A killed run's recording lacks at most the last 9 episodes' points
-        (its MLflow run has them; a resumed run logs them again)."""
+        since the last checkpoint (its MLflow run has them)."""
         if self._closed:
             raise SerlfdError("recording is closed", path=self.path)
         for name, value in metrics.items():
