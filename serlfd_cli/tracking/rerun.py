@@ -185,9 +185,9 @@ class RerunRecorder:
         SE-Net's held-out and explanation numbers, every episode (not only recorded ones).
 
         They are kept and sent every ``DIAGNOSTICS_EVERY`` episodes (and on ``flush`` / ``close``)
-        as one column per metric: one ``rr.log`` a metric and episode cost more than the rest of
-        a run's tracking. A killed run's recording lacks at most the last 9 episodes' points
-        since the last checkpoint (its MLflow run has them)."""
+        as one column per metric (one ``rr.log`` per metric and episode cost about 5 ms an
+        episode). A killed run's recording lacks at most the 9 episodes' points before the kill
+        (its MLflow run has them)."""
         if self._closed:
             raise SerlfdError("recording is closed", path=self.path)
         for name, value in metrics.items():
