@@ -482,3 +482,31 @@ def test_runs_command_on_an_empty_results_folder(tmp_path, capsys):
     runs_command(tracking_uri=None, results=tmp_path / "nothing")
     assert "no runs tracked yet" in capsys.readouterr().out
     assert not (tmp_path / "nothing" / "mlflow.db").exists()
+
+
+def test_a_store_creation_stopped_by_a_lock_halfway_starts_again_from_nothing(
+    tmp_path, monkeypatch
+):
+    """A try that SQLite's lock stopped in the middle of MLflow's migrations leaves tables behind;
+    the retry must not find them ("table ... already exists", seen on a loaded CI machine)."""
+    import sqlite3
+
+    import serlfd_cli.tracking.mlflow as tm
+
+    real, calls = tm.MlflowClient, []
+
+    def flaky(tracking_uri):
+        calls.append(tracking_uri)
+        if len(calls) == 1:  # half a schema, then the lock
+            path = tracking_uri.removeprefix("sqlite:///")
+            with sqlite3.connect(path) as con:
+                con.execute("CREATE TABLE experiments (id INTEGER)")
+            raise sqlite3.OperationalError("database is locked")
+        return real(tracking_uri=tracking_uri)
+
+    monkeypatch.setattr(tm, "MlflowClient", flaky)
+    db = tmp_path / "mlflow.db"
+    tm._create_sqlite_store(db)
+    assert len(calls) == 2 and db.exists()
+    monkeypatch.setattr(tm, "MlflowClient", real)
+    assert tm.open_client(f"sqlite:///{db}").search_experiments()

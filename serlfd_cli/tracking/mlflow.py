@@ -251,11 +251,18 @@ def _create_sqlite_store(db: Path) -> None:
     MLflow's migrations are not one transaction on SQLite: a process killed while they run leaves
     a half-made schema that every later open refuses ("table _alembic_tmp_... already exists").
     Built aside and renamed, a store is either complete or absent; a leftover of a killed
-    creation is removed by the next one. (Called under the store's file lock.)"""
+    creation, or of a try that SQLite's lock stopped, is removed by the next one. (Called under
+    the store's file lock.)"""
     tmp = db.with_name(f".{db.name}.creating")
-    for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
-        leftover.unlink(missing_ok=True)
-    with_retry(MlflowClient, tracking_uri=f"sqlite:///{tmp}")
+
+    def create() -> MlflowClient:
+        # every try starts from nothing: a try that met "database is locked" halfway through the
+        # migrations left tables that the next one would find ("table ... already exists")
+        for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
+            leftover.unlink(missing_ok=True)
+        return MlflowClient(tracking_uri=f"sqlite:///{tmp}")
+
+    with_retry(create)
     with tmp.open("rb+") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, db)
