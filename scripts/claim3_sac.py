@@ -27,16 +27,29 @@ import claim1_report  # scripts/claim1_report.py: the tables and figures
 OUT = Path("results/claim3-sac")
 
 SEEDS = "777,92,450"
+GROUPS = {
+    "rlfd": ("rlfd", []),
+    "se": ("se", []),
+    "se-q1e-6": ("se", ["sac.log_q_epsilon=1e-6"]),
+    # planned after the first Push-Simple runs (issue 16 note): log q floored at -10
+    "se-logq-floor": ("se", ["sac.log_q_min=-10"]),
+}
+# The order runs start in: the pair the verdict rests on (SACfD, SACfD+SE with the fix) on both
+# domains first, then the paper-literal q, then the log-q floor; a session that stops partway
+# leaves the most important comparisons finished.
+ORDER = [
+    ("robot-push-simple", ("rlfd", "se")),
+    ("robot-push", ("rlfd", "se")),
+    ("robot-push-simple", ("se-q1e-6",)),
+    ("robot-push", ("se-q1e-6",)),
+    ("robot-push-simple", ("se-logq-floor",)),
+    ("robot-push", ("se-logq-floor",)),
+]
 CELLS = [
-    (domain, variant, label, overrides, SEEDS, "quick")
-    for domain in ("robot-push-simple", "robot-push")
-    for variant, label, overrides in (
-        ("rlfd", "rlfd", []),
-        ("se", "se", []),
-        ("se", "se-q1e-6", ["sac.log_q_epsilon=1e-6"]),
-        # planned after the first Push-Simple runs (issue 16 note): log q floored at -10
-        ("se", "se-logq-floor", ["sac.log_q_min=-10"]),
-    )
+    (domain, GROUPS[label][0], label, GROUPS[label][1], seed, "quick")
+    for domain, labels in ORDER
+    for seed in SEEDS.split(",")
+    for label in labels
 ]
 
 
