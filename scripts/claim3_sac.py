@@ -14,6 +14,9 @@ settings), four groups per domain, two runs at a time, every run tracked and res
 
     python scripts/claim3_sac.py run       # the grid (rerun after a kill: finished runs skip)
     python scripts/claim3_sac.py report    # results/claim3-sac/, in the format of results/claim1/
+
+The report also writes ``histories.csv.gz`` (every finished run, episode by episode), which is
+committed: on a fresh checkout ``run`` starts only the runs it lacks and ``report`` draws them all.
 """
 
 from __future__ import annotations
@@ -23,8 +26,23 @@ from pathlib import Path
 
 import claim1  # scripts/claim1.py: run_cells
 import claim1_report  # scripts/claim1_report.py: the tables and figures
+import pandas as pd
 
 OUT = Path("results/claim3-sac")
+# Every finished run's per-episode metrics, committed: the store is not (it stays on the machine
+# that ran the grid), so a fresh checkout reports from this and runs only what it lacks.
+HISTORIES = OUT / "histories.csv.gz"
+KEY = ["domain", "variant", "seed"]  # one run: variant holds the run's label (load_histories)
+GUARDS = [
+    "se_loss",
+    "se_logit_success",
+    "se_logit_failure",
+    "se_logit_large_share",
+    "se_log_q_min",
+    "se_log_q_max",
+    "se_heldout_auc",
+    "se_explanation_accuracy",
+]
 
 SEEDS = "777,92,450"
 GROUPS = {
@@ -53,11 +71,70 @@ CELLS = [
 ]
 
 
-def report() -> None:
+def recorded() -> pd.DataFrame:
+    """The committed record ``histories.csv.gz`` (empty when there is none)."""
+    if not HISTORIES.exists():
+        return pd.DataFrame(columns=["domain", "variant", "seed"])
+    return pd.read_csv(HISTORIES)
+
+
+def histories() -> tuple[str, pd.DataFrame]:
+    """The tracking URI and every finished run of this grid: the store's, plus the runs that only
+    the committed record holds (those of an earlier checkout, whose store is gone)."""
     uri, df = claim1_report.load("sac")
+    df = df[df.variant.isin(GROUPS)]
+    in_store = set(df[KEY].itertuples(index=False, name=None))
+    old = recorded()
+    old = old[[key not in in_store for key in old[KEY].itertuples(index=False, name=None)]]
+    return uri, pd.concat([df, old], ignore_index=True) if len(old) else df
+
+
+def pending_cells() -> list:
+    """CELLS less those the committed record already holds (ablate skips the store's own)."""
+    done = set(recorded()[KEY].itertuples(index=False, name=None))
+    return [c for c in CELLS if (c[0], c[2], int(c[4])) not in done]
+
+
+def discriminator_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per run, the discriminator's training-batch guards at the start (episodes 1-100) and the
+    end (the last 100 episodes): loss, mean logit per class, large-logit share, log q range."""
+    rows = []
+    for (domain, label, seed), run in df.groupby(KEY):
+        if run[GUARDS].isna().all().all():
+            continue  # SACfD has no discriminator
+        last = run.episode.max()
+        for window, part in (
+            ("first100", run[run.episode <= 100]),
+            ("last100", run[run.episode > last - 100]),
+        ):
+            row = {"domain": domain, "label": label, "seed": seed, "window": window}
+            row |= {g: part[g].mean() for g in GUARDS}
+            row["se_log_q_min"], row["se_log_q_max"] = (
+                part.se_log_q_min.min(),
+                part.se_log_q_max.max(),
+            )
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def report() -> None:
+    uri, df = histories()
+    OUT.mkdir(parents=True, exist_ok=True)
+    keep = [c for c in df.columns if not df[c].isna().all()]
+    df[keep].to_csv(HISTORIES, index=False, float_format="%.6g")
     pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6"), ("se-logq-floor", "rlfd")]
     claim1_report.write_tables(df, OUT, pairs)
     claim1_report.write_figures(df, OUT)
+    from serlfd_cli.plots.curves import save_figure
+    from serlfd_cli.plots.diagnostics import DISCRIMINATOR_PANELS, plot_diagnostics
+
+    for domain in sorted(set(df.domain)):
+        here = df[(df.domain == domain) & (df.variant != "rlfd")]
+        fig = plot_diagnostics(here, smooth=1, panels=DISCRIMINATOR_PANELS, title="Discriminator")
+        save_figure(fig, OUT / f"discriminator_{domain}")
+    table = discriminator_table(df)
+    table.to_csv(OUT / "discriminator.csv", index=False, float_format="%.4g")
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     claim1_report.explanation_figures(
         uri, OUT, "sac", {"se": "fixed", "se-q1e-6": "q1e-6", "se-logq-floor": "logq-floor"}
     )
@@ -70,7 +147,7 @@ def main() -> None:
         report()
         return
     claim1.AGENT = "sac"
-    claim1.run_cells(CELLS)
+    claim1.run_cells(pending_cells())
 
 
 if __name__ == "__main__":

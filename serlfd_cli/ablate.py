@@ -45,15 +45,15 @@ class Job:
     progress_path: str | None = None  # where the run reports its progress (serlfd_cli.progress)
 
 
-def run_job(job: Job) -> dict[str, Any]:
+def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
     """Worker entry point: one seed's training, quiet, its summary returned. An interrupt (the
     driver's SIGTERM in a pool worker, ``ray.cancel`` in a Ray task) stops the run at its last
     checkpoint (MLflow status KILLED) and returns ``{"interrupted": True}``; a worker told to
-    stop starts no further job."""
+    stop (or started after the grid's stop, ``stopped_before``) starts no further job."""
     from serlfd_cli.progress import worker_output
     from serlfd_cli.runner import run_training
 
-    if grid_signals.worker.stopping:
+    if stopped_before or grid_signals.worker.stopping:
         return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": False}
     recipe = Recipe.model_validate(job.recipe)
     grid_signals.worker.active = True
@@ -302,7 +302,8 @@ def execute(
         started_here = False
         refs: dict = {}
         pending: list = []
-        with grid_signals.Signals() as signals:
+        stop_path = None
+        with grid_signals.Signals(deferred=True) as signals:
             try:
                 if not ray.is_initialized():
                     started_here = True
@@ -312,15 +313,22 @@ def execute(
                         ray.init(
                             num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False
                         )
-                remote = ray.remote(num_cpus=jobs[0].threads, max_retries=0)(run_job)
-                refs = {remote.remote(job): job for job in jobs}
+                    signals.install()  # ray.init puts its own SIGTERM handler (it aborts) in place
+                signals.check()
+                stop_path = grid_signals.stop_file(jobs[0].progress_path)
+                if stop_path is not None:
+                    stop_path.unlink(missing_ok=True)  # left by an earlier stop of this grid
+                task = ray.remote(num_cpus=jobs[0].threads, max_retries=0)(grid_signals.ray_task)
+                refs = {task.remote(run_job, job, stop_path): job for job in jobs}
                 pending = list(refs)
                 while pending:
-                    ready, pending = ray.wait(pending, num_returns=1)
-                    try:
-                        done(refs[ready[0]], ray.get(ready[0]), None)
-                    except Exception as exc:  # noqa: BLE001 - reported per job below
-                        done(refs[ready[0]], None, exc)
+                    ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+                    signals.check()
+                    for ref in ready:
+                        try:
+                            done(refs[ref], ray.get(ref), None)
+                        except Exception as exc:  # noqa: BLE001 - reported per job below
+                            done(refs[ref], None, exc)
             except grid_signals.Stop as stop:
                 signame = stop.signame
                 stopped_at = int(time.time() * 1000) - 1000
@@ -341,6 +349,10 @@ def execute(
                     grid_signals.exit_now(130)
 
                 signals.on_second = kill_now
+                # Each task stops at its last checkpoint (grid_signals.ray_task): on the stop
+                # file where it sees the driver's folder, else on Ray's cancel.
+                if stop_path is not None:
+                    stop_path.touch()
                 for ref in pending:
                     with contextlib.suppress(Exception):
                         ray.cancel(ref)

@@ -17,24 +17,27 @@ import numpy as np
 import torch
 
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.grid_signals import interrupts_held
 
 CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt", "run.json"
 
 
 def save_checkpoint(trainer, run_dir: Path) -> Path:
-    """Write the trainer's state atomically; the previous checkpoint is kept as a fallback."""
+    """Write the trainer's state atomically; the previous checkpoint is kept as a fallback. An
+    interrupt that comes during the write is handled once the new file is complete."""
     path, previous, tmp = (
         run_dir / CHECKPOINT,
         run_dir / PREVIOUS_CHECKPOINT,
         run_dir / (CHECKPOINT + ".tmp"),
     )
-    with tmp.open("wb") as fh:
-        torch.save(trainer.state_dict(), fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    if path.exists():
-        os.replace(path, previous)
-    os.replace(tmp, path)
+    with interrupts_held():
+        with tmp.open("wb") as fh:
+            torch.save(trainer.state_dict(), fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if path.exists():
+            os.replace(path, previous)
+        os.replace(tmp, path)
     return path
 
 

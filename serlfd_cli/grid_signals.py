@@ -9,12 +9,14 @@ and leaves. ``serlfd_cli.ablate.execute`` uses these; nothing here imports torch
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from serlfd_cli.errors import one_line
@@ -59,6 +61,68 @@ def watch_driver(driver_pid: int) -> None:
     os._exit(143)
 
 
+STOP_FILE = "stop"  # in a grid's progress folder: its Ray tasks stop when it appears
+
+
+def stop_file(progress_path: str | None) -> Path | None:
+    """The stop file of the grid a job's progress file belongs to (None without one)."""
+    return Path(progress_path).parent / STOP_FILE if progress_path else None
+
+
+def ray_task(job_fn, job, stop: Path | None):
+    """A Ray task's side of a grid stop: the first interrupt while the job trains (``stop``
+    appearing, or Ray's own cancel) stops it at its last checkpoint; later ones are ignored so
+    that its clean-up is not cut short. (``ray.cancel`` alone is not enough: a task here trained
+    on for 20 s after it, until the force-cancel killed it mid-run.)"""
+    if stop is not None and stop.exists():
+        return job_fn(job, stopped_before=True)
+    taken: list[int] = []
+
+    def on_interrupt(signum, frame):
+        if worker.active and not taken:
+            taken.append(signum)
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_interrupt)
+    finished = threading.Event()
+
+    def watch() -> None:
+        while not finished.wait(0.25):
+            if not taken and stop.exists():
+                _thread.interrupt_main()  # a SIGINT in the main thread: on_interrupt
+
+    if stop is not None:
+        threading.Thread(target=watch, daemon=True).start()
+    try:
+        return job_fn(job)
+    finally:
+        finished.set()
+        signal.signal(signal.SIGINT, previous)  # Ray reuses its workers
+
+
+@contextlib.contextmanager
+def interrupts_held():
+    """SIGINT and SIGTERM (and Ray's cancel, which simulates a SIGINT) wait until the block ends,
+    then are delivered as they came. For a checkpoint's write: a KeyboardInterrupt raised inside
+    torch.save's C++ writer comes out as a RuntimeError ("unexpected pos"), and the run would end
+    FAILED instead of KILLED at its previous checkpoint. Main thread only (elsewhere: no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    previous = {
+        sig: signal.signal(sig, lambda signum, frame: came.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for signum in dict.fromkeys(came):
+            signal.raise_signal(signum)
+
+
 class Stop(BaseException):
     """Raised in the driver's main thread by the first SIGINT or SIGTERM."""
 
@@ -101,12 +165,19 @@ class GridInterrupted(Exception):
 
 class Signals:
     """The driver's SIGINT and SIGTERM handlers while a grid runs (main thread only): the first
-    raises :class:`Stop`; a second calls ``on_second`` (kill the workers, exit at once)."""
+    raises :class:`Stop`; a second calls ``on_second`` (kill the workers, exit at once).
 
-    def __init__(self) -> None:
+    ``deferred``: the first only records the signal, and :meth:`check` raises :class:`Stop`. For a
+    loop that waits in a library that calls the handler itself (``ray.wait`` turns an exception
+    raised there into a ``SystemError``)."""
+
+    def __init__(self, deferred: bool = False) -> None:
         self.enabled = threading.current_thread() is threading.main_thread()
+        self.deferred = deferred
         self.hits = 0
+        self.signame: str | None = None
         self.on_second = None
+        self._raised = False
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> Signals:
@@ -115,12 +186,28 @@ class Signals:
                 self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
+    def install(self) -> None:
+        """Put the handlers back after a library replaced them (``ray.init`` sets its own
+        SIGTERM handler); ``__exit__`` still restores those from before ``__enter__``."""
+        if self.enabled:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._handle)
+
     def _handle(self, signum, frame) -> None:
         self.hits += 1
         if self.hits == 1:
-            raise Stop(signal.Signals(signum).name)
+            self.signame = signal.Signals(signum).name
+            if not self.deferred:
+                raise Stop(self.signame)
+            return
         if self.on_second is not None:
             self.on_second()
+
+    def check(self) -> None:
+        """Raise :class:`Stop` once a deferred first signal has come."""
+        if self.signame is not None and not self._raised:
+            self._raised = True
+            raise Stop(self.signame)
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():

@@ -28,6 +28,7 @@ from serlfd_cli.plots.cli import _filter_runs, diagnostics_command
 from serlfd_cli.plots.curves import save_figure
 from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
 from serlfd_cli.plots.diagnostics import (
+    DISCRIMINATOR_PANELS,
     LEGEND_GID,
     LOSS_CHANCE,
     PANELS,
@@ -182,6 +183,29 @@ def test_panels_lines_chance_and_missing_metrics():
     legend = group_legend(fig)
     assert legend in fig.legends
     assert [t.get_text() for t in legend.get_texts()] == [f"{rlfd} (2 seeds)", f"{se} (2 seeds)"]
+
+
+def test_discriminator_panels_show_a_blow_up_on_symmetric_log_axes():
+    df = synthetic_histories(groups=(("se", "se"), ("se-q1e-6", "se")), se_free=())
+    blown = df.variant == "se-q1e-6"
+    df["se_loss"] = np.where(blown, 40.0, 1.2)
+    df["se_logit_success"] = np.where(blown, 2000.0, 0.5)
+    df["se_logit_failure"] = np.where(blown, 40.0, -0.5)
+    df["se_log_q_min"] = np.where(blown, -5000.0, -4.0)
+    fig = plot_diagnostics(df, smooth=1, panels=DISCRIMINATOR_PANELS, title="Discriminator")
+    panels = _panels(fig)
+    assert list(panels) == [p.title for p in DISCRIMINATOR_PANELS]
+    assert fig.get_suptitle().startswith("Discriminator: ")
+    titles = {p.key: p.title for p in DISCRIMINATOR_PANELS}
+    logits = panels[titles["train_logits"]]
+    assert logits.get_yscale() == "symlog" and panels[titles["log_q"]].get_yscale() == "symlog"
+    blown_line = [ln for ln in _data_lines(logits) if ln.get_gid() == "se-q1e-6:se_logit_success"]
+    assert np.allclose(blown_line[0].get_ydata(), 2000.0)
+    loss = panels[titles["train_loss"]]
+    assert loss.get_yscale() == "log" and np.isclose(_chance(loss)[0], LOSS_CHANCE)
+    assert panels[titles["large_logits"]].get_ylim() == (-0.03, 1.03)
+    PREVIEW.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, PREVIEW / "discriminator_test")
 
 
 def test_labels_share_a_variant_smoothing_short_seed_and_log_axis():

@@ -189,3 +189,38 @@ def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
         and "Traceback" not in result.stderr
     )
     assert json.loads((run_dir / "run.json").read_text())["seed"] == 2
+
+
+@pytest.mark.parametrize("how", ["sigint", "interrupt_main", "sigterm"])
+def test_an_interrupt_during_a_checkpoint_write_waits_for_the_file(tmp_path, how):
+    """Ctrl-C, Ray's cancel (``_thread.interrupt_main``) or a SIGTERM in the middle of a
+    checkpoint's write: the new checkpoint is complete and in place, then the interrupt comes."""
+    import _thread
+
+    import torch
+
+    from serlfd_cli.checkpoints import save_checkpoint
+
+    class Trainer:
+        def state_dict(self):
+            if how == "sigint":
+                os.kill(os.getpid(), signal.SIGINT)
+            elif how == "interrupt_main":
+                _thread.interrupt_main()
+            else:
+                os.kill(os.getpid(), signal.SIGTERM)
+            return {"episode": 7, "weights": torch.arange(1000.0)}
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            save_checkpoint(Trainer(), tmp_path)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    state, path = load_checkpoint(tmp_path)
+    assert path.name == "checkpoint.pt" and state["episode"] == 7
+    assert not (tmp_path / "checkpoint.pt.tmp").exists()

@@ -729,6 +729,12 @@ def descendants(pid: int) -> set[int]:
     return out
 
 
+def command_line(pid: int) -> str:
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    return ""
+
+
 def alive(pids: set[int]) -> set[int]:
     left = set()
     for pid in pids:
@@ -774,9 +780,6 @@ def training(client_of, cells: int, at_least: int):
 
 
 @pytest.mark.slow
-@pytest.mark.skip(
-    reason="open in issue 15: Ray's processes outlived a SIGKILLed driver by more than 60 s here"
-)
 def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server):
     results, episodes = tmp_path / "results", 16
     env = {**ENV, "MLFLOW_TRACKING_URI": server.uri}
@@ -785,11 +788,17 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
     try:
         wait_for(training(server.client, 2, 2), 600, "both cells training", proc)
         family = descendants(proc.pid)
+        tasks = {pid for pid in family if "ray::ray_task" in command_line(pid)}
+        assert len(tasks) == 2, [command_line(pid) for pid in family]
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
         killed_at = time.monotonic()
-        # Nothing the driver started goes on training on its own (Ray's processes share its fate).
-        wait_for(lambda: not alive(family), 60, "the grid's processes to end", every=0.5)
+        # Nothing the driver started goes on training on its own: the task workers die with
+        # the raylet. Ray's idle agents exit later: on finding the raylet gone they report it to
+        # the (dead) GCS with a 60 s timeout first (ray._private.utils.publish_error_to_driver).
+        wait_for(lambda: not alive(tasks), 30, "the grid's training tasks to end", every=0.5)
+        tasks_gone_s = time.monotonic() - killed_at
+        wait_for(lambda: not alive(family), 120, "Ray's processes to end", every=1.0)
         gone_s = time.monotonic() - killed_at
     finally:
         stop(proc)
@@ -811,7 +820,8 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
         assert steps(client, run.info.run_id) == list(range(1, episodes + 1))
     report(
         "Ray driver SIGKILLed mid-grid",
-        workers_gone_s=f"{gone_s:.1f}",
+        training_tasks_gone_s=f"{tasks_gone_s:.1f}",
+        ray_processes_gone_s=f"{gone_s:.1f}",
         duplicate_runs=0,
         lost="nothing",
     )
@@ -822,13 +832,7 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
     "executor,how",
     [
         ("process", "ctrl-c"),
-        pytest.param(
-            "ray",
-            "sigterm",
-            marks=pytest.mark.skip(
-                reason="open in issue 15: ray.init replaces the driver's SIGTERM handler (it aborts)"
-            ),
-        ),
+        ("ray", "sigterm"),
     ],
     ids=["process-ctrl-c", "ray-sigterm"],
 )
@@ -842,7 +846,10 @@ def test_interrupt_stops_the_grid_cleanly(tmp_path, executor, how):
     proc, err = launch(grid_args(results, executor, 400), ENV)
     family: set[int] = set()
     try:
-        wait_for(training(lambda: MlflowClient(uri), 2, 2), 600, "both cells training", proc)
+        # a bare MlflowClient would create the store itself, racing the grid's own creation
+        db = results / "mlflow.db"
+        client_of = lambda: MlflowClient(uri) if db.exists() else None  # noqa: E731
+        wait_for(training(client_of, 2, 2), 600, "both cells training", proc)
         family = descendants(proc.pid)
         t0 = time.monotonic()
         if how == "ctrl-c":  # a terminal's Ctrl-C: SIGINT to the whole foreground group

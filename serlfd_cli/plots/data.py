@@ -65,6 +65,13 @@ DIAGNOSTIC_METRICS: tuple[str, ...] = (
     "se_u_abs_max",
     "se_explanation_accuracy",
     "se_explanation_accuracy_abs",
+    # the discriminator's training-batch guards (issue 16)
+    "se_loss",
+    "se_logit_success",
+    "se_logit_failure",
+    "se_logit_large_share",
+    "se_log_q_min",
+    "se_log_q_max",
 )
 ALL_METRICS: tuple[str, ...] = METRICS + DIAGNOSTIC_METRICS
 HISTORY_COLUMNS: list[str] = [

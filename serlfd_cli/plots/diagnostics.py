@@ -33,6 +33,7 @@ Figures are built with ``matplotlib.figure.Figure`` directly (no pyplot), like `
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,7 @@ class Panel:
     chance: float | None = None
     unit_range: bool = False  # a share or accuracy: y from 0 to 1
     log_y: bool = False  # log y when every value drawn is positive
+    symlog_y: bool = False  # symmetric log y: values of both signs over many decades (logits)
 
 
 SUCCESS, FAILURE, OTHER, THIRD = "-", "--", "-.", ":"
@@ -179,7 +181,55 @@ PANELS: tuple[Panel, ...] = (
     ),
 )
 
-PLOTTED_METRICS: tuple[str, ...] = tuple(s.metric for p in PANELS for s in p.series)
+# The discriminator's training-batch guards (issue 16): what a blown-up discriminator looks like
+# (loss far above chance, logits in the thousands, log q of stored actions running away).
+DISCRIMINATOR_PANELS: tuple[Panel, ...] = (
+    Panel("score", "Score", "Score (100-episode mean)", (Series("score_100", "score"),)),
+    Panel(
+        "train_loss",
+        "Discriminator loss (training batch)",
+        "Loss (nats, log scale)",
+        (Series("se_loss", "loss"),),
+        chance=LOSS_CHANCE,
+        log_y=True,
+    ),
+    Panel(
+        "train_logits",
+        "Mean logit (training batch)",
+        "Logit (symmetric log scale)",
+        (
+            Series("se_logit_success", "success", SUCCESS),
+            Series("se_logit_failure", "failure", FAILURE),
+        ),
+        symlog_y=True,
+    ),
+    Panel(
+        "large_logits",
+        "Large logits",
+        "Share of |logit| > 20",
+        (Series("se_logit_large_share", "share"),),
+        unit_range=True,
+    ),
+    Panel(
+        "log_q",
+        "log q(a|s) of the batch's actions",
+        "log q (symmetric log scale)",
+        (Series("se_log_q_min", "min", FAILURE), Series("se_log_q_max", "max", SUCCESS)),
+        symlog_y=True,
+    ),
+    Panel(
+        "heldout_auc",
+        "Held-out AUC",
+        "AUC",
+        (Series("se_heldout_auc", "AUC"),),
+        chance=ACC_CHANCE,
+        unit_range=True,
+    ),
+)
+
+PLOTTED_METRICS: tuple[str, ...] = tuple(
+    dict.fromkeys(s.metric for p in PANELS + DISCRIMINATOR_PANELS for s in p.series)
+)
 
 
 @dataclass(frozen=True)
@@ -284,7 +334,12 @@ def _panel_curves(panel: Panel, groups: list[Group], smooth: int) -> list[tuple]
     return curves
 
 
-def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
+def plot_diagnostics(
+    df: pd.DataFrame,
+    smooth: int = DEFAULT_SMOOTH,
+    panels: Sequence[Panel] = PANELS,
+    title: str = "SE-Net diagnostics",
+) -> Figure:
     """The SE-Net diagnostics figure of one (domain, agent) from ``load_histories`` output.
 
     Args:
@@ -294,6 +349,9 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
             (``serlfd plot diagnostics`` makes one figure per pair).
         smooth: trailing moving-average window in episodes, per run (1 = none; see
             ``series_stats``).
+        panels: the panels to draw (``PANELS``; ``DISCRIMINATOR_PANELS`` for the
+            discriminator's training-batch guards).
+        title: the suptitle's first words.
 
     Returns:
         a Figure with one Axes per panel of ``PANELS`` that has data (in that order, three
@@ -322,11 +380,12 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
         )
     domain, agent = pairs[0]
     groups = diagnostic_groups(df)
-    panels = [(p, c) for p in PANELS if (c := _panel_curves(p, groups, smooth))]
+    wanted = panels
+    panels = [(p, c) for p in wanted if (c := _panel_curves(p, groups, smooth))]
     if not panels:
         raise SerlfdError(
             "diagnostics: the runs logged none of the diagnostic metrics "
-            f"({', '.join(PLOTTED_METRICS[:3])}, ...)",
+            f"({', '.join(s.metric for p in wanted for s in p.series)[:80]}, ...)",
             field="histories",
         )
     ncols = min(MAX_COLUMNS, len(panels))
@@ -360,7 +419,7 @@ def plot_diagnostics(df: pd.DataFrame, smooth: int = DEFAULT_SMOOTH) -> Figure:
         )
     smooth_txt = f"{smooth}-episode moving average" if smooth > 1 else "no smoothing"
     fig.suptitle(
-        f"SE-Net diagnostics: {panel_title(domain, agent)} (mean ± std over seeds, {smooth_txt})",
+        f"{title}: {panel_title(domain, agent)} (mean ± std over seeds, {smooth_txt})",
         fontsize=12,
     )
     return fig
@@ -423,6 +482,9 @@ def _draw_panel(ax, panel: Panel, curves: list[tuple], seeds: dict) -> None:
         ax.yaxis.set_minor_formatter(
             _PlainLogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.5))
         )
+        ax.set_ylabel(panel.ylabel)
+    elif panel.symlog_y:
+        ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylabel(panel.ylabel)
     else:
         ax.set_ylabel(panel.ylabel.replace(" (log scale)", ""))
