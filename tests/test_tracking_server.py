@@ -833,8 +833,9 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
     [
         ("process", "ctrl-c"),
         ("ray", "sigterm"),
+        ("ray", "ctrl-c"),
     ],
-    ids=["process-ctrl-c", "ray-sigterm"],
+    ids=["process-ctrl-c", "ray-sigterm", "ray-ctrl-c"],
 )
 def test_interrupt_stops_the_grid_cleanly(tmp_path, executor, how):
     from serlfd_cli.ablate import plan
