@@ -130,7 +130,9 @@ def report() -> None:
 
     for domain in sorted(set(df.domain)):
         here = df[(df.domain == domain) & (df.variant != "rlfd")]
-        fig = plot_diagnostics(here, smooth=1, panels=DISCRIMINATOR_PANELS, title="Discriminator")
+        if here.empty:
+            continue
+        fig = plot_diagnostics(here, smooth=10, panels=DISCRIMINATOR_PANELS, title="Discriminator")
         save_figure(fig, OUT / f"discriminator_{domain}")
     table = discriminator_table(df)
     table.to_csv(OUT / "discriminator.csv", index=False, float_format="%.4g")
