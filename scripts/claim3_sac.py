@@ -42,6 +42,9 @@ GUARDS = [
     "se_log_q_max",
     "se_heldout_auc",
     "se_explanation_accuracy",
+    "shaping_success",
+    "shaping_failure",
+    "se_u_abs_mean",
 ]
 
 SEEDS = "777,92,450"
@@ -97,7 +100,8 @@ def pending_cells() -> list:
 
 def discriminator_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per run, the discriminator's training-batch guards at the start (episodes 1-100) and the
-    end (the last 100 episodes): loss, mean logit per class, large-logit share, log q range."""
+    end (the last 100 episodes): loss, mean logit per class, large-logit share, log q range,
+    and claim 1's diagnostics (held-out AUC, explanation accuracy, shaping per class, mean |u|)."""
     rows = []
     for (domain, label, seed), run in df.groupby(KEY):
         if run[GUARDS].isna().all().all():
