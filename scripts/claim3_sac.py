@@ -28,18 +28,15 @@ import claim1  # scripts/claim1.py: run_cells
 import claim1_report  # scripts/claim1_report.py: the tables and figures
 import pandas as pd
 
+from serlfd_cli.plots.data import DISCRIMINATOR_METRICS
+
 OUT = Path("results/claim3-sac")
 # Every finished run's per-episode metrics, committed: the store is not (it stays on the machine
 # that ran the grid), so a fresh checkout reports from this and runs only what it lacks.
 HISTORIES = OUT / "histories.csv.gz"
 KEY = ["domain", "variant", "seed"]  # one run: variant holds the run's label (load_histories)
 GUARDS = [
-    "se_loss",
-    "se_logit_success",
-    "se_logit_failure",
-    "se_logit_large_share",
-    "se_log_q_min",
-    "se_log_q_max",
+    *DISCRIMINATOR_METRICS,
     "se_heldout_auc",
     "se_explanation_accuracy",
     "shaping_success",

@@ -44,6 +44,15 @@ from serlfd_cli.tracking import (
 )
 
 METRICS: tuple[str, ...] = ("score", "score_100", "success", "success_rate_100")
+# The discriminator's guards on its training batch (issue 16): what a blown-up one looks like.
+DISCRIMINATOR_METRICS: tuple[str, ...] = (
+    "se_loss",
+    "se_logit_success",
+    "se_logit_failure",
+    "se_logit_large_share",
+    "se_log_q_min",
+    "se_log_q_max",
+)
 # The SE-Net's diagnostics and the outcome rates beside the success rate (``serlfd plot
 # diagnostics``); read too, NaN where a run did not log them.
 DIAGNOSTIC_METRICS: tuple[str, ...] = (
@@ -65,13 +74,7 @@ DIAGNOSTIC_METRICS: tuple[str, ...] = (
     "se_u_abs_max",
     "se_explanation_accuracy",
     "se_explanation_accuracy_abs",
-    # the discriminator's training-batch guards (issue 16)
-    "se_loss",
-    "se_logit_success",
-    "se_logit_failure",
-    "se_logit_large_share",
-    "se_log_q_min",
-    "se_log_q_max",
+    *DISCRIMINATOR_METRICS,
 )
 ALL_METRICS: tuple[str, ...] = METRICS + DIAGNOSTIC_METRICS
 HISTORY_COLUMNS: list[str] = [

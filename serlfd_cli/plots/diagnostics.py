@@ -183,8 +183,9 @@ PANELS: tuple[Panel, ...] = (
 
 # The discriminator's training-batch guards (issue 16): what a blown-up discriminator looks like
 # (loss far above chance, logits in the thousands, log q of stored actions running away).
+_PANEL = {p.key: p for p in PANELS}
 DISCRIMINATOR_PANELS: tuple[Panel, ...] = (
-    Panel("score", "Score", "Score (100-episode mean)", (Series("score_100", "score"),)),
+    _PANEL["score"],
     Panel(
         "train_loss",
         "Discriminator loss (training batch)",
@@ -217,14 +218,7 @@ DISCRIMINATOR_PANELS: tuple[Panel, ...] = (
         (Series("se_log_q_min", "min", FAILURE), Series("se_log_q_max", "max", SUCCESS)),
         symlog_y=True,
     ),
-    Panel(
-        "heldout_auc",
-        "Held-out AUC",
-        "AUC",
-        (Series("se_heldout_auc", "AUC"),),
-        chance=ACC_CHANCE,
-        unit_range=True,
-    ),
+    _PANEL["heldout_auc"],
 )
 
 PLOTTED_METRICS: tuple[str, ...] = tuple(
