@@ -112,6 +112,9 @@ def claim1_verdict(results: Path) -> list[str]:
         " episodes. Why, with the explainer search and the controls:"
         " [`claim1/README.md`](claim1/README.md).",
         "",
+        "Claim 3 for SAC (SACfD against SACfD+SE, with the discriminator's q(a|s) fixed at the"
+        " bounds and as the paper wrote it): [`claim3-sac/README.md`](claim3-sac/README.md).",
+        "",
     ]
 
 

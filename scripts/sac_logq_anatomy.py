@@ -82,6 +82,8 @@ def main() -> None:
         info = json.loads((run_dir / RUN_INFO).read_text())
         state, _ = load_checkpoint(run_dir)
         recipe = Recipe.model_validate(info["recipe"])
+        if state["episode"] < recipe.train.episodes:
+            continue  # still training (or stopped): finished runs only
         with tempfile.TemporaryDirectory() as tmp:
             trainer = Trainer(recipe, get_variant(info["variant"]), info["seed"], Path(tmp))
             trainer.load_state_dict(state)
