@@ -78,7 +78,7 @@ def anatomy(trainer: Trainer, buffer) -> dict[str, float]:
 
 def main() -> None:
     rows = []
-    for run_dir in sorted(RUNS.glob("*_sac_se_*")):
+    for run_dir in sorted(RUNS.glob("*_sac_se*")):
         info = json.loads((run_dir / RUN_INFO).read_text())
         state, _ = load_checkpoint(run_dir)
         recipe = Recipe.model_validate(info["recipe"])
