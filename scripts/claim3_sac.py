@@ -124,6 +124,7 @@ def report() -> None:
     keep = [c for c in df.columns if not df[c].isna().all()]
     df[keep].to_csv(HISTORIES, index=False, float_format="%.6g")
     pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6"), ("se-logq-floor", "rlfd")]
+    pairs += [("se-logq-floor", "se")]
     claim1_report.write_tables(df, OUT, pairs)
     claim1_report.write_figures(df, OUT)
     from serlfd_cli.plots.curves import save_figure
