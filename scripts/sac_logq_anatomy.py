@@ -45,9 +45,7 @@ def anatomy(trainer: Trainer, buffer) -> dict[str, float]:
         z_state = trainer.agent_state(p, u)
         mean, log_std = (t.double() for t in agent.actor(x, z_state))
         eps = agent.config.log_q_epsilon
-        a_unit = ((a.double() - agent.bias.double()) / agent.scale.double()).clamp(
-            -(1 - eps), 1 - eps
-        )
+        a_unit = agent.stored_unit_action(a)
         pre = torch.atanh(a_unit)
         z = (pre - mean) / log_std.exp()
         gauss = (-0.5 * z**2 - 0.5 * math.log(2 * math.pi)).sum(-1)

@@ -211,13 +211,18 @@ class SACfD(AgentBase):
             a = torch.tanh(self.actor(xt, zt)[0]) * self.scale + self.bias
         return a[0].cpu().numpy()
 
+    def stored_unit_action(self, a: torch.Tensor) -> torch.Tensor:
+        """A stored action in the squashing's (-1, 1) units, float64, clipped ``log_q_epsilon``
+        inside the bounds: what ``log_q`` evaluates."""
+        bound = 1.0 - self.config.log_q_epsilon
+        return ((a.double() - self.bias.double()) / self.scale.double()).clamp(-bound, bound)
+
     @torch.no_grad()
     def log_q(self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """log pi(a|s) of the stored action a, clipped ``log_q_epsilon`` inside the bounds (see
         the module docstring), computed in float64; at least ``log_q_min`` when that is set."""
         mean, log_std = (t.double() for t in self.actor(x, z))
-        bound = 1.0 - self.config.log_q_epsilon
-        a_unit = ((a.double() - self.bias.double()) / self.scale.double()).clamp(-bound, bound)
+        a_unit = self.stored_unit_action(a)
         log_q = squashed_gaussian_log_prob(mean, log_std, a_unit).float() - self.log_scale_sum
         floor = self.config.log_q_min
         return log_q if floor is None else log_q.clamp_min(floor)

@@ -374,25 +374,24 @@ def plot_diagnostics(
         )
     domain, agent = pairs[0]
     groups = diagnostic_groups(df)
-    wanted = panels
-    panels = [(p, c) for p in wanted if (c := _panel_curves(p, groups, smooth))]
-    if not panels:
+    drawn = [(p, c) for p in panels if (c := _panel_curves(p, groups, smooth))]
+    if not drawn:
         raise SerlfdError(
             "diagnostics: the runs logged none of the diagnostic metrics "
-            f"({', '.join(s.metric for p in wanted for s in p.series)[:80]}, ...)",
+            f"({', '.join([s.metric for p in panels for s in p.series][:3])}, ...)",
             field="histories",
         )
-    ncols = min(MAX_COLUMNS, len(panels))
-    nrows = math.ceil(len(panels) / ncols)
-    spare = nrows * ncols - len(panels)
+    ncols = min(MAX_COLUMNS, len(drawn))
+    nrows = math.ceil(len(drawn) / ncols)
+    spare = nrows * ncols - len(drawn)
     height = PANEL_SIZE[1] * nrows + (0.6 if spare else 1.0)
     fig = Figure(figsize=(PANEL_SIZE[0] * ncols, height), layout="constrained")
     fig.get_layout_engine().set(h_pad=0.06, w_pad=0.06, hspace=0.05, wspace=0.04)
     axes = fig.subplots(nrows, ncols, squeeze=False)
     seeds: dict[str, set[int]] = {g.label: set() for g in groups}
-    for ax, (panel, curves) in zip(axes.flat, panels, strict=False):
+    for ax, (panel, curves) in zip(axes.flat, drawn, strict=False):
         _draw_panel(ax, panel, curves, seeds)
-    for ax in list(axes.flat)[len(panels) :]:
+    for ax in list(axes.flat)[len(drawn) :]:
         ax.set_axis_off()
 
     handles, labels = [], []
@@ -403,7 +402,7 @@ def plot_diagnostics(
         labels.append(f"{g.legend} ({n_txt} seed{'' if n == [1] else 's'})")
     legend_kw = dict(frameon=False, fontsize=9, handlelength=2.0)
     if spare:
-        cell = list(axes.flat)[len(panels)]
+        cell = list(axes.flat)[len(drawn)]
         cell.set_gid(LEGEND_GID)
         cell.legend(handles, labels, loc="center", title="Runs", title_fontsize=9, **legend_kw)
     else:
