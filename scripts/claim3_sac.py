@@ -10,7 +10,10 @@ settings), four groups per domain, two runs at a time, every run tracked and res
   action about -17), the blown-up discriminator of issue 16;
 - ``se-logq-floor``: SACfD+SE with the discriminator's log q floored at -10 (``sac.log_q_min``),
   added once the first Push-Simple runs showed the 1e-3 clip alone still blows up (log q of
-  stored actions down to -6,000 as the policy narrows).
+  stored actions down to -6,000 as the policy narrows);
+- ``rlfd-stepcost``: SACfD with a constant reward per step equal to the mean shaping of the fixed
+  +SE runs on Push (claim 1's control, measured when the runs start), and seeds 11, 12, 13 of
+  ``rlfd`` and ``se`` on Push: the two checks the README fixed after the first grid.
 
     python scripts/claim3_sac.py run       # the grid (rerun after a kill: finished runs skip)
     python scripts/claim3_sac.py report    # results/claim3-sac/, in the format of results/claim1/
@@ -45,12 +48,29 @@ GUARDS = [
 ]
 
 SEEDS = "777,92,450"
+NEW_SEEDS = "11,12,13"  # fixed in the README after the first grid, seen by nothing before
+
+
+def push_step_cost() -> list[str]:
+    """``train.step_cost`` = the mean shaping per agent update over every episode of the fixed
+    +SE runs on Push (as claim 1's ``measured_shaping`` for TD3), measured when a run starts."""
+    _, df = histories()
+    se = df[(df.domain == "robot-push") & (df.variant == "se") & df.seed.isin(SEED_LIST)]
+    if se.empty or se.shaping_batch.isna().all():
+        raise SystemExit("no finished fixed +SE runs on robot-push: run the grid's first cells")
+    cost = float(se.shaping_batch.mean())
+    print(f"step cost = mean shaping of the fixed +SE Push runs = {cost:.5f}", flush=True)
+    return [f"train.step_cost={cost:.5f}"]
+
+
 GROUPS = {
     "rlfd": ("rlfd", []),
     "se": ("se", []),
     "se-q1e-6": ("se", ["sac.log_q_epsilon=1e-6"]),
     # planned after the first Push-Simple runs (issue 16 note): log q floored at -10
     "se-logq-floor": ("se", ["sac.log_q_min=-10"]),
+    # fixed in the README after the first grid (its "what would settle it next")
+    "rlfd-stepcost": ("rlfd", push_step_cost),
 }
 # The order runs start in: the pair the verdict rests on (SACfD, SACfD+SE with the fix) on both
 # domains first, then the paper-literal q, then the log-q floor; a session that stops partway
@@ -62,12 +82,15 @@ ORDER = [
     ("robot-push", ("se-q1e-6",)),
     ("robot-push-simple", ("se-logq-floor",)),
     ("robot-push", ("se-logq-floor",)),
+    ("robot-push", ("rlfd-stepcost",)),
+    ("robot-push", ("rlfd", "se"), NEW_SEEDS),
 ]
+SEED_LIST = [int(seed) for seed in SEEDS.split(",")]
 CELLS = [
-    (domain, GROUPS[label][0], label, GROUPS[label][1], seed, "quick")
-    for domain, labels in ORDER
-    for seed in SEEDS.split(",")
-    for label in labels
+    (entry[0], GROUPS[label][0], label, GROUPS[label][1], seed, "quick")
+    for entry in ORDER
+    for seed in (entry[2] if len(entry) > 2 else SEEDS).split(",")
+    for label in entry[1]
 ]
 
 
