@@ -7,6 +7,8 @@
                                              # and ImageMagick's convert)
     python scripts/screenshots.py rerun      # the live Rerun viewer while keys are typed (needs
                                              # DISPLAY and a Vulkan or GL driver, e.g. lavapipe)
+    python scripts/screenshots.py meshes     # recorded frames with the full and the light Panda
+                                             # meshes side by side, with the time a frame takes
 
 Without a display:
 
@@ -258,9 +260,62 @@ def rerun_shot(out: Path, port: int = 9876) -> list[Path]:
     return made
 
 
+def meshes_shot(out: Path, frames: int = 40) -> Path:
+    """Each robot domain at three moments of one episode of the scripted expert, rendered as a recording renders them: the top row with pybullet_data's meshes, the
+    bottom row with the light ones; the time a frame takes, both measured in alternation."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    from serlfd_cli.envs.robot_env import ROBOT_KEYMAP, RobotEnv
+    from serlfd_cli.envs.robot_expert import robot_expert_key
+
+    rows: dict[str, list[np.ndarray]] = {"full": [], "light": []}
+    seconds = {"full": 0.0, "light": 0.0}
+    for task in ("push-simple", "push", "remove-and-push"):
+        envs = {m: RobotEnv(task, render_mode="rgb_array", panda_meshes=m) for m in rows}
+        try:
+            for env in envs.values():
+                env.reset(seed=0)
+            ended = False
+            for t in range(9):  # the moments: after 3, 6 and 9 of the expert's steps
+                if not ended:
+                    a = ROBOT_KEYMAP[robot_expert_key(envs["full"])]
+                    for env in envs.values():
+                        _, _, terminated, truncated, _ = env.step(a)
+                        ended = terminated or truncated
+                if t % 3 == 2:
+                    for meshes, env in envs.items():
+                        rows[meshes].append(env.render())
+            for _ in range(frames // 2):
+                for meshes, env in envs.items():
+                    t0 = time.perf_counter()
+                    env.render()
+                    seconds[meshes] += time.perf_counter() - t0
+        finally:
+            for env in envs.values():
+                env.close()
+    ms = {m: 1e3 * seconds[m] / (3 * (frames // 2)) for m in seconds}
+    scale, gap = 3, 6
+    top, bottom = np.concatenate(rows["full"], axis=1), np.concatenate(rows["light"], axis=1)
+    grid = np.concatenate([top, np.full((gap, top.shape[1], 3), 255, np.uint8), bottom])
+    image = Image.fromarray(grid).resize((grid.shape[1] * scale, grid.shape[0] * scale), 0)
+    canvas = Image.new("RGB", (image.width, image.height + 44), "white")
+    canvas.paste(image, (0, 44))
+    ImageDraw.Draw(canvas).text(
+        (8, 6),
+        f"top: pybullet_data's Panda meshes, {ms['full']:.1f} ms a frame; bottom: the light "
+        f"meshes (links 1-6 at a tenth of the faces), {ms['light']:.1f} ms a frame\n"
+        "Push-Simple, Push, Remove-and-Push (3 moments each), 128 x 128 as recorded",
+        fill="black",
+    )
+    path = out / "panda_meshes_full_vs_light.png"
+    canvas.save(path)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["terminal", "gui", "rerun"], nargs="+")
+    parser.add_argument("what", choices=["terminal", "gui", "rerun", "meshes"], nargs="+")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -269,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
             made = terminal_shots(args.out)
         elif what == "gui":
             made = [gui_shot(args.out)]
+        elif what == "meshes":
+            made = [meshes_shot(args.out)]
         else:
             made = rerun_shot(args.out)
         for path in made:

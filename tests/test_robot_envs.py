@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -311,6 +312,52 @@ def test_rgb_array_render():
     finally:
         env.close()
     assert RobotEnv.metadata["render_modes"] == ["rgb_array", "human"]
+
+
+@pytest.mark.parametrize("task", list(IDS))
+def test_light_meshes_change_the_frames_a_little_and_the_physics_not_at_all(task):
+    """The decimated arm meshes (the default headless) against pybullet_data's own: the same
+    observations bit for bit under the same actions, and frames within a few grey levels."""
+    runs = {}
+    for meshes in ("full", "light"):
+        env = RobotEnv(task, render_mode="rgb_array", panda_meshes=meshes)
+        try:
+            obs, _ = env.reset(seed=5)
+            rng = np.random.default_rng(5)
+            observations, frames = [obs], [env.render()]
+            for t in range(15):
+                key = robot_expert_key(env) if t < 8 else None
+                a = ROBOT_KEYMAP[key] if key else rng.uniform(-1, 1, 4).astype(np.float32)
+                obs, _, terminated, truncated, _ = env.step(a)
+                observations.append(obs)
+                frames.append(env.render())
+                if terminated or truncated:
+                    break
+            runs[meshes] = np.stack(observations), np.stack(frames).astype(int)
+        finally:
+            env.close()
+    (obs_full, frames_full), (obs_light, frames_light) = runs["full"], runs["light"]
+    assert np.array_equal(obs_full, obs_light)
+    diff = np.abs(frames_full - frames_light)
+    assert diff.mean() < 2.0, diff.mean()  # out of 255: the same picture
+    assert diff.mean() > 0.0  # and really the other meshes
+    assert (diff.max(axis=-1) > 60).mean() < 0.02  # few pixels differ visibly
+
+
+def test_light_panda_urdf_names_the_decimated_meshes_and_the_original_collisions():
+    import pybullet_data
+
+    from serlfd_cli.envs.panda import LIGHT_LINKS, LIGHT_MESHES, panda_urdf
+
+    text = Path(panda_urdf("light")).read_text()
+    assert "package://" not in text
+    for link in LIGHT_LINKS:
+        assert str(LIGHT_MESHES / f"{link}.obj") in text
+        assert (LIGHT_MESHES / f"{link}.obj").exists()
+    assert f"{pybullet_data.getDataPath()}/franka_panda/meshes/collision/link1.obj" in text
+    assert panda_urdf("full") == "franka_panda/panda.urdf"
+    with pytest.raises(ValueError, match="meshes"):
+        panda_urdf("medium")
 
 
 # --- the scripted demonstrator ------------------------------------------------------------------------

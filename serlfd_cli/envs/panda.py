@@ -14,6 +14,13 @@ pybullet's default gain (0.1; higher gains oscillated at these substeps): about 
 motion happens within the step, the rest carries into the next. The fingers stay closed; the
 gripper always points straight down, turned by ``yaw`` about the vertical (``home_yaw`` at reset).
 
+Meshes: recorded frames come from the TinyRenderer, whose cost is the triangles it draws. By default
+(``meshes="light"``, headless) the arm's links 1-6 are drawn with the decimated meshes of
+``assets/panda_light/`` (a tenth of the faces, materials kept; ``scripts/light_panda_meshes.py``):
+a frame costs about a third and looks the same (README, screenshots). Only the visual meshes
+differ; the URDF, its collision meshes and so the physics are the same. ``meshes="full"`` draws
+``pybullet_data``'s own.
+
 Orientation readout: the end effector's Euler angles are reported *relative to the pointing-down
 reference* ``Rx(pi)``, so the neutral pose reads (0, 0, yaw) instead of a roll that flips between
 +pi and -pi.
@@ -21,10 +28,15 @@ reference* ``Rx(pi)``, so the neutral pose reads (0, 0, yaw) instead of a roll t
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
+import pybullet_data
 
 from serlfd_cli.envs.sim import PyBulletSim
 
@@ -37,6 +49,35 @@ EE_LINK = 11  # panda_grasptarget: between the fingertips' pads
 REST_POSE = (0.0, 0.3, 0.0, -2.0, 0.0, 2.3, np.pi / 4, 0.0, 0.0)
 DOWN_QUAT = (1.0, 0.0, 0.0, 0.0)  # Rx(pi): gripper z axis pointing at the table
 _DOWN_INV = (-1.0, 0.0, 0.0, 0.0)
+
+
+LIGHT_MESHES = Path(__file__).resolve().parent / "assets" / "panda_light"
+LIGHT_LINKS = tuple(f"link{i}" for i in range(1, 7))
+PANDA_MESHES = ("light", "full")
+
+
+def panda_urdf(meshes: str = "light") -> str:
+    """The URDF to load: ``pybullet_data``'s own (``"full"``), or (``"light"``) a copy that draws
+    links 1-6 with the decimated meshes and names every other file by its absolute path, written
+    once to the temp folder under its content's digest."""
+    if meshes not in PANDA_MESHES:
+        raise ValueError(f"meshes must be one of {PANDA_MESHES}, got {meshes!r}")
+    if meshes == "full":
+        return "franka_panda/panda.urdf"
+    source = Path(pybullet_data.getDataPath()) / "franka_panda"
+    text = (source / "panda.urdf").read_text()
+    for link in LIGHT_LINKS:
+        text = text.replace(
+            f"package://meshes/visual/{link}.obj", str(LIGHT_MESHES / f"{link}.obj")
+        )
+    text = text.replace("package://meshes/", f"{source}/meshes/")
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / f"serlfd-panda-light-{digest}.urdf"
+    if not path.exists():
+        partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        partial.write_text(text)
+        os.replace(partial, path)  # a concurrent writer writes the same bytes
+    return str(path)
 
 
 def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
@@ -60,14 +101,11 @@ class PandaRobot:
         home_position: Sequence[float] = (-0.15, 0.0, 0.15),
         home_yaw: float = 0.0,
         fingertip_clearance: float = 0.004,
+        meshes: str = "light",
     ) -> None:
         self.sim = sim
         cid = sim.cid
-        self.body = sim.load_urdf(
-            "franka_panda/panda.urdf",
-            base_position,
-            fixed=True,
-        )
+        self.body = sim.load_urdf(panda_urdf(meshes), base_position, fixed=True)
         self.ee_step = float(ee_step)
         self.yaw_step = float(yaw_step)
         self.yaw_limit = float(yaw_limit)

@@ -66,6 +66,7 @@ class RobotEnv(gym.Env):
         ee_step: float | None = None,
         yaw_step: float | None = None,
         substeps: int | None = None,
+        panda_meshes: str | None = None,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown robot task {task!r}; choose from {sorted(TASKS)}")
@@ -98,6 +99,8 @@ class RobotEnv(gym.Env):
             workspace_high=cfg.workspace_high,
             home_position=cfg.home,
             home_yaw=cfg.home_yaw,
+            # decimated arm meshes for the TinyRenderer's frames; the GUI draws the full ones
+            meshes=panda_meshes or ("full" if self.sim.gui else "light"),
         )
         self.task.build(self.sim, self.robot)
         self.task.set_layout("blue_on_L1")
