@@ -48,7 +48,10 @@ GUARDS = [
 ]
 
 SEEDS = "777,92,450"
+SEED_LIST = [int(seed) for seed in SEEDS.split(",")]
 NEW_SEEDS = "11,12,13"  # fixed in the README after the first grid, seen by nothing before
+NEW_SEED_LIST = [int(seed) for seed in NEW_SEEDS.split(",")]
+NEW_OUT = OUT / "new-seeds"  # SACfD and fixed +SE on Push: seeds 11-13 alone, and all six pooled
 
 
 def push_step_cost() -> list[str]:
@@ -85,7 +88,6 @@ ORDER = [
     ("robot-push", ("rlfd-stepcost",)),
     ("robot-push", ("rlfd", "se"), NEW_SEEDS),
 ]
-SEED_LIST = [int(seed) for seed in SEEDS.split(",")]
 CELLS = [
     (entry[0], GROUPS[label][0], label, GROUPS[label][1], seed, "quick")
     for entry in ORDER
@@ -146,15 +148,24 @@ def report() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     keep = [c for c in df.columns if not df[c].isna().all()]
     df[keep].to_csv(HISTORIES, index=False, float_format="%.6g")
+    # the grid's seeds; the new Push seeds are reported on their own (NEW_OUT) and pooled
+    main = df[df.seed.isin(SEED_LIST)]
     pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6"), ("se-logq-floor", "rlfd")]
-    pairs += [("se-logq-floor", "se")]
-    claim1_report.write_tables(df, OUT, pairs)
-    claim1_report.write_figures(df, OUT)
+    pairs += [("se-logq-floor", "se"), ("rlfd-stepcost", "rlfd"), ("se", "rlfd-stepcost")]
+    claim1_report.write_tables(main, OUT, pairs)
+    claim1_report.write_figures(main, OUT)
+    push = df[(df.domain == "robot-push") & df.variant.isin(["rlfd", "se"])]
+    fresh = push[push.seed.isin(NEW_SEED_LIST)]
+    if not fresh.empty:
+        pooled = push.assign(variant=push.variant + "-6seeds")
+        both = pd.concat([fresh, pooled], ignore_index=True)
+        claim1_report.write_tables(both, NEW_OUT, [("se", "rlfd"), ("se-6seeds", "rlfd-6seeds")])
+        claim1_report.write_figures(both, NEW_OUT)
     from serlfd_cli.plots.curves import save_figure
     from serlfd_cli.plots.diagnostics import DISCRIMINATOR_PANELS, plot_diagnostics
 
-    for domain in sorted(set(df.domain)):
-        here = df[(df.domain == domain) & (df.variant != "rlfd")]
+    for domain in sorted(set(main.domain)):
+        here = main[(main.domain == domain) & ~main.variant.str.startswith("rlfd")]
         if here.empty:
             continue
         fig = plot_diagnostics(here, smooth=10, panels=DISCRIMINATOR_PANELS, title="Discriminator")
