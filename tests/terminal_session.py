@@ -53,6 +53,9 @@ class PtySession:
             try:
                 fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", lines, columns, 0, 0))
                 os.chdir(cwd)
+                # a person's terminal: Ctrl-C interrupts, even where the tests run in the
+                # background of a shell without job control (which ignores SIGINT)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
                 os.execve(args[0], args, child_env)
             finally:
                 os._exit(127)

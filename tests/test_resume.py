@@ -214,13 +214,16 @@ def test_an_interrupt_during_a_checkpoint_write_waits_for_the_file(tmp_path, how
     def stop(signum, frame):
         raise KeyboardInterrupt
 
+    # Python's own Ctrl-C handler, even where the suite inherited SIGINT ignored (a background job)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     previous = signal.signal(signal.SIGTERM, stop)
     try:
         with pytest.raises(KeyboardInterrupt):
             save_checkpoint(Trainer(), tmp_path)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
     finally:
         signal.signal(signal.SIGTERM, previous)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, previous_int)
     state, path = load_checkpoint(tmp_path)
     assert path.name == "checkpoint.pt" and state["episode"] == 7
     assert not (tmp_path / "checkpoint.pt.tmp").exists()
