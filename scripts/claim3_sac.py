@@ -157,9 +157,11 @@ def report() -> None:
     push = df[(df.domain == "robot-push") & df.variant.isin(["rlfd", "se"])]
     fresh = push[push.seed.isin(NEW_SEED_LIST)]
     if not fresh.empty:
+        fresh = fresh.assign(variant=fresh.variant + "-seeds11-13")
         pooled = push.assign(variant=push.variant + "-6seeds")
         both = pd.concat([fresh, pooled], ignore_index=True)
-        claim1_report.write_tables(both, NEW_OUT, [("se", "rlfd"), ("se-6seeds", "rlfd-6seeds")])
+        pairs = [("se-seeds11-13", "rlfd-seeds11-13"), ("se-6seeds", "rlfd-6seeds")]
+        claim1_report.write_tables(both, NEW_OUT, pairs)
         claim1_report.write_figures(both, NEW_OUT)
     from serlfd_cli.plots.curves import save_figure
     from serlfd_cli.plots.diagnostics import DISCRIMINATOR_PANELS, plot_diagnostics

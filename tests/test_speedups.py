@@ -332,32 +332,3 @@ def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
             assert (reuse is not None) == remember
         histories.append(rows)
     assert histories[0] == histories[1]
-
-
-def test_a_next_state_is_looked_up_as_the_next_rows_state_and_only_where_the_bytes_match(tmp_path):
-    from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
-    from serlfd_cli.variants import get_variant
-
-    recipe = load_recipe(
-        recipe_path("robot-push-simple", "td3"),
-        profile="smoke",
-        overrides=["tracking.rerun_every=0"],
-    )
-    trainer = Trainer(recipe, get_variant("se"), 3, tmp_path / "run")
-    trainer.setup()
-    trainer.train_episode()
-    replay, cache = trainer.replay, trainer.replay_utilities
-    rows = np.arange(len(replay) - 1)
-    follows = (replay.gather("x2", rows) == replay.gather("x", rows + 1)).all(axis=1)
-    assert follows.any() and not follows.all()  # inside episodes, and at their ends
-    cache.forget()
-    u_x = cache("x", rows + 1)
-    computed = cache.computed
-    u_x2 = cache("x2", rows)
-    # only the episode ends' next states went through the net
-    assert cache.computed - computed == np.unique(rows[~follows]).size
-    with torch.no_grad():
-        direct = trainer.explainer.utilities(torch.as_tensor(replay.gather("x2", rows)))
-    assert torch.equal(u_x2, direct)
-    assert torch.equal(u_x2[torch.as_tensor(follows)], u_x[torch.as_tensor(follows)])

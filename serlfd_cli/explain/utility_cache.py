@@ -5,9 +5,7 @@ at its end, yet every agent update runs the net over the states of 64 n-step win
 row at n = 5, twice per env step). Those windows meet the same rows again and again: about 75% of
 the states an episode asks for were asked before in that episode at 5,000 replay rows, about a
 quarter at 50,000 (the ``se_cache_reuse`` metric). ``ReplayUtilities`` keeps ``u`` per (field, row) and sends only the rows it does not
-know through the net. A row's next state ``x2`` is, inside an episode, the next row's ``x``: where
-the two hold the same bytes, ``x2`` is looked up as that ``x``, so a state goes through the net
-once whichever field asks for it.
+know through the net.
 
 The numbers stay those of one forward over the whole window: on the CPU, a matmul of 16 rows or
 more gives every row the same bits whatever the other rows are (below 16 torch takes another
@@ -37,11 +35,8 @@ class ReplayUtilities:
         parameters: list[torch.Tensor],
         device: torch.device,
         fields: tuple[str, ...] = ("x", "x2"),
-        successor: dict[str, str] | None = None,
     ):
         self.replay, self.utilities, self.device = replay, utilities, device
-        # field -> the field whose next row may hold the same state
-        self.successor = {"x2": "x"} if successor is None else dict(successor)
         # the SE-Net's weights: an in-place edit or a load bumps their version counters, and
         # everything remembered is dropped (optimizer steps do not: the owner calls forget())
         self.parameters = list(parameters)
@@ -66,26 +61,6 @@ class ReplayUtilities:
         if versions != self._versions:
             self.forget()
             self._versions = versions
-        base = self.successor.get(field)
-        if base is None:
-            return self._lookup(field, rows)
-        # byte-equal states get bit-equal utilities (MIN_ROWS), so the next row's x stands in
-        nxt = rows + 1
-        same = nxt < self.known[base].size
-        same[same] = _same_bytes(
-            self.replay.gather(field, rows[same]), self.replay.gather(base, nxt[same])
-        )
-        if same.all():
-            return self._lookup(base, nxt)
-        if not same.any():
-            return self._lookup(field, rows)
-        u_same, u_other = self._lookup(base, nxt[same]), self._lookup(field, rows[~same])
-        u = u_same.new_empty((rows.size, u_same.shape[-1]))
-        mask = torch.as_tensor(same, device=self.device)
-        u[mask], u[~mask] = u_same, u_other
-        return u
-
-    def _lookup(self, field: str, rows: np.ndarray) -> torch.Tensor:
         known = self.known[field]
         new = np.unique(rows[~known[rows]])
         self.asked += rows.size
@@ -104,14 +79,3 @@ class ReplayUtilities:
     def reuse(self) -> float:
         """The share of asked-for states that did not need the net since ``forget()``."""
         return 1.0 - self.computed / self.asked if self.asked else 0.0
-
-
-def _same_bytes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per row of two same-shaped arrays: do they hold the same bytes (so -0.0 is not 0.0)."""
-    n = a.shape[0]
-    if n == 0:
-        return np.zeros(0, dtype=bool)
-    return (
-        np.ascontiguousarray(a).view(np.uint8).reshape(n, -1)
-        == np.ascontiguousarray(b).view(np.uint8).reshape(n, -1)
-    ).all(axis=1)
