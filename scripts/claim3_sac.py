@@ -147,7 +147,9 @@ def report() -> None:
     uri, df = histories()
     OUT.mkdir(parents=True, exist_ok=True)
     keep = [c for c in df.columns if not df[c].isna().all()]
-    df[keep].to_csv(HISTORIES, index=False, float_format="%.6g")
+    # mtime 0: the same histories give the same bytes, so a rerun of the report leaves no diff
+    gzip = {"method": "gzip", "mtime": 0}
+    df[keep].to_csv(HISTORIES, index=False, float_format="%.6g", compression=gzip)
     # the grid's seeds; the new Push seeds are reported on their own (NEW_OUT) and pooled
     main = df[df.seed.isin(SEED_LIST)]
     pairs = [("se", "rlfd"), ("se-q1e-6", "rlfd"), ("se", "se-q1e-6"), ("se-logq-floor", "rlfd")]
@@ -157,10 +159,11 @@ def report() -> None:
     push = df[(df.domain == "robot-push") & df.variant.isin(["rlfd", "se"])]
     fresh = push[push.seed.isin(NEW_SEED_LIST)]
     if not fresh.empty:
-        fresh = fresh.assign(variant=fresh.variant + "-seeds11-13")
-        pooled = push.assign(variant=push.variant + "-6seeds")
+        new, pool = f"-seeds{NEW_SEED_LIST[0]}-{NEW_SEED_LIST[-1]}", f"-{push.seed.nunique()}seeds"
+        fresh = fresh.assign(variant=fresh.variant + new)
+        pooled = push.assign(variant=push.variant + pool)
         both = pd.concat([fresh, pooled], ignore_index=True)
-        pairs = [("se-seeds11-13", "rlfd-seeds11-13"), ("se-6seeds", "rlfd-6seeds")]
+        pairs = [(f"se{new}", f"rlfd{new}"), (f"se{pool}", f"rlfd{pool}")]
         claim1_report.write_tables(both, NEW_OUT, pairs)
         claim1_report.write_figures(both, NEW_OUT)
     from serlfd_cli.plots.curves import save_figure
