@@ -261,8 +261,9 @@ def rerun_shot(out: Path, port: int = 9876) -> list[Path]:
 
 
 def meshes_shot(out: Path, frames: int = 40) -> Path:
-    """Each robot domain at three moments of one episode of the scripted expert, rendered as a recording renders them: the top row with pybullet_data's meshes, the
-    bottom row with the light ones; the time a frame takes, both measured in alternation."""
+    """Each robot domain at three moments of one episode of the scripted expert, rendered as a
+    recording renders them: the top row with pybullet_data's meshes, the bottom row with the
+    light ones; the time a frame takes, both measured in alternation."""
     import numpy as np
     from PIL import Image, ImageDraw
 
