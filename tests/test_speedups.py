@@ -118,6 +118,17 @@ def test_senet_forward_equals_its_head():
     assert torch.equal(net(x), net.head(x))
 
 
+def test_senet_frames_forward_is_the_plain_scaling_and_leaves_its_input_alone():
+    net = SENet((9, 36, 100), 4, SENetConfig(hidden=(16, 8)), torch.Generator().manual_seed(0))
+    frames = torch.randint(0, 256, (17, 9, 36, 100), dtype=torch.uint8)
+    as_float = frames.float()
+    with torch.no_grad():
+        plain = net.head(net.encoder(frames.float() / 255.0))
+        assert torch.equal(net(frames), plain)
+        assert torch.equal(net(as_float), plain)
+    assert torch.equal(as_float, frames.float())  # a float input is not scaled in place
+
+
 @pytest.mark.parametrize(
     "cls, cfg", [(TD3fD, TD3Config(hidden=(32, 16))), (SACfD, SACConfig(hidden=(32, 16)))]
 )

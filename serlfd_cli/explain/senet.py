@@ -183,10 +183,16 @@ class SENet(nn.Module):
 
         The head runs as ``F.linear`` / ``relu_`` on its layers: the same operations as
         ``self.head(h)``, without the module-call overhead (the trainer runs the SE-Net on every
-        batch, twice per env step).
+        batch, twice per env step). uint8 frames are divided in place in their new float copy:
+        the same bits as ``x.float() / 255.0``, in one pass and one allocation instead of two (a
+        window batch of 256 frames is 33 MB; the second copy cost more than the CNN's first conv).
         """
-        x = x.float() / 255.0 if self.is_frames else x.float()
-        h = self.encoder(x) if self.is_frames else x
+        if not self.is_frames:
+            h = x.float()
+        elif x.dtype == torch.float32:
+            h = self.encoder(x / 255.0)  # never in place: the caller's tensor
+        else:
+            h = self.encoder(x.to(torch.float32).div_(255.0))
         last = len(self._linears) - 1
         for i, layer in enumerate(self._linears):
             h = F.linear(h, layer.weight, layer.bias)
