@@ -49,3 +49,31 @@ def test_bench_tiny_writes_every_section(tmp_path):
     # the tracking cost at the recipe's rerun_every has the verdict, the one at --rerun-every is shown
     informative = [k for k in report["sections"] if k.startswith("tracking_every")]
     assert informative and report["sections"][informative[0]]["passed"] is None
+
+
+@pytest.mark.parametrize("arm_name, td3fd", [("FloorArm", False), ("UpdateFloorArm", True)])
+def test_update_matmul_work_counts_what_torch_counts(arm_name, td3fd):
+    """The floor section's matmul accounting against torch's FLOP counter on the arm's own update
+    (two updates: one with the actor step, one without)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmarks import floor
+    from benchmarks.settings import Settings
+
+    s = Settings(steps=1, reps=1, tiny=True, rerun_every=0, capacity=1000, demos=ROOT / "demos")
+    arm = getattr(floor, arm_name)(s)
+    arm._prepare()
+    try:
+        arm._update()
+        arm._update()  # past Adam's first step
+        with FlopCounterMode(display=False) as counter:
+            arm._update()
+            arm._update()
+        obs_dim = arm.env.observation_space.shape[0]
+        act_dim = arm.env.action_space.shape[0]
+        hidden, batch = arm.extra["hidden"], arm.extra["batch_size"]
+        counted = counter.get_total_flops() / 2 / 2  # two updates; a multiply-add is 2 flops
+        assert counted == floor.update_matmul_work(obs_dim, act_dim, hidden, batch, td3fd)
+    finally:
+        arm.close()

@@ -17,6 +17,39 @@ from .arms import Arm
 from .settings import DOMAIN, SEED, Settings, load
 
 
+def _mlp_macs(dims: list[int]) -> int:
+    """Multiply-adds of one row through a dense MLP with these layer widths."""
+    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=False))
+
+
+def update_matmul_work(
+    obs_dim: int, act_dim: int, hidden: list[int], batch: int, td3fd: bool
+) -> float:
+    """Multiply-adds in the matmuls of one TD3 update, averaged over a policy delay of 2.
+
+    Forward passes count one row's MACs per row; a backward counts the weight gradients of every
+    layer and the input gradients of every layer but an input that needs none. Plain TD3 (the
+    floor): the targets over B next states, the twin critic's step, the actor's step every other
+    update (stock autograd, so it also computes Q1's weight gradients, which are thrown away).
+    Our TD3fD (``td3fd``) adds the n-step half of the targets (2B next states) and, on the
+    updates without an actor step, the actor loss for the priorities (actor and Q1 forward); its
+    actor step skips Q1's weight gradients. ``tests/test_bench.py`` checks both counts against
+    torch's FLOP counter on the two arms' updates.
+    """
+    actor = _mlp_macs([obs_dim, *hidden, act_dim])
+    actor_in = obs_dim * hidden[0]
+    critic = _mlp_macs([obs_dim + act_dim, *hidden, 1])
+    critic_in = (obs_dim + act_dim) * hidden[0]
+    targets = (2 if td3fd else 1) * batch * (actor + 2 * critic)
+    critic_step = batch * 2 * critic + batch * 2 * (2 * critic - critic_in)
+    # the actor step: actor and Q1 forward; Q1's input gradient; the actor's weight and input grads
+    actor_step = batch * (actor + critic + critic + actor + actor - actor_in)
+    if not td3fd:
+        actor_step += batch * critic
+    priorities = batch * (actor + critic) if td3fd else 0
+    return targets + critic_step + (actor_step + priorities) / 2
+
+
 class FloorArm(Arm):
     """Bare env steps plus ``updates_per_step`` bare torch TD3 updates on fixed tensors."""
 
@@ -64,6 +97,7 @@ class FloorArm(Arm):
             [*self.q1.parameters(), *self.q2.parameters()], lr=c.lr_critic, fused=True
         )
         B = tc.batch_size
+        self.shapes = (obs_dim, act_dim, list(c.hidden), B)  # for update_matmul_work
         g = torch.Generator().manual_seed(SEED)
         self.o = torch.randn(B, obs_dim, generator=g)
         self.a = torch.rand(B, act_dim, generator=g) * 2 - 1

@@ -15,7 +15,7 @@ import numpy as np
 
 from .arms import Arm, interleave, ratio_numbers, time_ratio
 from .checks import FLOOR_TARGET, LATE_REPLAY_ROWS, SB3_TARGET, SE_TARGET, Check
-from .floor import FloorArm, UpdateFloorArm
+from .floor import FloorArm, UpdateFloorArm, update_matmul_work
 from .settings import DOMAIN, SEED, Settings, configure_torch, load
 
 
@@ -191,6 +191,8 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
     if "floor" in want:
         fl = arms["floor"]
         fu = arms["floor_td3fd"]
+        work = {k: update_matmul_work(*fl.shapes, td3fd=k == "td3fd") for k in ("plain", "td3fd")}
+        work["td3fd_over_plain"] = work["td3fd"] / work["plain"]
         checks.append(
             Check(
                 "floor",
@@ -199,8 +201,10 @@ def run_throughput(s: Settings, tmp: Path, want: set[str], log) -> list[Check]:
                 FLOOR_TARGET,
                 "max",
                 f"ours {1e3 * ours.s_per_step:.2f} vs floor {1e3 * fl.s_per_step:.2f} ms/step; "
-                f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step",
+                f"bare env + our TD3fD update {1e3 * fu.s_per_step:.2f} ms/step; TD3fD's "
+                f"matmuls {work['td3fd_over_plain']:.2f}x plain TD3's",
                 {
+                    "update_matmul_macs": work,
                     "ours": ours.summary(),
                     "floor": fl.summary(),
                     "floor_td3fd_update": fu.summary(),
