@@ -242,8 +242,8 @@ class Trainer:
         # state k to state k+1 (or to the state after the window at its last valid step).
         if self.explainer is not None:
             if self.replay_utilities is not None:
-                u_win = self.replay_utilities("x", rb.nidx.reshape(-1)).reshape(B, n, -1)
-                u_last = self.replay_utilities("x2", rb.nlast)
+                u_win, u_last = self.replay_utilities(("x", rb.nidx.reshape(-1)), ("x2", rb.nlast))
+                u_win = u_win.reshape(B, n, -1)
             else:  # the reference: one forward over every state of the windows
                 u_all = self._utilities(torch.cat([x_win.reshape(B * n, *self.x_shape), x_last]))
                 u_win, u_last = u_all[: B * n].reshape(B, n, -1), u_all[B * n :]

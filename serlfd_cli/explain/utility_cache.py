@@ -4,8 +4,9 @@ Within an episode the SE-Net is fixed (it learns at the episode's start) and the
 at its end, yet every agent update runs the net over the states of 64 n-step windows (6 states a
 row at n = 5, twice per env step). Those windows meet the same rows again and again: about 75% of
 the states an episode asks for were asked before in that episode at 5,000 replay rows, about a
-quarter at 50,000 (the ``se_cache_reuse`` metric). ``ReplayUtilities`` keeps ``u`` per (field, row) and sends only the rows it does not
-know through the net.
+quarter at 50,000 (the ``se_cache_reuse`` metric). ``ReplayUtilities`` keeps ``u`` per (field,
+row) and sends only the rows it does not know through the net, the new rows of an update's
+fields in one forward.
 
 The numbers stay those of one forward over the whole window: on the CPU, a matmul of 16 rows or
 more gives every row the same bits whatever the other rows are (below 16 torch takes another
@@ -55,25 +56,40 @@ class ReplayUtilities:
     def _weights_version(self) -> tuple[int, ...]:
         return tuple(p._version for p in self.parameters)
 
-    def __call__(self, field: str, rows: np.ndarray) -> torch.Tensor:
-        """``SE-Net(replay.gather(field, rows))`` for a flat array of rows, ``(len(rows), U)``."""
+    def __call__(self, *requests: tuple[str, np.ndarray]) -> list[torch.Tensor]:
+        """``SE-Net(replay.gather(field, rows))`` for each ``(field, rows)`` (flat row arrays), as
+        ``(len(rows), U)`` tensors. The rows no field knows yet go through the net together, in
+        one forward (one call's overhead and the better efficiency of a larger batch)."""
         versions = self._weights_version()
         if versions != self._versions:
             self.forget()
             self._versions = versions
-        known = self.known[field]
-        new = np.unique(rows[~known[rows]])
-        self.asked += rows.size
-        if new.size:
-            self.computed += new.size
-            batch = new if new.size >= MIN_ROWS else np.resize(new, MIN_ROWS)
-            x = torch.as_tensor(self.replay.gather(field, batch), device=self.device)
-            u = self.utilities(x)[: new.size]
-            if self.values[field] is None:
-                self.values[field] = u.new_empty((known.size, u.shape[-1]))
-            self.values[field][torch.as_tensor(new, device=self.device)] = u
-            known[new] = True
-        return self.values[field][torch.as_tensor(rows, device=self.device)]
+        new = {}
+        for field, rows in requests:
+            known = self.known[field]
+            new[field] = np.unique(rows[~known[rows]])
+            self.asked += rows.size
+        n_new = sum(rows.size for rows in new.values())
+        if n_new:
+            self.computed += n_new
+            states = np.concatenate([self.replay.gather(f, rows) for f, rows in new.items()])
+            if n_new < MIN_ROWS:
+                states = np.resize(states, (MIN_ROWS, *states.shape[1:]))
+            u = self.utilities(torch.as_tensor(states, device=self.device))
+            start = 0
+            for field, rows in new.items():
+                if not rows.size:
+                    continue
+                if self.values[field] is None:
+                    self.values[field] = u.new_empty((self.known[field].size, u.shape[-1]))
+                at = torch.as_tensor(rows, device=self.device)
+                self.values[field][at] = u[start : start + rows.size]
+                self.known[field][rows] = True
+                start += rows.size
+        return [
+            self.values[field][torch.as_tensor(rows, device=self.device)]
+            for field, rows in requests
+        ]
 
     @property
     def reuse(self) -> float:
