@@ -175,6 +175,17 @@ def write_readme(
         "",
         *[f"- [`figures/{name}`](figures/{name})" for name in figures],
         "",
+        *(
+            [
+                "## Benchmark",
+                "",
+                "[`BENCH.md`](BENCH.md): what `make bench` measured (`bench.json`) and what each",
+                "gap to its target is made of.",
+                "",
+            ]
+            if (results / "BENCH.md").exists()
+            else []
+        ),
         "The MLflow store (`mlflow.db`), the run folders (checkpoints, Rerun recordings) and the",
         "artifacts stay out of git; `serlfd runs` lists them on the machine that made them.",
     ]
