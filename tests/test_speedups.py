@@ -310,6 +310,34 @@ def test_senet_rows_are_bitwise_the_same_in_any_batch_of_min_rows_or_more(x_shap
             assert torch.equal(net(x[rows]), whole[rows]), m
 
 
+def test_remembered_utilities_of_two_fields_in_one_call_are_the_net_on_each_row():
+    from serlfd_cli.explain.utility_cache import ReplayUtilities
+
+    rng = np.random.default_rng(0)
+    replay = PrioritizedReplay(
+        ReplayConfig(capacity=64), (12,), np.float32, 2, (3,), np.float32, rng
+    )
+    n = 40
+    x = rng.normal(size=(n, 12)).astype(np.float32)
+    x2 = rng.normal(size=(n, 12)).astype(np.float32)
+    end = np.zeros(n, bool)
+    end[-1] = True
+    replay.add_episode(
+        x, np.ones((n, 2), np.float32), np.zeros((n, 3), np.float32), np.zeros(n), x2,
+        np.ones((n, 2), np.float32), end,
+    )  # fmt: skip
+    net = SENet((12,), 4, SENetConfig(hidden=(16, 8)), torch.Generator().manual_seed(0))
+    cache = ReplayUtilities(replay, lambda t: net(t).detach(), list(net.parameters()), "cpu")
+    with torch.no_grad():
+        whole = {"x": net(torch.as_tensor(x)), "x2": net(torch.as_tensor(x2))}
+    for rows_x, rows_x2 in ((np.array([3, 1, 3]), np.array([5])), (np.arange(30), np.arange(9))):
+        u_x, u_x2 = cache(("x", rows_x), ("x2", rows_x2))
+        assert torch.equal(u_x, whole["x"][rows_x]) and torch.equal(u_x2, whole["x2"][rows_x2])
+    assert cache.computed == 30 + 9 and cache.asked == 3 + 1 + 30 + 9
+    with pytest.raises(ValueError, match="each field once"):
+        cache(("x", rows_x), ("x", rows_x2))
+
+
 @pytest.mark.parametrize(
     "domain, agent, variant, profile",
     [

@@ -19,7 +19,7 @@ from .settings import DOMAIN, SEED, Settings, load
 
 def _mlp_macs(dims: list[int]) -> int:
     """Multiply-adds of one row through a dense MLP with these layer widths."""
-    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=False))
+    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
 
 
 def update_matmul_work(

@@ -64,6 +64,8 @@ class ReplayUtilities:
         if versions != self._versions:
             self.forget()
             self._versions = versions
+        if len({field for field, _ in requests}) != len(requests):
+            raise ValueError("ReplayUtilities: ask for each field once (join its rows)")
         new = {}
         for field, rows in requests:
             known = self.known[field]
