@@ -322,10 +322,8 @@ def test_remembered_utilities_of_two_fields_in_one_call_are_the_net_on_each_row(
     x2 = rng.normal(size=(n, 12)).astype(np.float32)
     end = np.zeros(n, bool)
     end[-1] = True
-    replay.add_episode(
-        x, np.ones((n, 2), np.float32), np.zeros((n, 3), np.float32), np.zeros(n), x2,
-        np.ones((n, 2), np.float32), end,
-    )  # fmt: skip
+    p, a = np.ones((n, 2), np.float32), np.zeros((n, 3), np.float32)
+    replay.add_episode(x, p, a, np.zeros(n), x2, p, end)
     net = SENet((12,), 4, SENetConfig(hidden=(16, 8)), torch.Generator().manual_seed(0))
     cache = ReplayUtilities(replay, lambda t: net(t).detach(), list(net.parameters()), "cpu")
     with torch.no_grad():
