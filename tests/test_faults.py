@@ -165,7 +165,13 @@ def steps(client, run_id, key="score") -> list[int]:
 
 
 def integrity_ok(db: Path) -> None:
-    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    """SQLite's integrity check, opened as the next reader opens it. Not read-only: a kill in the
+    middle of a write leaves a hot journal, which a read-only connection cannot roll back (it
+    fails with "attempt to write a readonly database"), while any writer-capable open, such as
+    the next serlfd command's, rolls it back first."""
+    if not db.exists():
+        raise AssertionError(f"{db} is missing")
+    con = sqlite3.connect(db)
     try:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     finally:
