@@ -2,12 +2,13 @@
 
 Recorded frames come from pybullet's TinyRenderer, whose cost is the triangles it draws: the
 visual meshes of ``franka_panda`` (``pybullet_data``) hold about 102,000, 94% of them in
-``link1``-``link6``. Those six are decimated here to ``KEEP`` of their faces, each material on its own
-(pybullet colours a mesh by its materials' colours and by the texture ``colors.png`` that most of
-them name: the arm's dark caps are a material), and every kept vertex takes the texture
+``link1``-``link6``. Those six are decimated here to ``KEEP`` of their faces, each material on its
+own (pybullet colours a mesh by its materials' colours and by the texture ``colors.png`` that most
+of them name: the arm's dark caps are a material), and every kept vertex takes the texture
 coordinate of the nearest original vertex of its material. The hand and the fingers, close to
-the camera and with the finest details, stay as they are. Only what is drawn changes: ``PandaRobot`` loads the same URDF with the same collision
-meshes, so the physics is the same bit for bit (``tests/test_robot_envs.py`` checks it).
+the camera and with the finest details, stay as they are. Only what is drawn changes:
+``PandaRobot`` loads the same URDF with the same collision meshes, so the physics is the same bit
+for bit (``tests/test_robot_envs.py`` checks it).
 
 Quadric-error decimation by ``fast-simplification`` (pip: ``fast-simplification``, only needed
 to rerun this script):
