@@ -21,7 +21,7 @@ from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid_signals import GridInterrupted
 from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
 from serlfd_cli.seeding import check_seed
-from serlfd_cli.variants import VARIANTS, get_variant
+from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS, for_variant, get_variant
 
 ABLATION_TAG = "serlfd.ablation"  # on the parent run: the digest of the grid's recipe
 EXECUTORS = ("process", "ray")
@@ -82,10 +82,8 @@ def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
 
 
 def parse_variants(text: str) -> list[str]:
-    names = (
-        list(VARIANTS)
-        if text.strip() == "all"
-        else [v.strip() for v in text.split(",") if v.strip()]
+    names = {"all": list(VARIANTS), "paper": list(PAPER_VARIANTS)}.get(
+        text.strip(), [v.strip() for v in text.split(",") if v.strip()]
     )
     for name in names:
         get_variant(name)
@@ -146,6 +144,8 @@ def plan(
     jobs, skipped = [], []
     for variant in variants:
         run_label = label_for(label, variant)
+        run_recipe = for_variant(recipe, get_variant(variant), run_label)
+        run_digest = run_recipe.digest()
         for seed in seeds:
             run = find_run(
                 tracker.client,
@@ -158,7 +158,7 @@ def plan(
                 label=run_label,
             )
             resume = None
-            if run is not None and run.data.tags.get(RECIPE_DIGEST_TAG) == digest:
+            if run is not None and run.data.tags.get(RECIPE_DIGEST_TAG) == run_digest:
                 if run.info.status == "FINISHED":
                     skipped.append((variant, seed, run.info.run_id))
                     continue
@@ -173,7 +173,7 @@ def plan(
                     with_retry(tracker.client.delete_run, run.info.run_id)
             jobs.append(
                 Job(
-                    recipe.model_dump(mode="json"),
+                    run_recipe.model_dump(mode="json"),
                     variant,
                     seed,
                     profile,

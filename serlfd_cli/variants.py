@@ -1,16 +1,31 @@
-"""The five variants of the ablation as data (SPEC section 3).
+"""The variants of the ablation as data: the paper's five (Fig. 3) and the r-free SE-Net's three.
 
-| name    | label            | agent state | agent reward                          | SE-Net trained as       |
-|---------|------------------|-------------|---------------------------------------|-------------------------|
-| rlfd    | {agent}fD        | <s,p>       | env r                                 | (none)                  |
-| se      | {agent}fD+SE     | <s,p,u>     | shaped r^ (Eq. 5, bounded)            | success vs failure      |
-| se-nu   | {agent}fD+SE+nu  | <s,p>       | shaped r^                             | success vs failure      |
-| se-nrs  | {agent}fD+SE+nrs | <s,p,u>     | env r                                 | success vs failure      |
-| gan-gcl | SA-GAN-GCL+{agent} | <s,p>     | discriminator f - log q (no env r)    | demos vs agent samples  |
+| name         | label                          | agent state | agent reward               | SE-Net trained as      |
+|--------------|--------------------------------|-------------|----------------------------|------------------------|
+| rlfd         | {agent}fD                      | <s,p>       | env r                      | (none)                 |
+| se           | {agent}fD+SE (paper logit)     | <s,p,u>     | shaped r^ (Eq. 5, bounded) | success vs failure     |
+| se-nu        | {agent}fD+SE+nu (paper logit)  | <s,p>       | shaped r^                  | success vs failure     |
+| se-nrs       | {agent}fD+SE+nrs (paper logit) | <s,p,u>     | env r                      | success vs failure     |
+| se-rfree     | {agent}fD+SE (r-free logit)    | <s,p,u>     | shaped r^                  | success vs failure, r out of the logit |
+| se-nu-rfree  | {agent}fD+SE+nu (r-free logit) | <s,p>       | shaped r^                  | as se-rfree            |
+| se-nrs-rfree | {agent}fD+SE+nrs (r-free logit)| <s,p,u>     | env r                      | as se-rfree            |
+| gan-gcl      | SA-GAN-GCL+{agent}             | <s,p>       | discriminator f - log q (no env r) | demos vs agent samples |
+
+**The two logits.** The discriminator of Eq. 3 is ``D = sigmoid(logit)``. The paper's Eq. 5 puts
+the shaped reward inside it, so ``logit = r + h(s',u') - h(s,u) - log q(a|s)`` (the *paper
+logit*, ``senet.reward_weight: paper``, i.e. 1). The environment reward then does much of the
+separating of success from failure, and ``h`` can learn ``h(s') - h(s) ~ -r``: utilities of the
+right size with the wrong sign (``results/claim1/``). The *r-free logit* drops ``r``:
+``logit = h(s',u') - h(s,u) - log q(a|s)`` (``senet.reward_weight: r-free``, i.e. 0), so only the
+explanation can separate the two classes. It is the configuration claim 1's pre-registered
+search picked. A variant fixes its logit: ``se`` and its ablations run the paper's; ``se-rfree``
+and its ablations set the r-free one. A recipe (or ``--set``) that gives a paper-logit variant
+another weight must also give the runs a label of their own, so that no legend calls two
+configurations by one name.
 
 Every +SE variant trains its SE-Net the same way (the outcome discriminator); ``se-nrs`` still trains
 it, for the ``u`` in its state, but does not shape. Labels follow the paper's figure; colours were read
-off it (blue, red, magenta, aquamarine, gold).
+off it (blue, red, magenta, aquamarine, gold); the r-free variants take darker shades of theirs.
 """
 
 from __future__ import annotations
@@ -20,6 +35,10 @@ from typing import Literal
 
 from serlfd_cli.errors import SerlfdError
 
+Logit = Literal["paper", "r-free"]
+# The weight of r inside the discriminator's logit that each named logit stands for
+# (``senet.reward_weight``; the recipe field accepts the names too).
+LOGIT_REWARD_WEIGHT: dict[str, float] = {"paper": 1.0, "r-free": 0.0}
 Reward = Literal["env", "shaped", "discriminator"]
 
 
@@ -33,6 +52,8 @@ class Variant:
         colour: the curve's colour in every figure (hex).
         uses_se: an SE-Net is trained (as the outcome discriminator for +SE variants, as the
             demonstration-vs-agent discriminator for SA-GAN-GCL).
+        logit: the outcome discriminator's logit this variant trains with (``"paper"`` or
+            ``"r-free"``, see the module docstring); None where there is no outcome SE-Net.
         utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``
             (``serlfd_cli.explain.state``).
         reward: what the agent maximises: ``"env"`` (r), ``"shaped"`` (r plus the bounded shaping
@@ -45,6 +66,7 @@ class Variant:
     uses_se: bool
     utilities_in_state: bool
     reward: Reward
+    logit: Logit | None = None
 
     @property
     def se_mode(self) -> Literal["outcome", "imitation"] | None:
@@ -66,41 +88,25 @@ class Variant:
         return self.label.format(agent=spec.label if spec is not None else agent.upper())
 
 
+def _se(name: str, label: str, colour: str, in_state: bool, reward: Reward, logit: Logit):
+    return Variant(name, label, colour, True, in_state, reward, logit)
+
+
 VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
-        Variant(
-            "rlfd", "{agent}fD", "#5488DD", uses_se=False, utilities_in_state=False, reward="env"
-        ),
-        Variant(
-            "se", "{agent}fD+SE", "#DA4D4D", uses_se=True, utilities_in_state=True, reward="shaped"
-        ),
-        Variant(
-            "se-nu",
-            "{agent}fD+SE+nu",
-            "#C566C7",
-            uses_se=True,
-            utilities_in_state=False,
-            reward="shaped",
-        ),
-        Variant(
-            "se-nrs",
-            "{agent}fD+SE+nrs",
-            "#88CEBF",
-            uses_se=True,
-            utilities_in_state=True,
-            reward="env",
-        ),
-        Variant(
-            "gan-gcl",
-            "SA-GAN-GCL+{agent}",
-            "#EDB732",
-            uses_se=True,
-            utilities_in_state=False,
-            reward="discriminator",
-        ),
+        Variant("rlfd", "{agent}fD", "#5488DD", False, False, "env"),
+        _se("se", "{agent}fD+SE (paper logit)", "#DA4D4D", True, "shaped", "paper"),
+        _se("se-nu", "{agent}fD+SE+nu (paper logit)", "#C566C7", False, "shaped", "paper"),
+        _se("se-nrs", "{agent}fD+SE+nrs (paper logit)", "#88CEBF", True, "env", "paper"),
+        Variant("gan-gcl", "SA-GAN-GCL+{agent}", "#EDB732", True, False, "discriminator"),
+        _se("se-rfree", "{agent}fD+SE (r-free logit)", "#8E1B1B", True, "shaped", "r-free"),
+        _se("se-nu-rfree", "{agent}fD+SE+nu (r-free logit)", "#7A2A7C", False, "shaped", "r-free"),
+        _se("se-nrs-rfree", "{agent}fD+SE+nrs (r-free logit)", "#3C8C7C", True, "env", "r-free"),
     )
 }
+# The paper's own five, in its legend order (``--variants paper``).
+PAPER_VARIANTS: tuple[str, ...] = ("rlfd", "se", "se-nu", "se-nrs", "gan-gcl")
 
 
 def get_variant(name: str) -> Variant:
@@ -110,3 +116,27 @@ def get_variant(name: str) -> Variant:
     except KeyError:
         valid = ", ".join(VARIANTS)
         raise SerlfdError(f"unknown variant {name!r}; valid: {valid}", field="variant") from None
+
+
+def for_variant(recipe, variant: Variant, label: str | None = None):
+    """``recipe`` as ``variant`` runs it: its logit's ``senet.reward_weight`` set.
+
+    A recipe whose weight is neither the default (the paper's 1) nor the variant's own is refused
+    unless the runs carry a ``label`` other than the variant's name: the legend would otherwise
+    call that configuration by the variant's name."""
+    if variant.logit is None:
+        return recipe
+    wanted = LOGIT_REWARD_WEIGHT[variant.logit]
+    have = recipe.senet.reward_weight
+    if have == wanted:
+        return recipe
+    if have == LOGIT_REWARD_WEIGHT["paper"]:  # the recipe's default: the variant names its logit
+        senet = recipe.senet.model_copy(update={"reward_weight": wanted})
+        return recipe.model_copy(update={"senet": senet})
+    if label and label != variant.name:
+        return recipe
+    raise SerlfdError(
+        f"variant {variant.name!r} is the {variant.logit} logit (reward weight {wanted:g}) but the "
+        f"recipe gives {have:g}; give the runs a --label of their own",
+        field="senet.reward_weight",
+    )

@@ -25,7 +25,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, field_validator
 from torch import nn
 
 # (out_channels, kernel, stride) of the frame encoder.
@@ -76,8 +76,17 @@ class SENetConfig(BaseModel):
         1.0,
         ge=0,
         description="Weight of the environment reward r inside the discriminator's logit: the "
-        "paper's Eq. 5 and the authors' code put r in with weight 1; 0 leaves only h.",
+        "paper's Eq. 5 and the authors' code put r in with weight 1 (name: paper); 0 leaves only "
+        "h (name: r-free). The variants se-rfree, se-nu-rfree and se-nrs-rfree set r-free.",
     )
+
+    @field_validator("reward_weight", mode="before")
+    @classmethod
+    def _named_logit(cls, value):
+        """``paper`` and ``r-free`` stand for 1 and 0 (``serlfd_cli.variants``)."""
+        from serlfd_cli.variants import LOGIT_REWARD_WEIGHT
+
+        return LOGIT_REWARD_WEIGHT.get(value, value) if isinstance(value, str) else value
     log_p_clamp: float | None = Field(
         None,
         description="Upper clamp of f = log p inside the logit; null: none (the paper); the "
