@@ -198,6 +198,15 @@ def _register_plots() -> None:
 _register_plots()
 
 
+def _register_studies() -> None:
+    from serlfd_cli.studies.cli import register
+
+    register(app)
+
+
+_register_studies()
+
+
 @app.command()
 def ablate(
     domain: str = typer.Option(..., help="Domain short name.", autocompletion=complete_domain),

@@ -322,6 +322,7 @@ class GridProgress:
         self.clock = clock
         self.rows: list[Row] = []
         self.workers = 1
+        self._panels = False  # the jobs span several (domain, agent) panels
         self.started = clock()
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -353,13 +354,14 @@ class GridProgress:
             self._stop = threading.Event()
             self.started = self.clock()
             self.workers = max(1, min(workers, len(jobs) or 1))
+            self._panels = len({(j.recipe.get("domain"), j.recipe.get("agent")) for j in jobs}) > 1
             for variant, seed, run_id in skipped:
                 # labelled by its variant until the store says (``_fill_skipped``)
                 self.rows.append(
                     Row(variant, seed, 0, None, variant, state="skipped", run_id=run_id)
                 )
             for job in jobs:
-                label = job.label or job.variant
+                label = self._label(job)
                 path = folder / progress_file_name(label, job.seed)
                 with contextlib.suppress(OSError):
                     path.unlink()  # a file left by an earlier run of this grid is stale
@@ -468,8 +470,15 @@ class GridProgress:
                     if record is not None:
                         row.update(record)
 
-    def on_done(self, job, result: dict[str, Any] | None, error: BaseException | None) -> None:
+    def _label(self, job) -> str:
+        """The job's row: its label, after its panel when the jobs span several (a study)."""
         label = job.label or job.variant
+        if self._panels:
+            return f"{job.recipe.get('domain')}/{job.recipe.get('agent')} {label}"
+        return label
+
+    def on_done(self, job, result: dict[str, Any] | None, error: BaseException | None) -> None:
+        label = self._label(job)
         with self._lock:
             row = next(
                 (r for r in self.rows if r.label == label and r.seed == job.seed),

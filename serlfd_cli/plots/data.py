@@ -204,7 +204,7 @@ def load_histories(
         tags = run.data.tags
         if tags.get(KIND_TAG) != KIND_SEED or SEED_TAG not in tags:
             continue
-        frame = _run_history(client, run)
+        frame = run_history(client, run)
         if frame is not None:
             frames.append(frame)
     if not frames:
@@ -223,7 +223,7 @@ def _dtype(column: str) -> str:
     return "object"
 
 
-def _run_history(client, run) -> pd.DataFrame | None:
+def run_history(client, run) -> pd.DataFrame | None:
     from serlfd_cli.tracking.mlflow import with_retry
 
     tags = run.data.tags

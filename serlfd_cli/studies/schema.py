@@ -24,7 +24,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from serlfd_cli.errors import SerlfdError
 
-STUDIES_DIR = Path(os.environ.get("SERLFD_STUDIES", Path(__file__).resolve().parents[2] / "studies"))
+STUDIES_DIR = Path(
+    os.environ.get("SERLFD_STUDIES", Path(__file__).resolve().parents[2] / "studies")
+)
 LABEL_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789-")
 
 
@@ -95,8 +97,8 @@ class Arm(BaseModel):
     @field_validator("variant")
     @classmethod
     def _registered(cls, name: str) -> str:
-        from serlfd_cli.variants import VARIANTS
         from serlfd_cli.errors import unknown_choice
+        from serlfd_cli.variants import VARIANTS
 
         if name not in VARIANTS:
             raise ValueError(unknown_choice("variant", name, VARIANTS))
@@ -120,7 +122,8 @@ class Comparison(BaseModel):
     a: str
     b: str
     claim: int | None = Field(
-        -1, description="The paper's claim it tests (1-5); null for a control; default: the study's."
+        -1,
+        description="The paper's claim it tests (1-5); null for a control; default: the study's.",
     )
     panels: list[str] | None = None
     seeds: list[int] | None = Field(None, description="Only these seeds of both arms.")
@@ -150,7 +153,8 @@ class Study(BaseModel):
     episodes: int | None = Field(None, ge=1, description="train.episodes of every run.")
     seeds: list[int]
     unseen_seeds: list[int] = Field(
-        default_factory=list, description="Seeds no earlier run of the question saw; reported alone."
+        default_factory=list,
+        description="Seeds no earlier run of the question saw; reported alone.",
     )
     panels: list[str]
     paper: dict[str, dict[str, float]] = Field(

@@ -22,7 +22,9 @@ so a table does not depend on which other rows it holds.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +33,7 @@ from scipy import stats as sps
 from serlfd_cli.studies.schema import Rule
 
 BOOTSTRAP_SEED = 20240220
-BOOTSTRAP_REPS = 5_000
+BOOTSTRAP_REPS = 2_000
 VERDICTS = ("holds", "fails", "undecided")
 
 
@@ -68,6 +70,14 @@ def _rng() -> np.random.RandomState:
     return np.random.RandomState(BOOTSTRAP_SEED)
 
 
+@contextlib.contextmanager
+def _quiet():
+    """arch (under rliable) warns that ``random_state`` is deprecated on every bootstrap."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        yield
+
+
 def arm_stats(scores: np.ndarray) -> ArmStats:
     from rliable import library as rly
     from rliable import metrics
@@ -79,12 +89,13 @@ def arm_stats(scores: np.ndarray) -> ArmStats:
     iqm = float(metrics.aggregate_iqm(x[:, None]))
     if n == 1:
         return ArmStats(1, float(x[0]), math.nan, iqm, iqm, iqm)
-    _, intervals = rly.get_interval_estimates(
-        {"arm": x[:, None]},
-        lambda s: np.array([metrics.aggregate_iqm(s)]),
-        reps=BOOTSTRAP_REPS,
-        random_state=_rng(),
-    )
+    with _quiet():
+        _, intervals = rly.get_interval_estimates(
+            {"arm": x[:, None]},
+            lambda s: np.array([metrics.aggregate_iqm(s)]),
+            reps=BOOTSTRAP_REPS,
+            random_state=_rng(),
+        )
     low, high = (float(v) for v in intervals["arm"][:, 0])
     return ArmStats(n, float(x.mean()), float(x.std(ddof=1)), iqm, low, high)
 
@@ -121,12 +132,13 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> tuple[float, flo
 
     if a.size < 1 or b.size < 1:
         return math.nan, math.nan, math.nan
-    point, intervals = rly.get_interval_estimates(
-        {"ab": (a[:, None], b[:, None])},
-        metrics.probability_of_improvement,
-        reps=BOOTSTRAP_REPS,
-        random_state=_rng(),
-    )
+    with _quiet():
+        point, intervals = rly.get_interval_estimates(
+            {"ab": (a[:, None], b[:, None])},
+            metrics.probability_of_improvement,
+            reps=BOOTSTRAP_REPS,
+            random_state=_rng(),
+        )
     low, high = (float(v) for v in np.ravel(intervals["ab"]))
     return float(point["ab"]), low, high
 

@@ -1,0 +1,171 @@
+"""``serlfd study list | run | status | report | merge``: the typer commands, thin."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+RESULTS_HELP = "Results folder (ledgers in <results>/<study>/ledger)."
+
+
+def _names(text: str | None) -> list[str] | None:
+    return None if not text else [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _seeds(text: str | None) -> list[int] | None:
+    from serlfd_cli.ablate import parse_seeds
+
+    return None if not text else parse_seeds(text)
+
+
+def list_command() -> None:
+    """Every study file: name, claim, panels, arms, seeds, runs in the ledger."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from serlfd_cli.studies.run import ledger_for
+    from serlfd_cli.studies.schema import list_studies
+
+    table = Table("study", "claim", "panels", "arms", "seeds", "runs in ledger")
+    for study in list_studies():
+        have = len(ledger_for(study, Path("results")).entries())
+        table.add_row(
+            study.name,
+            "-" if study.claim is None else str(study.claim),
+            ", ".join(study.panels),
+            str(len(study.arms)),
+            str(len(study.seeds)),
+            f"{have}/{len(study.cells)}",
+        )
+    Console().print(table)
+
+
+def run_command(
+    name: str = typer.Argument(..., help="The study (a file in studies/, without .yaml)."),
+    arms: str | None = typer.Option(None, help="Only these arms (comma list of labels)."),
+    panels: str | None = typer.Option(None, help="Only these panels (comma list, domain/agent)."),
+    seeds: str | None = typer.Option(None, help="Only these seeds (comma list)."),
+    workers: int | None = typer.Option(None, help="Parallel runs (default: one per core)."),
+    executor: str = typer.Option("process", help="process (a local pool) or ray."),
+    ray_address: str | None = typer.Option(None, help="Ray cluster address."),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI."),
+    device: str = typer.Option("cpu", help="Torch device for every run."),
+    progress_every: int | None = typer.Option(
+        None, help="Outside a terminal: a progress line per run every N episodes."
+    ),
+) -> None:
+    """Train the runs the study's ledger lacks (resumable: rerun after a kill or Ctrl-C)."""
+    from rich.console import Console
+
+    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.studies.run import run_study
+
+    console = Console(stderr=True)
+    plan = run_study(
+        name,
+        results,
+        workers,
+        executor,
+        ray_address,
+        tracking_uri,
+        device,
+        _names(arms),
+        _names(panels),
+        _seeds(seeds),
+        progress=GridProgress(console, title=f"study {name}", every=progress_every),
+        command=shlex.join(["serlfd", *sys.argv[1:]]),
+        say=lambda text: console.print(text, highlight=False),
+    )
+    console.print(
+        f"study {name}: {len(plan.done) + len(plan.copied) + len(plan.found)} runs in the "
+        f"ledger, {len(plan.missing)} missing; report with: serlfd study report {name}"
+    )
+
+
+def status_command(
+    name: str = typer.Argument(..., help="The study."),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+    workers: int = typer.Option(2, help="Runs at a time, for the estimate."),
+) -> None:
+    """What is done, running and missing, with an estimate of the time left."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from serlfd_cli.progress import duration
+    from serlfd_cli.studies.run import status
+
+    out = status(name, results, workers)
+    table = Table("panel", "arm", "seed", "state", "")
+    for row in out["rows"]:
+        cell = row["cell"]
+        table.add_row(cell.panel, cell.arm, str(cell.seed), row["state"], row["note"])
+    console = Console()
+    console.print(table)
+    counts = {s: sum(r["state"] == s for r in out["rows"]) for s in ("done", "running", "missing")}
+    left = duration(out["seconds_left"]) if out["seconds_left"] else "0s"
+    more = f" (+{out['unknown']} runs with no pace yet)" if out["unknown"] else ""
+    console.print(
+        f"{name}: {counts['done']} done, {counts['running']} running, {counts['missing']} "
+        f"missing; about {left} left at {workers} at a time{more}"
+    )
+
+
+def report_command(
+    name: str = typer.Argument(..., help="The study, or all."),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+) -> None:
+    """Rebuild the study's tables, figures and verdicts from its ledger (no store needed), and
+    results/claims.csv from every study's ledger."""
+    from serlfd_cli.studies.report import report, write_claims
+    from serlfd_cli.studies.schema import list_studies
+
+    names = [s.name for s in list_studies()] if name == "all" else [name]
+    for one in names:
+        for line in report(one, results):
+            typer.echo(line)
+    path = write_claims(results)
+    typer.echo(f"claims table: {path}")
+
+
+def merge_command(
+    name: str = typer.Argument(..., help="The study."),
+    other: Path = typer.Argument(..., help="Another machine's ledger folder of the same study."),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+) -> None:
+    """Merge another ledger into this one by union; a clash is refused before anything is written."""
+    from serlfd_cli.studies.run import ledger_for
+    from serlfd_cli.studies.schema import load_study, study_path
+
+    study = load_study(study_path(name))
+    added, same = ledger_for(study, results).merge(other)
+    typer.echo(f"{name}: {added} runs added, {same} already here")
+
+
+def import_command(
+    name: str = typer.Argument(..., help="The study."),
+    histories: Path = typer.Argument(..., help="A histories CSV (load_histories' long form)."),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+) -> None:
+    """Bring finished runs from a histories file (made before ledgers existed) into the ledger."""
+    from serlfd_cli.studies.run import import_histories
+
+    added, left = import_histories(name, histories, results)
+    typer.echo(f"{name}: {added} runs added; {left} of the study's runs are still missing")
+
+
+def register(app: typer.Typer) -> None:
+    study = typer.Typer(
+        help="The paper's claims as studies: plans in studies/, ledgers in results/<study>/.",
+        no_args_is_help=True,
+    )
+    study.command("list")(list_command)
+    study.command("run")(run_command)
+    study.command("status")(status_command)
+    study.command("report")(report_command)
+    study.command("merge")(merge_command)
+    study.command("import")(import_command)
+    app.add_typer(study, name="study")

@@ -1,0 +1,358 @@
+"""``serlfd study report``: a study's tables, figures and verdicts, from its ledger alone.
+
+Into ``results/<study>/``:
+
+- ``final_scores.csv``: per panel and arm, n, the final episode, mean ± std, IQM with its
+  bootstrap interval, the success and one-object rates, and the paper's number (``stats``);
+- ``comparisons.csv``: every comparison of the study file on every panel both arms ran (and again
+  on the ``unseen_seeds`` alone): n, the difference with Welch's interval, both p values, the
+  probability of improvement, and the rule's verdict;
+- ``screen.csv`` for a search study (its pick rule);
+- ``curves.png`` (mean ± std over seeds) and ``diagnostics_<domain>.png``;
+- ``README.md``: the question, the plan, the tables and the figures, then the study's own reading
+  (``notes.md`` beside it, written by hand) when there is one.
+
+``write_claims`` gathers every study's claim rows into ``results/claims.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from serlfd_cli.studies import stats
+from serlfd_cli.studies.run import ledger_for
+from serlfd_cli.studies.schema import Study, list_studies, load_study, study_path
+
+CLAIM_COLUMNS = [
+    "claim",
+    "domain",
+    "agent",
+    "arm_a",
+    "arm_b",
+    "n_a",
+    "n_b",
+    "episodes",
+    "diff",
+    "ci_low",
+    "ci_high",
+    "p",
+    "verdict",
+    "study",
+    "seeds",
+    "mean_a",
+    "mean_b",
+    "paper_a",
+    "paper_b",
+    "test",
+]
+
+
+def final_scores(runs: pd.DataFrame) -> tuple[int, dict[int, float]]:
+    """(the last episode every run reached, seed -> score_100 there)."""
+    if runs.empty:
+        return -1, {}
+    last = int(runs.groupby("seed").episode.max().min())
+    at = runs[runs.episode == last].groupby("seed").score_100.last()
+    return last, {int(k): float(v) for k, v in at.items()}
+
+
+def _rate(runs: pd.DataFrame, episode: int, column: str) -> float:
+    if column not in runs:
+        return math.nan
+    at = runs[runs.episode == episode][column]
+    return float(at.mean()) if at.notna().any() else math.nan
+
+
+def arm_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
+    from serlfd_cli.plots.data import variant_label
+
+    rows = []
+    for panel in study.panels:
+        domain, _, agent = panel.partition("/")
+        for arm in study.arms:
+            if panel not in study.arm_panels(arm):
+                continue
+            runs = df[(df.domain == domain) & (df.agent == agent) & (df.variant == arm.label)]
+            episode, scores = final_scores(runs)
+            s = stats.arm_stats(np.array(list(scores.values())))
+            rows.append(
+                {
+                    "domain": domain,
+                    "agent": agent,
+                    "arm": arm.label,
+                    "variant": arm.variant,
+                    "label": variant_label(arm.label, agent),
+                    "n": s.n,
+                    "planned": len(study.arm_seeds(arm, panel)),
+                    "final_episode": episode if s.n else None,
+                    "mean": s.mean,
+                    "std": s.std,
+                    "iqm": s.iqm,
+                    "iqm_low": s.iqm_low,
+                    "iqm_high": s.iqm_high,
+                    "success_rate": _rate(runs, episode, "success_rate_100"),
+                    "one_object_rate": _rate(runs, episode, "one_object_rate_100"),
+                    "paper": study.paper.get(panel, {}).get(arm.label, math.nan),
+                    "seeds": " ".join(
+                        f"{k}:{scores[k]:.2f}" for k in study.arm_seeds(arm, panel) if k in scores
+                    ),
+                    "about": arm.about,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for comparison in study.comparisons:
+        seed_sets = [("planned", comparison.seeds)]
+        if study.unseen_seeds and comparison.seeds is None:
+            seed_sets.append(("unseen", study.unseen_seeds))
+        for panel in study.comparison_panels(comparison):
+            domain, _, agent = panel.partition("/")
+            here = df[(df.domain == domain) & (df.agent == agent)]
+            common = sorted(
+                set(study.arm_seeds(study.arm(comparison.a), panel))
+                & set(study.arm_seeds(study.arm(comparison.b), panel)),
+                key=study.arm_seeds(study.arm(comparison.a), panel).index,
+            )
+            for which, only in seed_sets:
+                only = common if only is None else only
+                which = "planned" if comparison.seeds is None and which == "planned" else which
+                sides = []
+                for label in (comparison.a, comparison.b):
+                    runs = here[here.variant == label]
+                    if only is not None:
+                        runs = runs[runs.seed.isin(only)]
+                    sides.append(final_scores(runs))
+                (ep_a, a), (ep_b, b) = sides
+                result = stats.compare(
+                    np.array(list(a.values())), np.array(list(b.values())), study.rule
+                )
+                rows.append(
+                    {
+                        "claim": comparison.claim if which == "planned" else None,
+                        "domain": domain,
+                        "agent": agent,
+                        "arm_a": comparison.a,
+                        "arm_b": comparison.b,
+                        "seeds": " ".join(map(str, only)),
+                        "seed_set": which,
+                        "n_a": result.n_a,
+                        "n_b": result.n_b,
+                        "episodes": min(ep_a, ep_b) if a and b else None,
+                        "mean_a": float(np.mean(list(a.values()))) if a else math.nan,
+                        "mean_b": float(np.mean(list(b.values()))) if b else math.nan,
+                        "diff": result.diff,
+                        "ci_low": result.ci_low,
+                        "ci_high": result.ci_high,
+                        "p": result.p(study.rule),
+                        "p_welch": result.p_welch,
+                        "p_permutation": result.p_permutation,
+                        "p_improvement": result.p_improvement,
+                        "pi_low": result.pi_low,
+                        "pi_high": result.pi_high,
+                        "verdict": result.verdict,
+                        "test": f"{study.rule.test} {1 - study.rule.level:.0%}, n>={study.rule.min_seeds}, "
+                        f"min effect {study.rule.min_effect:g}",
+                        "paper_a": study.paper.get(panel, {}).get(comparison.a, math.nan),
+                        "paper_b": study.paper.get(panel, {}).get(comparison.b, math.nan),
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def screen_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
+    """The search's rule: mean of the screen metrics over the last ``window`` episodes; within
+    ``tie`` of the best, the higher final score wins (``picked``)."""
+    screen = study.screen
+    rows = []
+    for arm in study.arms:
+        runs = df[df.variant == arm.label]
+        if runs.empty:
+            rows.append({"arm": arm.label, "about": arm.about, "episodes": 0})
+            continue
+        last = runs[runs.episode > runs.episode.max() - screen.window]
+        row = {"arm": arm.label, "about": arm.about, "episodes": int(runs.episode.max())}
+        for metric in screen.metrics:
+            row[metric] = float(last[metric].mean()) if metric in last else math.nan
+        row["screen"] = float(np.mean([row[m] for m in screen.metrics]))
+        row["score_100"] = float(runs.sort_values("episode").score_100.iloc[-1])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    table["picked"] = False
+    done = table.dropna(subset=["screen"]) if "screen" in table else table.iloc[0:0]
+    if len(done) == len(study.arms):
+        near = done[done.screen >= done.screen.max() - screen.tie]
+        table.loc[near.score_100.idxmax(), "picked"] = True
+    return table
+
+
+def _fmt(value, digits: int = 1) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:+.{digits}f}" if digits < 0 else f"{value:.{digits}f}"
+
+
+def _signed(value) -> str:
+    return "–" if value is None or math.isnan(value) else f"{value:+.1f}"
+
+
+def _p(value) -> str:
+    return "–" if value is None or math.isnan(value) else f"{value:.3f}"
+
+
+def _percent(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.0%}"
+
+
+def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> str:
+    from serlfd_cli.plots.data import domain_title
+
+    lines = [f"# Study {study.name}", "", f"**Question.** {study.question}", ""]
+    lines += [
+        f"**Plan** (`studies/{study.name}.yaml`, written {study.written}): the `{study.profile}` "
+        f"profile{f', {study.episodes:,} episodes' if study.episodes else ''}, seeds "
+        f"{', '.join(map(str, study.seeds))}"
+        + (f" (unseen: {', '.join(map(str, study.unseen_seeds))})" if study.unseen_seeds else "")
+        + ".",
+        "",
+        f"**Rule**, fixed before the runs: the final score (each seed's mean of its last 100 "
+        f"training episodes); {study.rule.test} test at level {study.rule.level:g}; a comparison "
+        f"**holds** when both arms have at least {study.rule.min_seeds} seeds and the "
+        f"{1 - study.rule.level:.0%} interval of the difference lies above 0, **fails** when it "
+        f"lies below {study.rule.min_effect:g} points (the smallest gain that counts), and is "
+        "**undecided** otherwise.",
+        "",
+        "Statistics: mean ± std over seeds; IQM with a 95% stratified bootstrap interval "
+        "(rliable; with 3 seeds the IQM is the mean and the interval lies within the seeds' "
+        "range); Welch's 95% interval and p; the exact permutation p (scipy; with 3 against 3 "
+        "it cannot go below 0.1); the probability of improvement P(a > b) with its bootstrap "
+        "interval.",
+        "",
+        "## Final scores",
+        "",
+        "| panel | arm | what | n | mean ± std | IQM [95% CI] | seeds | success | one object | paper |",
+        "|---|---|---|--:|--:|--:|---|--:|--:|--:|",
+    ]
+    for r in arms.itertuples(index=False):
+        panel = f"{domain_title(r.domain)} {r.agent.upper()}"
+        n = f"{r.n}" + ("" if r.n == r.planned else f" of {r.planned}")
+        ms = "–" if r.n == 0 else f"{r.mean:.1f}" + ("" if math.isnan(r.std) else f" ± {r.std:.1f}")
+        iqm = "–" if r.n == 0 else f"{r.iqm:.1f} [{r.iqm_low:.1f}, {r.iqm_high:.1f}]"
+        seeds = " / ".join(f"{float(x.split(':')[1]):.1f}" for x in r.seeds.split()) or "–"
+        paper = "" if math.isnan(r.paper) else f"~{r.paper:g}"
+        lines.append(
+            f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
+            f"{_percent(r.success_rate)} | {_percent(r.one_object_rate)} | {paper} |"
+        )
+    if len(comps):
+        lines += [
+            "",
+            "## Comparisons",
+            "",
+            "| claim | panel | a − b | seeds | n | difference [Welch 95% CI] | p (Welch) | p (perm.) | P(a > b) [95% CI] | verdict |",
+            "|---|---|---|---|--:|--:|--:|--:|--:|---|",
+        ]
+        for r in comps.itertuples(index=False):
+            claim = (
+                "control"
+                if r.claim is None or (isinstance(r.claim, float) and math.isnan(r.claim))
+                else str(int(r.claim))
+            )
+            diff = f"{_signed(r.diff)} [{_signed(r.ci_low)}, {_signed(r.ci_high)}]"
+            pi = (
+                "–"
+                if math.isnan(r.p_improvement)
+                else f"{r.p_improvement:.2f} [{r.pi_low:.2f}, {r.pi_high:.2f}]"
+            )
+            lines.append(
+                f"| {claim} | {domain_title(r.domain)} {r.agent.upper()} | `{r.arm_a}` − `{r.arm_b}` | "
+                f"{r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_permutation)} | "
+                f"{pi} | **{r.verdict}** |"
+            )
+    if screen is not None and len(screen):
+        metrics = study.screen.metrics
+        lines += [
+            "",
+            "## The screen",
+            "",
+            "| arm | what | " + " | ".join(metrics) + " | screen | score_100 | picked |",
+        ]
+        lines.append("|---|---|" + "--:|" * (len(metrics) + 2) + "---|")
+        for r in screen.to_dict("records"):
+            cells = [_fmt(r.get(m), 3) for m in metrics]
+            lines.append(
+                f"| `{r['arm']}` | {r['about']} | "
+                + " | ".join(cells)
+                + f" | {_fmt(r.get('screen'), 3)} | {_fmt(r.get('score_100'), 1)} | {'**yes**' if r.get('picked') else ''} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def report(name: str, results: Path = Path("results")) -> list[str]:
+    """Write the study's outputs (see the module docstring); returns what it printed."""
+    from serlfd_cli.plots.curves import plot_curves, save_figure
+    from serlfd_cli.plots.diagnostics import plot_diagnostics
+
+    study = load_study(study_path(name))
+    out = Path(results) / study.name
+    df = ledger_for(study, results).histories()
+    arms = arm_table(study, df)
+    comps = comparison_table(study, df)
+    screen = screen_table(study, df) if study.screen is not None else None
+    out.mkdir(parents=True, exist_ok=True)
+    arms.to_csv(out / "final_scores.csv", index=False, float_format="%.4f")
+    comps.to_csv(out / "comparisons.csv", index=False, float_format="%.4f")
+    if screen is not None:
+        screen.to_csv(out / "screen.csv", index=False, float_format="%.4f")
+    figures = []
+    if not df.empty:
+        save_figure(plot_curves(df, smooth=1), out / "curves")
+        figures.append("curves")
+        for domain in sorted(set(df.domain)):
+            save_figure(plot_diagnostics(df[df.domain == domain]), out / f"diagnostics_{domain}")
+            figures.append(f"diagnostics_{domain}")
+    text = markdown(study, arms, comps, screen)
+    if figures:
+        text += "\n## Figures\n\n" + "".join(f"![{f}]({f}.png)\n\n" for f in figures)
+    explain = sorted(p.name for p in out.glob("explain_*.png"))
+    if explain:
+        text += "Explanation figures (drawn from the MLflow store's recordings):\n\n"
+        text += "".join(f"- [{p}]({p})\n" for p in explain)
+    notes = out / "notes.md"
+    if notes.is_file():
+        text += "\n" + notes.read_text(encoding="utf-8")
+    (out / "README.md").write_text(text, encoding="utf-8")
+    lines = [
+        f"{study.name}: {len(df.groupby(['domain', 'agent', 'variant', 'seed'])) if len(df) else 0} runs -> {out}"
+    ]
+    for r in comps.itertuples(index=False):
+        lines.append(
+            f"  {r.domain}/{r.agent} {r.arm_a} - {r.arm_b} ({r.seeds}, n {r.n_a} v {r.n_b}): "
+            f"{_signed(r.diff)} [{_signed(r.ci_low)}, {_signed(r.ci_high)}] p {_p(r.p)}: {r.verdict}"
+        )
+    return lines
+
+
+def write_claims(results: Path = Path("results")) -> Path:
+    """``results/claims.csv``: every study's claim rows (comparisons with a claim, planned seeds)."""
+    frames = []
+    for study in list_studies():
+        path = Path(results) / study.name / "comparisons.csv"
+        if not path.is_file():
+            continue
+        comps = pd.read_csv(path)
+        comps = comps[comps.claim.notna()].copy()
+        comps["study"] = study.name
+        frames.append(comps)
+    table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CLAIM_COLUMNS)
+    if len(table):
+        table["claim"] = table.claim.astype(int)
+    path = Path(results) / "claims.csv"
+    table[CLAIM_COLUMNS].to_csv(path, index=False, float_format="%.4f")
+    return path
