@@ -4,6 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PROFILE ?= quick
+RESULTS ?= results
 FUZZ_EXAMPLES ?= 250
 export PYTHONHASHSEED := 0
 
@@ -41,7 +42,7 @@ demos: $(STAMP)
 	$(BIN)/python scripts/record_demos.py
 
 reproduce-paper: $(STAMP)
-	$(BIN)/python scripts/reproduce_paper.py --profile $(PROFILE)
+	$(BIN)/python scripts/reproduce_paper.py --profile $(PROFILE) --results $(RESULTS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

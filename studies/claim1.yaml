@@ -30,7 +30,7 @@ arms:
     set: [senet.updates_per_episode=0]
     panels: [robot-push-simple/td3]
     about: TD3fD+SE (paper logit) with the SE-Net frozen at its initial weights
-  - label: rlfd-stepcost
+  - label: rlfd-cost-034
     variant: rlfd
     set: [train.step_cost=-0.03425]
     panels: [robot-push-simple/td3]
@@ -47,11 +47,11 @@ comparisons:
   - {a: se-rfree, b: rlfd}
   - {a: se, b: rlfd}
   - {a: se-rfree, b: se-frozen, claim: null}
-  - {a: se-rfree, b: rlfd-stepcost, claim: null}
+  - {a: se-rfree, b: rlfd-cost-034, claim: null}
   - {a: se, b: se-frozen, claim: null}
-  - {a: se, b: rlfd-stepcost, claim: null}
+  - {a: se, b: rlfd-cost-034, claim: null}
   - {a: se-frozen, b: rlfd, claim: null}
-  - {a: rlfd-stepcost, b: rlfd, claim: null}
+  - {a: rlfd-cost-034, b: rlfd, claim: null}
   - {a: se-rfree, b: se-nu-rfree, claim: null}
   - {a: se-rfree, b: se-nrs-rfree, claim: null}
 rule:

@@ -25,7 +25,7 @@ arms:
     seeds: {robot-push/sac: [777, 92, 450, 11, 12, 13]}
   - {label: se-q1e-6, variant: se, set: [sac.log_q_epsilon=1e-6], about: "as the first build took q (clipped 1e-6 inside)"}
   - {label: se-logq-floor, variant: se, set: [sac.log_q_min=-10], about: "the discriminator's log q floored at -10"}
-  - label: rlfd-stepcost
+  - label: rlfd-cost-201
     variant: rlfd
     set: [train.step_cost=-0.20108]
     panels: [robot-push/sac]
@@ -38,8 +38,8 @@ comparisons:
   - {a: se, b: se-q1e-6, claim: null}
   - {a: se-logq-floor, b: rlfd, claim: null}
   - {a: se-logq-floor, b: se, claim: null}
-  - {a: rlfd-stepcost, b: rlfd, claim: null}
-  - {a: se, b: rlfd-stepcost, claim: null}
+  - {a: rlfd-cost-201, b: rlfd, claim: null}
+  - {a: se, b: rlfd-cost-201, claim: null}
 rule:
   statistic: final_score
   test: welch

@@ -1,7 +1,6 @@
 """Claim 1's machinery: the SE-Net's diagnostics, the recipe field of each suspect, labels."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -290,7 +289,7 @@ def test_discriminator_guards_are_logged():
 
 
 def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
-    """Two grids started at once (scripts/claim1.py runs two) each probe the folder."""
+    """Two grids started at once (a study runs two) each probe the folder."""
     from concurrent.futures import ThreadPoolExecutor
 
     from serlfd_cli.checkpoints import check_writable
@@ -298,35 +297,3 @@ def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
     with ThreadPoolExecutor(4) as pool:
         list(pool.map(lambda _: check_writable(tmp_path), range(200)))
     assert list(tmp_path.iterdir()) == []
-
-
-def test_claim3_record_resumes_a_fresh_checkout(tmp_path, monkeypatch):
-    import pandas as pd
-
-    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "scripts"))
-    import claim3_sac
-
-    def runs(*keys, score):
-        return pd.DataFrame(
-            [
-                {"domain": d, "variant": v, "seed": s, "episode": 1, "score_100": score}
-                for d, v, s in keys
-            ]
-        )
-
-    record = tmp_path / "histories.csv.gz"
-    monkeypatch.setattr(claim3_sac, "HISTORIES", record)
-    assert len(claim3_sac.pending_cells()) == len(claim3_sac.CELLS)  # no record: everything
-    runs(("robot-push-simple", "rlfd", 777), ("robot-push", "se", 92), score=1.0).to_csv(
-        record, index=False
-    )
-    pending = claim3_sac.pending_cells()
-    assert len(pending) == len(claim3_sac.CELLS) - 2
-    assert ("robot-push-simple", "rlfd", "rlfd", [], "777", "quick") not in pending
-    assert ("robot-push-simple", "se", "se", [], "777", "quick") in pending
-    # the store's run wins over the record's copy of it; the record adds what the store lacks
-    store = runs(("robot-push", "se", 92), ("robot-push", "other", 92), score=2.0)
-    monkeypatch.setattr(claim3_sac.claim1_report, "load", lambda agent: ("uri", store))
-    _, df = claim3_sac.histories()
-    got = {(d, v, s): x for d, v, s, x in df[["domain", "variant", "seed", "score_100"]].values}
-    assert got == {("robot-push", "se", 92): 2.0, ("robot-push-simple", "rlfd", 777): 1.0}

@@ -41,8 +41,6 @@ from serlfd_cli.plots.explain import (
     save_explanation,
 )
 from serlfd_cli.plots.table import (
-    bootstrap_ci,
-    interquartile_mean,
     paper_final_scores,
     results_table,
     write_table,
@@ -342,10 +340,9 @@ def test_results_table_numbers(store, histories, tmp_path):
         assert row.mean == pytest.approx(final.mean())
         assert row.std == pytest.approx(final.std(ddof=1))
         s = np.sort(final)
-        iqm = (0.25 * s[0] + s[1] + 0.25 * s[2]) / 1.5 if len(s) == 3 else s.mean()
-        assert row.iqm == pytest.approx(iqm)
-        assert s[0] - 1e-12 <= row.ci_low <= row.mean <= row.ci_high <= s[-1] + 1e-12
-        assert row.ci_low < row.mean < row.ci_high  # seeds differ: a real interval
+        assert row.iqm == pytest.approx(s.mean())  # rliable's IQM trims floor(n/4): none of 3
+        assert s[0] - 1e-12 <= row.iqm_low <= row.iqm <= row.iqm_high <= s[-1] + 1e-12
+        assert row.iqm_low < row.iqm < row.iqm_high  # seeds differ: a real interval
         paper = paper_final_scores().get((row.domain, row.agent, row.variant), np.nan)
         assert row.paper == pytest.approx(paper, nan_ok=True)
     assert table.loc[table["variant"] == "se", "final_episode"].item() == SHORT[4]
@@ -357,18 +354,6 @@ def test_results_table_numbers(store, histories, tmp_path):
     assert "TD3fD+SE" in text and "~29" in text and "Paper" in text
     back = pd.read_csv(csv)
     np.testing.assert_allclose(back["mean"], table["mean"])
-
-
-def test_interquartile_mean_definition():
-    assert interquartile_mean([1, 2, 3, 4]) == pytest.approx(2.5)
-    assert interquartile_mean([0, 10, 100, 1000, 5, 7, 8, 9]) == pytest.approx(
-        np.mean([7, 8, 9, 10])
-    )
-    assert interquartile_mean([5]) == 5
-    assert interquartile_mean([0, 3, 100]) == pytest.approx((0 + 4 * 3 + 100) / 6)
-    assert bootstrap_ci([0.1, 0.1, 0.1]) == (pytest.approx(0.1), pytest.approx(0.1))
-    low, high = bootstrap_ci([0.0, 10.0])  # resampled means: 0, 5, 10 with p = 1/4, 1/2, 1/4
-    assert (low, high) == (0.0, 10.0)
 
 
 # --- explanations ----------------------------------------------------------------------------
@@ -619,7 +604,8 @@ def test_table_command_markdown_csv_and_figures_run(store, histories, plot_app):
     back = pd.read_csv(csv)
     assert back["label"].tolist() == expected["label"].tolist()
     np.testing.assert_allclose(
-        back[["mean", "iqm", "ci_low", "ci_high"]], expected[["mean", "iqm", "ci_low", "ci_high"]]
+        back[["mean", "iqm", "iqm_low", "iqm_high"]],
+        expected[["mean", "iqm", "iqm_low", "iqm_high"]],
     )
     for run_id in _figures_runs(store.uri, "smoke").values():
         logged = _artifacts(store.uri, run_id, "tables")
@@ -749,16 +735,6 @@ def test_explain_command(store, plot_app, tmp_path):
     save_figure(
         plot_explanation(load_explanation(local), max_steps=4), PREVIEW / "explain_cli_test"
     )
-
-
-def test_bootstrap_difference_ci_brackets_the_difference():
-    from serlfd_cli.plots.table import bootstrap_difference_ci
-
-    d, low, high = bootstrap_difference_ci(np.array([30.0, 25.0, 35.0]), np.array([5.0, 7.0, 3.0]))
-    assert d == pytest.approx(25.0)
-    assert 15.0 < low < d < high < 35.0
-    same = bootstrap_difference_ci(np.array([1.0, 1.0]), np.array([1.0, 1.0]))
-    assert same == (0.0, 0.0, 0.0)
 
 
 def test_the_same_figure_saves_to_the_same_bytes(tmp_path):

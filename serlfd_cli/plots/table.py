@@ -6,18 +6,10 @@ Definitions (one group = the runs of one domain, agent and variant; one run per 
   ``final_episode``, the last episode that *every* run of the group reached, so seeds that ran
   different lengths are compared at the same point.
 - **mean**, **std**: over the group's runs; std is the sample std (ddof=1), NaN for one run.
-- **IQM** (interquartile mean): the mean of the middle 50 % of the final scores, computed as a
-  trimmed mean that cuts 25 % of the probability mass from each end *with fractional weights*:
-  sorted score i (of n) covers the quantile interval [i/n, (i+1)/n] and is weighted by its overlap
-  with [0.25, 0.75]. With n divisible by 4 this is the usual IQM; with 3 seeds it weights the
-  middle seed 1 and the others 0.25 (the integer trim of scipy's ``trim_mean``, which rliable's
-  ``aggregate_iqm`` uses, would cut nothing from 3 seeds and return the plain mean). One seed: the
-  score itself; two seeds: their mean.
-- **95 % CI**: percentile bootstrap of the mean over runs: 10,000 resamples of the n final
-  scores with replacement, the 2.5th and 97.5th percentiles of the resampled means. Each group uses
-  a fresh ``numpy.random.default_rng(BOOTSTRAP_SEED)``, so the table is reproducible and a group's
-  interval does not depend on which other groups are in the table. One run: the interval is that
-  score.
+- **IQM** (interquartile mean) and its **95 % CI**: rliable's ``aggregate_iqm`` and stratified
+  bootstrap (``serlfd_cli.studies.stats.arm_stats``; Agarwal et al. 2021). The IQM trims
+  ``floor(n/4)`` runs from each end, so with 3 seeds it is the mean, and a bootstrap interval of
+  3 seeds lies within their range: the table prints n beside it.
 - **paper**: the approximate final score read off the paper's figure (SPEC section 8,
   ``paper_final_scores()``); NaN where the paper gives none (Pacman).
 """
@@ -28,7 +20,6 @@ import math
 import os
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from serlfd_cli.plots.data import (
@@ -40,10 +31,7 @@ from serlfd_cli.plots.data import (
     variant_keys,
     variant_label,
 )
-
-BOOTSTRAP_RESAMPLES = 10_000
-BOOTSTRAP_SEED = 20240220
-CI_LEVEL = 0.95
+from serlfd_cli.studies.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, arm_stats
 
 # SPEC section 8: approximate final scores read off the paper's Fig. 3 (each domain's
 # ``paper_panels``), in this order of variants.
@@ -73,65 +61,10 @@ TABLE_COLUMNS = [
     "mean",
     "std",
     "iqm",
-    "ci_low",
-    "ci_high",
+    "iqm_low",
+    "iqm_high",
     "paper",
 ]
-
-
-def interquartile_mean(values: np.ndarray) -> float:
-    """Mean of the middle 50 % with fractional weights at the quartiles (see the module docstring)."""
-    x = np.sort(np.asarray(values, dtype=float).ravel())
-    n = x.size
-    if n == 0:
-        return float("nan")
-    lo = np.arange(n) / n
-    hi = (np.arange(n) + 1) / n
-    weights = np.clip(np.minimum(hi, 0.75) - np.maximum(lo, 0.25), 0.0, None)
-    return float(np.sum(weights * x) / np.sum(weights))
-
-
-def bootstrap_ci(
-    values: np.ndarray,
-    resamples: int = BOOTSTRAP_RESAMPLES,
-    level: float = CI_LEVEL,
-    seed: int = BOOTSTRAP_SEED,
-) -> tuple[float, float]:
-    """Percentile-bootstrap confidence interval of the mean (see the module docstring)."""
-    x = np.asarray(values, dtype=float).ravel()
-    if x.size == 0:
-        return float("nan"), float("nan")
-    if x.size == 1:
-        return float(x[0]), float(x[0])
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
-    tail = 100.0 * (1.0 - level) / 2.0
-    low, high = np.percentile(means, [tail, 100.0 - tail])
-    # Resampled means lie in [min, max]; clip the last-ulp noise of averaging equal values.
-    # The interval always holds the sample mean (all-equal scores: a zero-width interval at it).
-    low, high = np.clip([low, high], x.min(), x.max())
-    mean = x.mean()
-    return float(min(low, mean)), float(max(high, mean))
-
-
-def bootstrap_difference_ci(
-    a: np.ndarray,
-    b: np.ndarray,
-    resamples: int = BOOTSTRAP_RESAMPLES,
-    level: float = CI_LEVEL,
-    seed: int = BOOTSTRAP_SEED,
-) -> tuple[float, float, float]:
-    """``mean(a) - mean(b)`` and its percentile-bootstrap interval, each group resampled with
-    replacement on its own (the runs of two variants are independent)."""
-    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
-    if a.size == 0 or b.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    da = a[rng.integers(0, a.size, size=(resamples, a.size))].mean(axis=1)
-    db = b[rng.integers(0, b.size, size=(resamples, b.size))].mean(axis=1)
-    tail = 100.0 * (1.0 - level) / 2.0
-    low, high = np.percentile(da - db, [tail, 100.0 - tail])
-    return float(a.mean() - b.mean()), float(low), float(high)
 
 
 def final_scores(group: pd.DataFrame) -> tuple[int, pd.Series]:
@@ -147,7 +80,7 @@ def results_table(df: pd.DataFrame) -> pd.DataFrame:
     """Final scores per (domain, agent, variant) from ``load_histories`` output.
 
     Columns ``TABLE_COLUMNS``: domain, agent, variant, label (``TD3fD+SE``), n_seeds,
-    final_episode, mean, std, iqm, ci_low, ci_high, paper. Rows in the paper's panel order, then
+    final_episode, mean, std, iqm, iqm_low, iqm_high, paper. Rows in the paper's panel order, then
     variant order. Groups whose runs share no episode are left out.
     """
     require_columns(df, ["domain", "agent", "variant", "run_id", "episode", "score_100"], "table")
@@ -160,20 +93,20 @@ def results_table(df: pd.DataFrame) -> pd.DataFrame:
             if scores.empty:
                 continue
             x = scores.to_numpy(dtype=float)
-            low, high = bootstrap_ci(x)
+            arm = arm_stats(x)
             rows.append(
                 {
                     "domain": domain,
                     "agent": agent,
                     "variant": variant,
                     "label": variant_label(variant, agent),
-                    "n_seeds": int(x.size),
+                    "n_seeds": arm.n,
                     "final_episode": episode,
-                    "mean": float(x.mean()),
-                    "std": float(x.std(ddof=1)) if x.size > 1 else float("nan"),
-                    "iqm": interquartile_mean(x),
-                    "ci_low": low,
-                    "ci_high": high,
+                    "mean": arm.mean,
+                    "std": arm.std,
+                    "iqm": arm.iqm,
+                    "iqm_low": arm.iqm_low,
+                    "iqm_high": arm.iqm_high,
                     "paper": paper.get((domain, agent, variant), float("nan")),
                 }
             )
@@ -194,14 +127,13 @@ def to_markdown(table: pd.DataFrame) -> str:
         "Domain",
         "Agent",
         "Variant",
-        "Seeds",
+        "Seeds (n)",
         "Final episode",
         "Mean ± std",
-        "IQM",
-        "95% CI (bootstrap)",
+        "IQM [95% CI]",
         "Paper (≈)",
     ]
-    align = ["---", "---", "---", "--:", "--:", "--:", "--:", ":-:", "--:"]
+    align = ["---", "---", "---", "--:", "--:", "--:", "--:", "--:"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(align) + "|"]
     for r in table.itertuples(index=False):
         std = "" if math.isnan(r.std) else f" ± {r.std:.2f}"
@@ -213,18 +145,17 @@ def to_markdown(table: pd.DataFrame) -> str:
             str(r.n_seeds),
             str(r.final_episode),
             f"{_num(r.mean)}{std}",
-            _num(r.iqm),
-            f"[{_num(r.ci_low)}, {_num(r.ci_high)}]",
+            f"{_num(r.iqm)} [{_num(r.iqm_low)}, {_num(r.iqm_high)}]",
             paper,
         ]
         lines.append("| " + " | ".join(cells) + " |")
     notes = [
         "",
         "Final score: each seed's 100-episode mean score at the last episode all seeds of the row "
-        "reached. Std: sample std over seeds. IQM: mean of the middle 50 % of seeds (fractional "
-        "trimming). 95% CI: percentile bootstrap of the mean over seeds, "
-        f"{BOOTSTRAP_RESAMPLES:,} resamples (seed {BOOTSTRAP_SEED}). Paper: read off its Fig. 3 "
-        "(SPEC section 8); – where it gives no number.",
+        "reached. Std: sample std over seeds. IQM and its 95% CI: rliable's interquartile mean "
+        f"and stratified bootstrap ({BOOTSTRAP_REPS:,} resamples, seed {BOOTSTRAP_SEED}); with 3 "
+        "seeds the IQM is the mean and the interval lies within the seeds' range. Paper: read "
+        "off its Fig. 3; – where it gives no number.",
     ]
     return "\n".join(lines + notes) + "\n"
 

@@ -54,6 +54,9 @@ def run_command(
     results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
     tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI."),
     device: str = typer.Option("cpu", help="Torch device for every run."),
+    threads: int = typer.Option(
+        1, help="Torch threads per run (1: the numbers never depend on how many run at once)."
+    ),
     progress_every: int | None = typer.Option(
         None, help="Outside a terminal: a progress line per run every N episodes."
     ),
@@ -79,6 +82,7 @@ def run_command(
         progress=GridProgress(console, title=f"study {name}", every=progress_every),
         command=shlex.join(["serlfd", *sys.argv[1:]]),
         say=lambda text: console.print(text, highlight=False),
+        threads=threads,
     )
     console.print(
         f"study {name}: {len(plan.done) + len(plan.copied) + len(plan.found)} runs in the "
@@ -149,11 +153,18 @@ def import_command(
     name: str = typer.Argument(..., help="The study."),
     histories: Path = typer.Argument(..., help="A histories CSV (load_histories' long form)."),
     results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+    rename: list[str] = typer.Option(
+        [], help="old=new: a run label of the file that the study names otherwise (repeatable)."
+    ),
 ) -> None:
     """Bring finished runs from a histories file (made before ledgers existed) into the ledger."""
+    from serlfd_cli.errors import SerlfdError
     from serlfd_cli.studies.run import import_histories
 
-    added, left = import_histories(name, histories, results)
+    pairs = dict(item.split("=", 1) for item in rename if "=" in item)
+    if len(pairs) != len(rename):
+        raise SerlfdError(f"give old=new, got {rename!r}", field="--rename")
+    added, left = import_histories(name, histories, results, pairs)
     typer.echo(f"{name}: {added} runs added; {left} of the study's runs are still missing")
 
 

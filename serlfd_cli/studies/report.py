@@ -192,6 +192,39 @@ def screen_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
+def discriminator_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per run with an SE-Net: the discriminator's training-batch guards and the SE-Net's
+    diagnostics, averaged over its first 100 and its last 100 episodes (the log q range: its
+    min and max over the window)."""
+    from serlfd_cli.plots.data import DISCRIMINATOR_METRICS
+
+    guards = [
+        *DISCRIMINATOR_METRICS,
+        "se_heldout_auc",
+        "se_explanation_accuracy",
+        "shaping_success",
+        "shaping_failure",
+        "se_u_abs_mean",
+    ]
+    guards = [g for g in guards if g in df]
+    rows = []
+    for (domain, agent, label, seed), run in df.groupby(["domain", "agent", "variant", "seed"]):
+        if not guards or run[guards].isna().all().all():
+            continue  # no SE-Net
+        last = run.episode.max()
+        for window, part in (
+            ("first100", run[run.episode <= 100]),
+            ("last100", run[run.episode > last - 100]),
+        ):
+            row = {"domain": domain, "agent": agent, "arm": label, "seed": seed, "window": window}
+            row |= {g: part[g].mean() for g in guards}
+            if "se_log_q_min" in part:
+                row["se_log_q_min"] = part.se_log_q_min.min()
+                row["se_log_q_max"] = part.se_log_q_max.max()
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def _fmt(value, digits: int = 1) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
@@ -294,6 +327,52 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
     return "\n".join(lines) + "\n"
 
 
+def explanation_figures(study: Study, results: Path) -> list[str]:
+    """``explain_<domain>_<arm>_swapped``: for each panel and arm with an SE-Net, the best ledger
+    run whose recording the MLflow store still has, its closing greedy episode in the colour
+    layout the demonstrations never show. Without a store (a fresh checkout) the committed
+    figures stay as they are."""
+    from serlfd_cli.plots.cli import explain_command, recorded_episodes
+    from serlfd_cli.tracking.lookup import store_missing
+    from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri
+
+    uri = resolve_tracking_uri(results)
+    if store_missing(uri):
+        return []
+    client = open_client(uri)
+    entries = ledger_for(study, results).entries()
+    drawn = []
+    for panel in study.panels:
+        domain, _, agent = panel.partition("/")
+        for arm in study.arms:
+            if arm.variant == "rlfd" or panel not in study.arm_panels(arm):
+                continue
+            runs = [e for c, e in entries.items() if c.panel == panel and c.arm == arm.label]
+            for entry in sorted(runs, key=lambda e: -_final(ledger_for(study, results), e)):
+                try:
+                    episodes = recorded_episodes(client, entry.run_id, swapped=True)
+                except Exception:  # noqa: BLE001 - a run the store no longer has
+                    episodes = []
+                if episodes:
+                    stem_ = Path(results) / study.name / f"explain_{domain}_{arm.label}_swapped"
+                    explain_command(
+                        run=entry.run_id,
+                        episode=episodes[-1],
+                        swapped=True,
+                        results=results,
+                        out=stem_,
+                        log_to_mlflow=False,
+                    )
+                    drawn.append(stem_.name)
+                    break
+    return drawn
+
+
+def _final(ledger, entry) -> float:
+    history = ledger.history(entry)
+    return float(history.sort_values("episode").score_100.iloc[-1])
+
+
 def report(name: str, results: Path = Path("results")) -> list[str]:
     """Write the study's outputs (see the module docstring); returns what it printed."""
     from serlfd_cli.plots.curves import plot_curves, save_figure
@@ -311,15 +390,32 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
     if screen is not None:
         screen.to_csv(out / "screen.csv", index=False, float_format="%.4f")
     figures = []
+    for kind in ("curves", "diagnostics_*", "discriminator_*"):  # none left from older runs
+        for old in out.glob(f"{kind}.p[nd][gf]"):
+            old.unlink()
     if not df.empty:
+        from serlfd_cli.plots.diagnostics import DISCRIMINATOR_PANELS
+
         save_figure(plot_curves(df, smooth=1), out / "curves")
         figures.append("curves")
+        discriminator = discriminator_table(df)
+        if len(discriminator):
+            discriminator.to_csv(out / "discriminator.csv", index=False, float_format="%.4g")
         for domain in sorted(set(df.domain)):
-            save_figure(plot_diagnostics(df[df.domain == domain]), out / f"diagnostics_{domain}")
+            here = df[df.domain == domain]
+            save_figure(plot_diagnostics(here), out / f"diagnostics_{domain}")
             figures.append(f"diagnostics_{domain}")
+            with_se = here[here.base_variant != "rlfd"]
+            if not with_se.empty and len(discriminator):
+                fig = plot_diagnostics(
+                    with_se, smooth=10, panels=DISCRIMINATOR_PANELS, title="Discriminator"
+                )
+                save_figure(fig, out / f"discriminator_{domain}")
+                figures.append(f"discriminator_{domain}")
     text = markdown(study, arms, comps, screen)
     if figures:
         text += "\n## Figures\n\n" + "".join(f"![{f}]({f}.png)\n\n" for f in figures)
+    explanation_figures(study, results)
     explain = sorted(p.name for p in out.glob("explain_*.png"))
     if explain:
         text += "Explanation figures (drawn from the MLflow store's recordings):\n\n"

@@ -225,8 +225,13 @@ def run_study(
     progress=None,
     command: str | None = None,
     say=print,
+    threads: int = 1,
 ) -> Plan:
-    """Settle the study, then train what is missing; every finished run goes to the ledger."""
+    """Settle the study, then train what is missing; every finished run goes to the ledger.
+
+    ``threads``: torch threads per run, 1 by default whatever the number of workers, so that a
+    study's numbers never depend on how many ran at once (and one run per core never
+    oversubscribes the machine)."""
     from serlfd_cli.ablate import execute, plan
     from serlfd_cli.checkpoints import RUN_INFO, check_writable
     from serlfd_cli.runner import removed_if_refused, resolve_device
@@ -247,7 +252,6 @@ def run_study(
     if not settled.missing:
         return settled
     workers = workers or os.cpu_count() or 1
-    threads = max(1, (os.cpu_count() or 1) // workers)
     jobs, cell_of = [], {}
     for cell in settled.missing:  # seed by seed (Study.cells' order)
         arm = study.arm(cell.arm)
@@ -373,10 +377,16 @@ def _pace(entries: dict[Cell, Entry], cell: Cell) -> float | None:
     return None
 
 
-def import_histories(name: str, path: Path, results: Path = Path("results")) -> tuple[int, int]:
+def import_histories(
+    name: str,
+    path: Path,
+    results: Path = Path("results"),
+    rename: dict[str, str] | None = None,
+) -> tuple[int, int]:
     """Bring runs from a histories file in ``load_histories``' long form (one row per run and
     episode; ``variant`` holding the run's label) into the study's ledger: (added, not in it).
-    The entries say where they came from; their commit is unknown, their digest the study's."""
+    ``rename``: old label -> the study's label. The entries say where they came from; their
+    commit is unknown, their digest the study's."""
     from serlfd_cli.plots.data import ALL_METRICS
 
     study = load_study(study_path(name))
@@ -387,6 +397,8 @@ def import_histories(name: str, path: Path, results: Path = Path("results")) -> 
     missing = {"domain", "agent", "variant", "seed", "episode", "score_100"} - set(df.columns)
     if missing:
         raise SerlfdError(f"no column {', '.join(sorted(missing))}", path=path, field="columns")
+    rename = rename or {}
+    df = df.assign(variant=df.variant.map(lambda v: rename.get(v, v)))
     ledger = ledger_for(study, results)
     added = 0
     cells = set(study.cells)
@@ -401,7 +413,9 @@ def import_histories(name: str, path: Path, results: Path = Path("results")) -> 
             cell,
             recipe,
             run_id=run_id,
-            source=f"imported from {Path(path).as_posix()} (trained before ledgers existed)",
+            source=f"imported from {Path(path).as_posix()} at commit {commit_of()[:12]} (trained "
+            "before ledgers existed)"
+            + "".join(f"; label {old} then" for old, new in rename.items() if new == label),
         )
         history = run[["episode", *[m for m in ALL_METRICS if m in run]]]
         added += ledger.add(entry, history)

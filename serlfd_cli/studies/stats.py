@@ -111,8 +111,8 @@ def welch(a: np.ndarray, b: np.ndarray, level: float) -> tuple[float, float, flo
 
 
 def permutation_p(a: np.ndarray, b: np.ndarray) -> float:
-    """The exact two-sided permutation p of the difference of means."""
-    if a.size < 1 or b.size < 1:
+    """The exact two-sided permutation p of the difference of means (NaN below 2 per arm)."""
+    if a.size < 2 or b.size < 2:
         return math.nan
     result = sps.permutation_test(
         (a, b),

@@ -1,0 +1,177 @@
+"""``make reproduce-paper``: the paper's claims as studies, then their reports and the claims table.
+
+Profiles (``PROFILE=...``):
+
+- ``quick`` (default): claim 1 on Robot-Push-Simple, the arms TD3fD, TD3fD+SE with the paper's
+  logit and with the r-free one, 3 seeds, 1,000 episodes: 9 runs, about 80 minutes on 2 idle
+  cores (about 16 minutes a run, two at a time);
+- ``paper``: every study in ``studies/`` (every claim, every arm), in the order of ``PAPER``;
+- ``smoke``: the ``smoke`` study (2-episode runs), a check of the pipeline in about a minute.
+
+Runs already in a study's ledger are never trained again: on a checkout with the committed
+ledgers, ``quick`` only rebuilds the reports. To retrain from nothing, give another results
+folder (``make reproduce-paper RESULTS=/tmp/fresh``) and compare its tables with the committed
+ones: the same seed on the same machine gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from serlfd_cli.studies.schema import list_studies
+
+QUICK = [("claim1", {"panels": ["robot-push-simple/td3"], "arms": ["rlfd", "se", "se-rfree"]})]
+# Every study, the claims first; a session that stops part way leaves the claims' runs done.
+PAPER = [
+    "claim1",
+    "push-simple-td3",
+    "push-td3-3000",
+    "claim3-sac",
+    "claim3-sac-rfree",
+    "claim5-pacman",
+    "claim1-search",
+]
+PROFILES = ("smoke", "quick", "paper")
+
+
+def selection(profile: str) -> list[tuple[str, dict]]:
+    if profile == "smoke":
+        return [("smoke", {})]
+    if profile == "quick":
+        return QUICK
+    known = [s.name for s in list_studies()]
+    return [(n, {}) for n in PAPER if n in known] + [
+        (n, {}) for n in known if n not in PAPER and n != "smoke"
+    ]
+
+
+def reproduce(
+    profile: str = "quick",
+    results: Path = Path("results"),
+    workers: int | None = None,
+    say=print,
+) -> Path:
+    """Run the profile's studies, report each, write ``claims.csv`` and ``README.md``."""
+    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.studies.report import report, write_claims
+    from serlfd_cli.studies.run import run_study
+
+    t0 = time.perf_counter()
+    command = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
+    for name, only in selection(profile):
+        say(f"== study {name}" + (f" ({only})" if only else ""))
+        run_study(
+            name,
+            results,
+            workers,
+            arms=only.get("arms"),
+            panels=only.get("panels"),
+            progress=GridProgress(title=f"study {name}"),
+            command=command,
+            say=say,
+        )
+    for name, _ in selection(profile):
+        for line in report(name, results):
+            say(line)
+    write_claims(results)
+    wall = time.perf_counter() - t0
+    path = write_readme(results, profile, command, wall)
+    say(f"reproduce-paper done in {wall / 60:.1f} min; see {path}")
+    return path
+
+
+def _num(value: float, fmt: str = "{:.1f}") -> str:
+    return (
+        "–"
+        if value is None or (isinstance(value, float) and math.isnan(value))
+        else fmt.format(value)
+    )
+
+
+def claims_markdown(claims: pd.DataFrame) -> list[str]:
+    """The claims table: one row per claim, panel and comparison."""
+    from serlfd_cli.plots.data import domain_title, variant_label
+
+    lines = [
+        "| claim | panel | a − b | paper (a / b) | ours (a / b) | n | difference [Welch 95% CI] | p | verdict | study |",
+        "|---|---|---|--:|--:|--:|--:|--:|---|---|",
+    ]
+    for r in claims.itertuples(index=False):
+        label_a, label_b = variant_label(r.arm_a, r.agent), variant_label(r.arm_b, r.agent)
+        paper = f"{_num(r.paper_a, '~{:g}')} / {_num(r.paper_b, '~{:g}')}"
+        ours = f"{_num(r.mean_a)} / {_num(r.mean_b)}"
+        diff = (
+            f"{_num(r.diff, '{:+.1f}')} [{_num(r.ci_low, '{:+.1f}')}, {_num(r.ci_high, '{:+.1f}')}]"
+        )
+        lines.append(
+            f"| {r.claim} | {domain_title(r.domain)} {r.agent.upper()}, {int(r.episodes) if not math.isnan(r.episodes) else '–'} ep. | "
+            f"{label_a} − {label_b} | {paper} | {ours} | {r.n_a} v {r.n_b} | {diff} | "
+            f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md) |"
+        )
+    return lines
+
+
+def write_readme(results: Path, profile: str, command: str, wall: float) -> Path:
+    """``results/README.md``: the claims table first, then every study and the benchmark."""
+    import torch
+
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    claims_path = results / "claims.csv"
+    claims = pd.read_csv(claims_path) if claims_path.is_file() else pd.DataFrame()
+    lines = [
+        "# Results: the paper's claims, checked",
+        "",
+        "Each row compares two arms of a study (`studies/<name>.yaml`) at its final episode: the",
+        "paper's numbers read off its Fig. 3, ours (mean over seeds), n seeds each, the difference",
+        "with Welch's 95% interval and p, and the verdict of the rule the study fixed before its",
+        "runs (**holds**: the interval lies above 0; **fails**: it lies below the smallest gain",
+        "that counts; **undecided** otherwise, or too few seeds). `claims.csv` has every column.",
+        "",
+        *(claims_markdown(claims) if len(claims) else ["(no study has finished runs yet)"]),
+        "",
+        "Legend: `se` is the SE-Net with the paper's logit (r inside the discriminator, Eq. 3 and",
+        "5); `se-rfree` takes r out of the logit (the r-free logit; see the top-level README).",
+        "",
+        "## Studies",
+        "",
+    ]
+    for study in list_studies():
+        folder = results / study.name
+        if (folder / "README.md").is_file():
+            n = len(list((folder / "ledger").glob("*.json")))
+            lines.append(
+                f"- [`{study.name}`]({study.name}/README.md): {study.question} "
+                f"({n} of {len(study.cells)} runs in its ledger)"
+            )
+    lines += [
+        "",
+        f"Made by `{command}` at commit `{commit}` in {wall / 60:.1f} min on {platform.machine()}, "
+        f"{os.cpu_count()} cores, torch {torch.__version__}, CPU only. The ledgers "
+        "(`<study>/ledger/`) hold every run episode by episode; `serlfd study report NAME` "
+        "rebuilds a study's tables and figures from them with no MLflow store.",
+        "",
+    ]
+    if (results / "BENCH.md").exists():
+        lines += [
+            "## Benchmark",
+            "",
+            "[`BENCH.md`](BENCH.md): what `make bench` measured (`bench.json`) and what each gap to",
+            "its target is made of.",
+            "",
+        ]
+    lines += [
+        "The MLflow store (`mlflow.db`), the run folders (checkpoints, Rerun recordings) and the",
+        "artifacts stay out of git; `serlfd runs` lists them on the machine that made them.",
+    ]
+    path = results / "README.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

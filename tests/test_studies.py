@@ -1,0 +1,392 @@
+"""Studies: the file's schema and its errors, the ledger (resume, merge, refusals, a kill
+mid-write), the statistics against hand-checked values, and a real study run on the smoke
+profile."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import mpmath
+import numpy as np
+import pandas as pd
+import pytest
+
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.recipes import load_recipe, recipe_path
+from serlfd_cli.studies import stats
+from serlfd_cli.studies.ledger import Entry, Ledger, history_bytes, stem
+from serlfd_cli.studies.schema import STUDIES_DIR, Cell, Rule, list_studies, load_study
+from serlfd_cli.variants import for_variant, get_variant
+
+STUDY = """\
+name: tiny
+claim: 1
+question: does the pipeline work?
+written: "2026-12-18"
+profile: smoke
+seeds: [1, 2]
+panels: [robot-push-simple/td3]
+arms:
+  - {label: rlfd, variant: rlfd, about: TD3fD}
+  - {label: se-rfree, variant: se-rfree, about: "TD3fD+SE, r-free logit"}
+comparisons:
+  - {a: se-rfree, b: rlfd}
+rule: {min_seeds: 2}
+"""
+
+
+def write_study(folder: Path, text: str = STUDY, name: str = "tiny") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.yaml"
+    path.write_text(text)
+    return path
+
+
+# --- the schema --------------------------------------------------------------------------------
+
+
+def test_the_shipped_studies_load_and_their_labels_are_unique():
+    studies = {s.name: s for s in list_studies(STUDIES_DIR)}
+    assert {"claim1", "claim3-sac"} <= set(studies)
+    for study in studies.values():
+        assert len({a.label for a in study.arms}) == len(study.arms)
+        assert study.cells and all(study.recipe(c).digest() for c in study.cells[:2])
+
+
+@pytest.mark.parametrize(
+    "change, field, words",
+    [
+        (("rule: {min_seeds: 2}", "rule: {min_seeds: 2, levle: 0.1}"), "rule.levle", "Extra"),
+        (("variant: rlfd,", "variant: rlfd-x,"), "arms.0.variant", "unknown variant"),
+        (("[robot-push-simple/td3]", "[robot-push-simple/td9]"), "panels", "unknown agent"),
+        (("label: se-rfree,", "label: rlfd,"), None, "unique"),
+        (("{a: se-rfree, b: rlfd}", "{a: se, b: rlfd}"), None, "no arm labelled 'se'"),
+        (("label: rlfd,", "label: Rl/fd,"), "arms.0.label", "lower case"),
+        (("seeds: [1, 2]", "seeds: [1, 1]"), "seeds", "distinct"),
+        (("name: tiny", "name: other"), "name", "file's name"),
+        (("about: TD3fD}", "about: TD3fD, set: [train.batch_size=abc]}"), "arms.0.set", "integer"),
+        (("about: TD3fD}", "about: TD3fD, set: [train.nope=1]}"), "arms.0.set", "train.nope"),
+    ],
+)
+def test_a_bad_study_names_the_file_and_the_field(tmp_path, change, field, words):
+    path = write_study(tmp_path, STUDY.replace(*change))
+    with pytest.raises(SerlfdError) as err:
+        load_study(path)
+    assert err.value.path == str(path)
+    if field is not None:
+        assert err.value.field.startswith(field)
+    assert words in err.value.line()
+    assert "\n" not in err.value.line()
+
+
+def test_cells_go_seed_by_seed_and_recipes_are_the_variants(tmp_path):
+    study = load_study(write_study(tmp_path))
+    assert [str(c) for c in study.cells] == [
+        "robot-push-simple/td3 rlfd seed 1",
+        "robot-push-simple/td3 se-rfree seed 1",
+        "robot-push-simple/td3 rlfd seed 2",
+        "robot-push-simple/td3 se-rfree seed 2",
+    ]
+    recipe = study.recipe(Cell("robot-push-simple/td3", "se-rfree", 1))
+    assert recipe.senet.reward_weight == 0.0
+    by_set = load_recipe(
+        recipe_path("robot-push-simple", "td3"), "smoke", ["senet.reward_weight=0"]
+    )
+    assert recipe.digest() == by_set.digest()  # the named logit is the old override, same digest
+
+
+def test_the_logit_is_a_named_choice_and_labels_cannot_collide():
+    path = recipe_path("robot-push-simple", "td3")
+    named = load_recipe(path, "smoke", ["senet.reward_weight=r-free"])
+    assert named.senet.reward_weight == 0.0
+    assert load_recipe(path, "smoke", ["senet.reward_weight=paper"]).senet.reward_weight == 1.0
+    literal = load_recipe(path, "smoke")
+    assert for_variant(literal, get_variant("se-rfree")).senet.reward_weight == 0.0
+    assert for_variant(named, get_variant("se-rfree")) is named
+    with pytest.raises(SerlfdError, match="give the runs a --label"):
+        for_variant(named, get_variant("se"))  # r-free under the paper logit's name
+    assert for_variant(named, get_variant("se"), label="se-r0") is named
+    assert get_variant("se").label_for("td3") == "TD3fD+SE (paper logit)"
+    assert get_variant("se-rfree").label_for("sac") == "SACfD+SE (r-free logit)"
+
+
+# --- the statistics, against hand-checked values ---------------------------------------------
+
+
+def _welch_reference(a, b, level=0.05):
+    """Welch's t interval and p computed in mpmath from the formulas."""
+    mpmath.mp.dps = 30
+    a, b = [mpmath.mpf(x) for x in a], [mpmath.mpf(x) for x in b]
+    na, nb = len(a), len(b)
+    ma, mb = sum(a) / na, sum(b) / nb
+    va = sum((x - ma) ** 2 for x in a) / (na - 1)
+    vb = sum((x - mb) ** 2 for x in b) / (nb - 1)
+    se = mpmath.sqrt(va / na + vb / nb)
+    df = (va / na + vb / nb) ** 2 / ((va / na) ** 2 / (na - 1) + (vb / nb) ** 2 / (nb - 1))
+    t = (ma - mb) / se
+    p = mpmath.betainc(df / 2, mpmath.mpf(1) / 2, 0, df / (df + t**2), regularized=True)
+
+    def cdf(x):  # Student's t CDF for x > 0
+        return 1 - mpmath.betainc(df / 2, 0.5, 0, df / (df + x**2), regularized=True) / 2
+
+    q = mpmath.findroot(lambda x: cdf(x) - (1 - level / 2), 2)
+    return float(ma - mb - q * se), float(ma - mb + q * se), float(p)
+
+
+def test_welch_interval_and_p_match_the_formulas():
+    a, b = [1.0, 2.0, 3.0, 4.0, 5.0], [2.0, 4.0, 6.0, 8.0, 10.0]
+    low, high, p = stats.welch(np.array(a), np.array(b), 0.05)
+    ref = _welch_reference(a, b)
+    assert (low, high, p) == pytest.approx(ref, rel=1e-6)
+    assert p == pytest.approx(0.1075, abs=1e-3)  # t = -1.897 on 5.88 degrees of freedom
+    # claim 1's six numbers of 2026-12-15: the issue's [-2.2, 36.4], p about 0.07
+    chosen, td3fd = [17.6164, 30.2155, 31.1628], [18.3439, 0.0012, 9.3815]
+    low, high, p = stats.welch(np.array(chosen), np.array(td3fd), 0.05)
+    assert (low, high, p) == pytest.approx(_welch_reference(chosen, td3fd), rel=1e-6)
+    assert round(low, 1) == -2.2 and round(high, 1) == 36.4 and round(p, 2) == 0.07
+
+
+def test_exact_permutation_p_counts_the_splits():
+    # 3 against 3: 20 splits; the observed one and its mirror are the two most extreme
+    assert stats.permutation_p(np.array([3.0, 4, 5]), np.array([0.0, 1, 2])) == pytest.approx(0.1)
+    # 2 against 2 with a tie in the middle: |d| >= 2 in 4 of 6 splits
+    assert stats.permutation_p(np.array([1.0, 4]), np.array([2.0, 3])) == pytest.approx(1.0)
+    assert stats.permutation_p(np.array([3.0, 4]), np.array([1.0, 2])) == pytest.approx(2 / 6)
+
+
+def test_probability_of_improvement_and_iqm():
+    pi, low, high = stats.probability_of_improvement(np.array([3.0, 4, 5]), np.array([0.0, 1, 2]))
+    assert (pi, low, high) == (1.0, 1.0, 1.0)
+    pi, _, _ = stats.probability_of_improvement(np.array([1.0, 2]), np.array([1.0, 2]))
+    assert pi == pytest.approx(0.5)  # ties count half: (0.5 + 0 + 1 + 0.5) / 4
+    arm = stats.arm_stats(np.arange(1.0, 9.0))
+    assert arm.iqm == pytest.approx(4.5)  # 2 trimmed from each end of 8: mean of 3, 4, 5, 6
+    assert arm.n == 8 and arm.mean == 4.5 and arm.std == pytest.approx(np.std(range(8), ddof=1))
+    three = stats.arm_stats(np.array([0.0, 3.0, 100.0]))
+    assert three.iqm == pytest.approx(103 / 3)  # 3 seeds: nothing trimmed
+    assert 0.0 <= three.iqm_low <= three.iqm <= three.iqm_high <= 100.0
+    assert stats.arm_stats(np.array([0.0, 3.0, 100.0])) == three  # one seeded generator a call
+
+
+@pytest.mark.parametrize(
+    "n, low, high, p, diff, rule, verdict",
+    [
+        (3, 1.0, 30.0, 0.01, 15.0, Rule(), "holds"),
+        (2, 1.0, 30.0, 0.01, 15.0, Rule(), "undecided"),  # too few seeds
+        (3, -5.0, 8.0, 0.4, 1.0, Rule(), "fails"),  # a gain of 10 is ruled out
+        (3, -5.0, 30.0, 0.3, 12.0, Rule(), "undecided"),
+        (3, -1.0, 30.0, 0.04, 15.0, Rule(test="permutation"), "holds"),
+        (3, -1.0, 30.0, 0.1, 15.0, Rule(test="permutation"), "undecided"),
+        (6, 2.0, 9.0, 0.01, 5.0, Rule(min_seeds=6), "holds"),  # holds wins over fails
+    ],
+)
+def test_the_rule_decides(n, low, high, p, diff, rule, verdict):
+    assert stats.verdict(rule, n, n, low, high, p, diff) == verdict
+
+
+# --- the ledger --------------------------------------------------------------------------------
+
+
+def _history(seed: int, episodes: int = 5) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    return pd.DataFrame(
+        {
+            "episode": np.arange(1, episodes + 1),
+            "score": rng.normal(size=episodes),
+            "score_100": rng.normal(size=episodes),
+            "se_loss": np.nan,  # an all-NaN column is left out
+        }
+    )
+
+
+def _entry(arm="rlfd", seed=1, digest="d1", recipe=None) -> Entry:
+    return Entry(
+        panel="robot-push-simple/td3",
+        arm=arm,
+        seed=seed,
+        variant="rlfd",
+        digest=digest,
+        recipe=recipe or {"train.episodes": 5, "train.batch_size": 64},
+        episodes=5,
+        history_sha256="",
+    )
+
+
+def test_ledger_round_trip_is_byte_stable(tmp_path):
+    ledger = Ledger(tmp_path / "ledger")
+    assert ledger.add(_entry(), _history(1))
+    files = {p.name: p.read_bytes() for p in ledger.folder.iterdir()}
+    assert not ledger.add(_entry(), _history(1))  # the same run again: nothing written
+    assert {p.name: p.read_bytes() for p in ledger.folder.iterdir()} == files
+    assert history_bytes(_history(1)) == history_bytes(_history(1))
+    back = ledger.histories()
+    assert list(back.columns[:6]) == [
+        "domain",
+        "agent",
+        "variant",
+        "base_variant",
+        "seed",
+        "run_id",
+    ]
+    assert "se_loss" not in back
+    np.testing.assert_allclose(back.score_100, _history(1).score_100, rtol=1e-5)
+
+
+def test_ledger_refuses_a_duplicate_run_and_a_digest_clash(tmp_path):
+    ledger = Ledger(tmp_path / "ledger")
+    ledger.add(_entry(), _history(1))
+    with pytest.raises(SerlfdError, match="duplicate run"):
+        ledger.add(_entry(), _history(2))
+    with pytest.raises(SerlfdError, match="digest clash"):
+        ledger.add(
+            _entry(digest="d2", recipe={"train.episodes": 5, "train.batch_size": 32}), _history(1)
+        )
+
+
+def test_a_changed_recipe_is_refused_naming_the_arm_and_the_field(tmp_path):
+    ledger = Ledger(tmp_path / "ledger")
+    ledger.add(_entry(), _history(1))
+    cell = Cell("robot-push-simple/td3", "rlfd", 1)
+    assert ledger.check(cell, "d1", {}) is not None
+    assert ledger.check(Cell("robot-push-simple/td3", "rlfd", 2), "dx", {}) is None
+    with pytest.raises(SerlfdError) as err:
+        ledger.check(cell, "d2", {"train.episodes": 5, "train.batch_size": 32})
+    line = err.value.line()
+    assert "arm 'rlfd'" in line and err.value.field == "train.batch_size" and "64 -> 32" in line
+
+
+def test_a_tampered_history_is_refused(tmp_path):
+    ledger = Ledger(tmp_path / "ledger")
+    ledger.add(_entry(), _history(1))
+    path = ledger.folder / f"{stem(Cell('robot-push-simple/td3', 'rlfd', 1))}.csv.gz"
+    path.write_bytes(history_bytes(_history(9)))
+    with pytest.raises(SerlfdError, match="SHA-256") as err:
+        ledger.entries()
+    assert err.value.path == str(path)
+
+
+def test_ledgers_merge_by_union_and_a_clash_writes_nothing(tmp_path):
+    mine, theirs = Ledger(tmp_path / "a"), Ledger(tmp_path / "b")
+    mine.add(_entry(seed=1), _history(1))
+    theirs.add(_entry(seed=1), _history(1))  # the same run, made twice: the same bytes
+    theirs.add(_entry(seed=2), _history(2))
+    assert mine.merge(theirs.folder) == (1, 1)
+    assert sorted(c.seed for c in mine.entries()) == [1, 2]
+    other = Ledger(tmp_path / "c")
+    other.add(_entry(seed=3), _history(3))
+    other.add(_entry(seed=2), _history(5))  # another history for seed 2
+    before = sorted(p.name for p in mine.folder.iterdir())
+    with pytest.raises(SerlfdError, match="duplicate run"):
+        mine.merge(other.folder)
+    assert sorted(p.name for p in mine.folder.iterdir()) == before  # seed 3 not written either
+
+
+WRITER = """
+import sys
+import numpy as np, pandas as pd
+from serlfd_cli.studies.ledger import Entry, Ledger
+ledger = Ledger(sys.argv[1])
+rng = np.random.default_rng(0)
+print("ready", flush=True)
+for seed in range(10_000):
+    history = pd.DataFrame({"episode": np.arange(20_000), "score_100": rng.normal(size=20_000)})
+    ledger.add(Entry(panel="robot-push/td3", arm="rlfd", seed=seed, variant="rlfd", digest="d",
+                     recipe={}, episodes=20_000, history_sha256=""), history)
+"""
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.9, 1.7])
+def test_a_kill_during_ledger_writes_leaves_every_entry_whole(tmp_path, delay):
+    folder = tmp_path / "ledger"
+    writer = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(WRITER), str(folder)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert writer.stdout.readline().strip() == "ready"
+    time.sleep(delay)
+    os.kill(writer.pid, signal.SIGKILL)
+    writer.wait()
+    entries = Ledger(folder).entries()  # every entry's history has its hash, or this raises
+    for entry in entries.values():
+        assert len(Ledger(folder).history(entry)) == 20_000
+    names = {p.name for p in folder.iterdir()} if folder.exists() else set()
+    jsons = {n for n in names if n.endswith(".json")}
+    assert len(jsons) == len(entries)
+
+
+# --- a real study, end to end ------------------------------------------------------------------
+
+
+def _serlfd(*args, env, cwd):
+    return subprocess.run(
+        [str(Path(sys.executable).with_name("serlfd")), *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=600,
+    )
+
+
+@pytest.mark.slow
+def test_study_run_resumes_from_the_ledger_and_reports_without_a_store(tmp_path):
+    studies, results = tmp_path / "studies", tmp_path / "results"
+    write_study(studies, STUDY.replace("seeds: [1, 2]", "seeds: [5]"))
+    env = os.environ | {"SERLFD_STUDIES": str(studies), "MPLBACKEND": "Agg"}
+    first = _serlfd(
+        "study", "run", "tiny", "--results", results, "--workers", "1", env=env, cwd=tmp_path
+    )
+    assert first.returncode == 0, first.stderr
+    ledger = results / "tiny" / "ledger"
+    files = {p.name: p.read_bytes() for p in ledger.iterdir()}
+    assert len(files) == 4  # two runs, a history and an entry each
+    entry = json.loads((ledger / "robot-push-simple__td3__se-rfree__seed5.json").read_text())
+    assert entry["recipe"]["senet.reward_weight"] == 0.0 and entry["commit"] != "unknown"
+    again = _serlfd("study", "run", "tiny", "--results", results, env=env, cwd=tmp_path)
+    assert (
+        again.returncode == 0 and "2 in the ledger" in again.stderr and "0 to run" in again.stderr
+    )
+    assert {p.name: p.read_bytes() for p in ledger.iterdir()} == files
+    for path in results.glob("mlflow.db*"):  # a fresh checkout: the ledger, no store
+        path.unlink()
+    report = _serlfd("study", "report", "tiny", "--results", results, env=env, cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    scores = pd.read_csv(results / "tiny" / "final_scores.csv")
+    assert scores.n.tolist() == [1, 1]
+    claims = pd.read_csv(results / "claims.csv")
+    assert list(claims.columns[:13]) == [
+        "claim", "domain", "agent", "arm_a", "arm_b", "n_a", "n_b", "episodes",
+        "diff", "ci_low", "ci_high", "p", "verdict",
+    ]  # fmt: skip
+    assert claims.verdict.tolist() == ["undecided"]  # one seed: no interval
+    assert (results / "tiny" / "curves.png").is_file()
+    # the study file changes a field: the ledger's runs are refused, naming the arm and field
+    write_study(
+        studies,
+        STUDY.replace("seeds: [1, 2]", "seeds: [5]").replace(
+            "about: TD3fD}", "about: TD3fD, set: [train.batch_size=8]}"
+        ),
+    )
+    changed = _serlfd("study", "run", "tiny", "--results", results, env=env, cwd=tmp_path)
+    assert changed.returncode == 2
+    assert "arm 'rlfd'" in changed.stderr and "train.batch_size" in changed.stderr
+    assert len(changed.stderr.strip().splitlines()) == 1
+
+
+def test_one_label_is_one_configuration_across_every_study():
+    """A label names a method (a variant and its overrides) in every study and results table;
+    the budget (profile, episodes) and the seeds are the study's own."""
+    seen: dict[str, tuple[str, tuple[str, ...], str]] = {}
+    for study in list_studies(STUDIES_DIR):
+        for arm in study.arms:
+            config = (arm.variant, tuple(sorted(arm.set)))
+            first = seen.setdefault(arm.label, (*config, study.name))
+            assert first[:2] == config, f"{arm.label}: {study.name} and {first[2]} differ"
