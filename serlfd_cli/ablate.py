@@ -169,8 +169,15 @@ def plan(
                     resume = folder
                 elif folder and not run.data.metrics:
                     # Killed before its first checkpoint (so before its first episode): an empty
-                    # run. It is deleted, so the fresh run of the cell is its only run.
-                    with_retry(tracker.client.delete_run, run.info.run_id)
+                    # run. It is deleted, so the fresh run of the cell is its only run, but only
+                    # when it is provably this user's and dead: its folder is here, its spool was
+                    # sealed for it by this user's serlfd, and no process holds the folder's lock
+                    # (a run still setting up, or trained on another machine, is left alone).
+                    from serlfd_cli.tracking.spool import abandoned
+
+                    with abandoned(folder, run.info.run_id) as dead:
+                        if dead:
+                            with_retry(tracker.client.delete_run, run.info.run_id)
             jobs.append(
                 Job(
                     run_recipe.model_dump(mode="json"),
@@ -463,6 +470,7 @@ def ablate(
             f"one label {label!r} for {len(names)} variants; put {{variant}} in it", field="--label"
         )
     resolve_device(device)
+    from serlfd_cli.tracking import mask_secrets
     from serlfd_cli.tracking.mlflow import probe_store, resolve_tracking_uri
 
     probe_store(resolve_tracking_uri(results, tracking_uri))  # before anything is written
@@ -497,7 +505,8 @@ def ablate(
             executor,
             ray_address,
             on_done=on_done,
-            command=command,
+            # the command to resume with, shown when a signal stops the grid: no password in it
+            command=None if command is None else mask_secrets(command),
         )
     finally:
         if progress is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shlex
 import signal
 import threading
 import time
@@ -267,12 +268,12 @@ def run_training(
             if (run_dir / CHECKPOINT).exists() or (run_dir / PREVIOUS_CHECKPOINT).exists():
                 console.print(
                     f"stopped: {run_dir} keeps its last checkpoint; resume with: "
-                    f"serlfd train --resume {run_dir}"
+                    f"serlfd train --resume {shlex.quote(str(run_dir))}"
                 )
             raise
     if reporter is not None:
         reporter.finish(summary)
-    where = f"MLflow {tracker.tracking_uri}" if tracker is not None else "not tracked"
+    where = f"MLflow {tracker.shown_uri}" if tracker is not None else "not tracked"
     console.print(
         f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "
         f"final 100-episode score {summary['score_100']:.2f}, success rate {summary['success_rate_100']:.1%}; "

@@ -13,6 +13,7 @@ can be registered as they are (``app.command("runs")(runs_command)``) and called
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +33,8 @@ from serlfd_cli.tracking import (
     RERUN_PATH_TAG,
     SEED_TAG,
     VARIANT_TAG,
+    masked_uri,
+    without_masked_password,
 )
 from serlfd_cli.tracking.lookup import find_tracked_run, latest_metric, store_missing, tracked_runs
 
@@ -329,11 +332,14 @@ def runs_command(
 
     check_choice(fmt, FORMATS, "format", field="--format", verb="use")
     wanted_domain = _full_domain(domain) if domain is not None else None
+    if tracking_uri is None and Path(results).exists() and not Path(results).is_dir():
+        raise SerlfdError("is a file, not a results folder", path=results, field="--results")
     console = Console()
     notes = Console(stderr=True) if fmt in ("csv", "json") else console  # stdout stays parseable
     uri = resolve_tracking_uri(results, tracking_uri)
+    shown = masked_uri(uri)
     if store_missing(uri):
-        notes.print(f"no runs tracked yet ({uri} does not exist)")
+        notes.print(f"no runs tracked yet ({shown} does not exist)")
         df = None
     else:
         df = runs_table(uri, include_parents=parents)
@@ -343,7 +349,7 @@ def runs_command(
         if variant is not None:
             df = df[(df["variant"] == variant) | (df["label"] == variant)]
         if df.empty:
-            notes.print(f"no tracked runs match in {uri}")
+            notes.print(f"no tracked runs match in {shown}")
     if fmt in ("csv", "json"):
         import pandas as pd
 
@@ -355,7 +361,12 @@ def runs_command(
     if fmt == "markdown":
         sys.stdout.write(runs_markdown(df, wide=wide))
         return
-    table = fit_table(runs_rich_table(df, wide=wide, title=f"{len(df)} runs in {uri}"), console)
+    table = fit_table(
+        runs_rich_table(
+            df, wide=wide, title=f"{len(df)} run{'s' if len(df) != 1 else ''} in {shown}"
+        ),
+        console,
+    )
     needed = natural_width(table, console)
     if needed > console.width:  # still wider than the terminal: let the terminal wrap, never cut
         console = Console(width=needed)
@@ -430,7 +441,9 @@ def view_command(
 
     uri = resolve_tracking_uri(results, tracking_uri)
     if store_missing(uri):
-        raise SerlfdError(f"no runs tracked yet ({uri} does not exist)", field="--tracking-uri")
+        raise SerlfdError(
+            f"no runs tracked yet ({masked_uri(uri)} does not exist)", field="--tracking-uri"
+        )
     client = open_client(uri)
     found = find_tracked_run(client, run)
     Console().print(
@@ -447,12 +460,17 @@ def sync_command(
         typer.Option(
             "--tracking-uri",
             help="MLflow tracking URI (default: the one the run was started with, as its "
-            "spool records it, else $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
+            "spool records it, when this user's serlfd wrote it there (else it is asked for), "
+            "else $MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
         ),
     ] = None,
     results: ResultsOption = Path("results"),
 ) -> None:
-    """Send what a run could not send to its tracking store (its run folder's spool), in order."""
+    """Send what a run could not send to its tracking store (its run folder's spool), in order.
+
+    Only to a store the user names: ``--tracking-uri``, or the one the folder's spool names when
+    this user's serlfd sealed it there (or the user confirms it on a terminal). Only the run's own
+    records, and only files inside the run folder, are sent."""
     from serlfd_cli.tracking import RUN_DIR_TAG
     from serlfd_cli.tracking.mlflow import (
         _is_permanent,
@@ -464,17 +482,20 @@ def sync_command(
     from serlfd_cli.tracking.spool import SENT_NAME, SPOOL_NAME, Spool, describe
 
     folder = Path(run)
+    found_in = None  # the store the run was looked up in: the user's
     if not folder.is_dir():
         uri = resolve_tracking_uri(results, tracking_uri)
         if store_missing(uri):
-            raise SerlfdError(f"no run folder {run!r} and no tracking store {uri}", field="RUN")
+            raise SerlfdError(
+                f"no run folder {run!r} and no tracking store {masked_uri(uri)}", field="RUN"
+            )
         found = find_tracked_run(open_client(uri), run)
         tagged = found.data.tags.get(RUN_DIR_TAG)
         if not tagged or not Path(tagged).is_dir():
             raise SerlfdError(
                 f"run {found.info.run_id} has no run folder on this machine ({tagged})", field="RUN"
             )
-        folder = Path(tagged)
+        folder, found_in = Path(tagged), uri
     if not any((folder / name).exists() for name in (SPOOL_NAME, SENT_NAME)):
         raise SerlfdError(
             "no tracking spool in this folder (not a tracked run folder)", path=folder
@@ -482,9 +503,17 @@ def sync_command(
     spool = Spool(folder)
     try:
         pending = spool.unsent()
-        uri = tracking_uri or spool.uri or resolve_tracking_uri(results, None)
+        if tracking_uri is not None and tracking_uri.strip():
+            uri = tracking_uri.strip()
+        elif found_in is not None:
+            uri = found_in
+        elif spool.uri:
+            uri = _folder_uri(spool, folder)
+        else:
+            uri = resolve_tracking_uri(results, None)
+        shown = masked_uri(uri)
         if not pending:
-            typer.echo(f"nothing to send: {uri} has every record of {folder}", err=True)
+            typer.echo(f"nothing to send: {shown} has every record of {folder}", err=True)
             return
         client = open_client(uri)
         run_id = spool.run_id or pending[0]["run"]
@@ -492,20 +521,20 @@ def sync_command(
             client.get_run(run_id)
         except Exception as exc:  # noqa: BLE001 - a wrong store: send nothing there
             raise SerlfdError(
-                f"run {run_id} is not in {uri} ({reason(exc)}); give the store it was started in "
+                f"run {run_id} is not in {shown} ({reason(exc)}); give the store it was started in "
                 "with --tracking-uri",
                 path=folder,
             ) from None
         sent: list[dict] = []
         for record in pending:
             try:
-                send_record(client, record)
+                send_record(client, record, folder=folder, run_id=run_id)
             except Exception as exc:  # noqa: BLE001 - named in one line below
                 if not _is_permanent(exc):
                     raise SerlfdError(
-                        f"{uri} stopped answering ({reason(exc)}) after {describe(sent)} of "
+                        f"{shown} stopped answering ({reason(exc)}) after {describe(sent)} of "
                         f"{describe(pending)}; the rest stay in {spool.path}: run `serlfd sync "
-                        f"{folder}` again",
+                        f"{shlex.quote(str(folder))}` again",
                     ) from None
                 kept = spool.reject(record, reason(exc))
                 typer.echo(
@@ -514,6 +543,28 @@ def sync_command(
                 )
             spool.ack(record["seq"])
             sent.append(record)
-        typer.echo(f"sent {describe(sent)} of {folder} to {uri}; nothing left to send", err=True)
+        typer.echo(f"sent {describe(sent)} of {folder} to {shown}; nothing left to send", err=True)
     finally:
         spool.close()
+
+
+def _folder_uri(spool, folder: Path) -> str:
+    """The store a run folder's spool names, when it may be used: sealed by this user's serlfd
+    for this folder, or confirmed by the user on a terminal. Its password was never stored: it
+    comes from the environment (MLFLOW_TRACKING_PASSWORD), or the store refuses."""
+    uri = without_masked_password(spool.uri)
+    if spool.sealed:
+        return uri
+    where = (
+        f"the run folder names the tracking store {masked_uri(spool.uri)}, and serlfd did not "
+        "write it there for you"
+    )
+    if sys.stdin is not None and sys.stdin.isatty():
+        if typer.confirm(f"{where}: send the run's records to it?", default=False, err=True):
+            return uri
+        raise SerlfdError(
+            "nothing sent; give the store to send to with --tracking-uri", path=folder
+        )
+    raise SerlfdError(
+        f"{where}; nothing sent: give the store to send to with --tracking-uri", path=folder
+    )

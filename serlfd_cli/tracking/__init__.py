@@ -13,11 +13,91 @@ Tag names (on every MLflow run the project creates):
 - ``serlfd.version`` (``serlfd_cli.__version__``), ``serlfd.git_commit`` (also written to
   MLflow's own ``mlflow.source.git.commit``), ``serlfd.git_dirty``
 - ``serlfd.rerun_path``: the run's ``.rrd`` recording, set by the trainer (absolute path)
+
+Secrets. A tracking URI may hold a password (``http://alice:pw@host``,
+``postgresql://alice:pw@host/db``). It is shown and stored only through :func:`masked_uri`
+(``http://alice:***@host``): in errors, progress lines, logs, ``tracking.sent`` and hints.
+:func:`mask_secrets` does the same to every URI inside a longer text (an exception's message).
 """
 
 from __future__ import annotations
 
+import re
 from typing import Any
+
+MASK = "***"
+# where a URI starts inside a text: its scheme and "://"
+_URI_START = re.compile(r"[A-Za-z][A-Za-z0-9+.\-]*://")
+_URI_END = re.compile(r"[\s'\"<>`]")
+# a secret given as a query parameter (?password=..., &token=...)
+_QUERY_SECRET = re.compile(
+    r"([?&;](?:password|passwd|pwd|pass|token|access_token|secret|api_key|apikey)=)[^&;#\s'\"]*",
+    re.IGNORECASE,
+)
+
+
+def _password_span(rest: str) -> tuple[int, int] | None:
+    """Where the password of a URI's user info lies in ``rest`` (the URI after ``scheme://``):
+    after the first ``:`` of the user name, up to the ``@`` that ends the user info, read both as
+    ``urllib`` reads it (the last ``@`` before the first ``/``) and as SQLAlchemy does (the first
+    ``@`` after the ``:``, which lets the password hold a ``/``); the wider of the two wins."""
+    colon = -1
+    for i, char in enumerate(rest):
+        if char == ":":
+            colon = i
+            break
+        if char in "/@?#":
+            return None
+    if colon < 0:
+        return None
+    ends = [rest.find("@", colon + 1)]
+    cut = min((i for i in (rest.find(c) for c in "/?#") if i >= 0), default=len(rest))
+    ends.append(rest.rfind("@", 0, cut))
+    end = max(ends)
+    if end <= colon:
+        return None
+    return colon + 1, end
+
+
+def mask_secrets(text: str) -> str:
+    """``text`` with the password of every URI in it (and every ``password=``/``token=`` query
+    parameter) replaced by ``***``: ``http://alice:S3cret@host`` -> ``http://alice:***@host``."""
+    text = str(text)
+    out, pos = [], 0
+    for start in _URI_START.finditer(text):
+        if start.start() < pos:
+            continue
+        begin = start.end()
+        stop = _URI_END.search(text, begin)
+        rest = text[begin : stop.start() if stop else len(text)]
+        span = _password_span(rest)
+        if span is None or span[0] == span[1] or rest[span[0] : span[1]] == MASK:
+            continue
+        out.append(text[pos : begin + span[0]])
+        out.append(MASK)
+        pos = begin + span[1]
+    out.append(text[pos:])
+    return _QUERY_SECRET.sub(lambda m: m.group(1) + MASK, "".join(out))
+
+
+def masked_uri(uri: str | None) -> str | None:
+    """A tracking URI as it may be shown or stored: its password (if any) replaced by ``***``."""
+    return None if uri is None else mask_secrets(uri)
+
+
+def without_masked_password(uri: str) -> str:
+    """A URI read back from a file that stored it masked: the ``:***`` dropped (``http://alice@
+    host``), so that the credentials come from the environment (``MLFLOW_TRACKING_PASSWORD``),
+    never the placeholder."""
+    start = _URI_START.match(uri)
+    if start is None:
+        return uri
+    rest = uri[start.end() :]
+    span = _password_span(rest)
+    if span is None or rest[span[0] : span[1]] != MASK:
+        return uri
+    return uri[: start.end()] + rest[: span[0] - 1] + rest[span[1] :]
+
 
 TAG_PREFIX = "serlfd."
 KIND_TAG = "serlfd.kind"
@@ -65,9 +145,12 @@ __all__ = [
     "VARIANT_TAG",
     "VERSION_TAG",
     "find_run",
+    "mask_secrets",
+    "masked_uri",
     "open_viewer",
     "read_recording",
     "resolve_tracking_uri",
+    "without_masked_password",
 ]
 
 _LAZY = {

@@ -45,6 +45,7 @@ import logging
 import os
 import random
 import re
+import shlex
 import subprocess
 import sys
 import time
@@ -77,6 +78,8 @@ from serlfd_cli.tracking import (
     SEED_TAG,
     VARIANT_TAG,
     VERSION_TAG,
+    mask_secrets,
+    masked_uri,
 )
 from serlfd_cli.tracking.spool import describe
 
@@ -89,6 +92,26 @@ HTTP_DEFAULTS = {
 }
 for _name, _value in HTTP_DEFAULTS.items():
     os.environ.setdefault(_name, _value)
+# MLflow prints a link to each run it ends on a server, made of the URI: with its password
+os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+
+class _MaskedLog(logging.Filter):
+    """MLflow's and urllib3's log lines (a grid's run logs keep them) with every URI's password
+    masked (``serlfd_cli.tracking.mask_secrets``)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        masked = mask_secrets(text)
+        if masked != text:
+            record.msg, record.args = masked, None
+        return True
+
+
+for _logger in (logging.getLogger("mlflow"), logging.getLogger("urllib3")):
+    _logger.addFilter(_MaskedLog())  # records logged to the logger itself
+    for _handler in _logger.handlers:  # and those of its children its own handlers print
+        _handler.addFilter(_MaskedLog())
 PROBE_TIMEOUT = (5.0, 10.0)  # connect, read: a dead or mistyped server is named within ~15 s
 STORE_HINT = "check the URI, or give another with --tracking-uri or MLFLOW_TRACKING_URI"
 TRAIN_HINT = STORE_HINT + ", or train without tracking with --no-track"
@@ -132,13 +155,22 @@ class RecipeLike(Protocol):
 def resolve_tracking_uri(results: Path | str, explicit: str | None = None) -> str:
     """The tracking URI to use: ``explicit``, else ``$MLFLOW_TRACKING_URI``, else the embedded
     SQLite file ``sqlite:///<absolute results>/mlflow.db``. Explicit and environment URIs are
-    returned unchanged (a remote server URI must keep working)."""
+    returned unchanged (a remote server URI must keep working). In the embedded one a ``%`` or
+    ``?`` of the results folder's path is percent-encoded: a bare ``?`` would end the path there
+    (SQLAlchemy and :func:`sqlite_path` read the rest as a query), so the store would land in
+    another folder."""
     if explicit is not None and explicit.strip():
         return explicit.strip()
     env = os.environ.get("MLFLOW_TRACKING_URI", "").strip()
     if env:
         return env
-    return f"sqlite:///{Path(results).expanduser().resolve() / DB_FILENAME}"
+    return sqlite_uri(Path(results).expanduser().resolve() / DB_FILENAME)
+
+
+def sqlite_uri(db: Path | str) -> str:
+    """``sqlite:///<db>`` with the path's ``%`` and ``?`` percent-encoded (read back the same
+    by SQLAlchemy and :func:`sqlite_path`)."""
+    return "sqlite:///" + str(db).replace("%", "%25").replace("?", "%3F")
 
 
 def sqlite_path(uri: str) -> Path | None:
@@ -224,7 +256,8 @@ def open_client(tracking_uri: str, hint: str = STORE_HINT) -> MlflowClient:
         Exception
     ) as exc:  # an unknown scheme, an unwritable or corrupt file, a full disk: one line
         raise SerlfdError(
-            f"cannot open the MLflow tracking store ({_first_line(exc)})", path=tracking_uri
+            f"cannot open the MLflow tracking store ({_first_line(exc)})",
+            path=masked_uri(tracking_uri),
         ) from None
 
 
@@ -260,7 +293,7 @@ def _create_sqlite_store(db: Path) -> None:
         # migrations left tables that the next one would find ("table ... already exists")
         for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
             leftover.unlink(missing_ok=True)
-        return MlflowClient(tracking_uri=f"sqlite:///{tmp}")
+        return MlflowClient(tracking_uri=sqlite_uri(tmp))
 
     with_retry(create)
     with tmp.open("rb+") as fh:
@@ -277,7 +310,13 @@ def _check_sqlite_file(db: Path) -> None:
             raise SerlfdError("the MLflow store is not a file", path=db)
         with db.open("rb") as fh:
             head = fh.read(len(SQLITE_HEADER))
-        if head and head != SQLITE_HEADER:
+        if not head:
+            # SQLite would take an empty file as an empty database, and MLflow would build its
+            # schema in it in place, not aside: a store that is either whole or absent no more
+            raise SerlfdError(
+                "an empty file, not an MLflow store (remove it to start a new store)", path=db
+            )
+        if head != SQLITE_HEADER:
             raise SerlfdError("not an SQLite database (a corrupt MLflow store?)", path=db)
         return
     probe = db.with_name(f".{db.name}.probe")
@@ -292,7 +331,7 @@ def _check_sqlite_file(db: Path) -> None:
 
 
 def _first_line(exc: BaseException) -> str:
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    lines = [line.strip() for line in mask_secrets(str(exc)).splitlines() if line.strip()]
     text = lines[0] if lines else type(exc).__name__
     return text if len(text) <= 300 else text[:297] + "..."
 
@@ -319,7 +358,7 @@ def reason(exc: BaseException) -> str:
             return "no answer within the timeout"
         if isinstance(err, (requests.exceptions.InvalidURL, requests.exceptions.InvalidSchema)):
             return "not a valid URL"
-    text = " ".join(str(err) for err in chain)
+    text = mask_secrets(" ".join(str(err) for err in chain))
     if "Invalid url" in text or "No connection adapters" in text:  # (MLflow rewords requests')
         return "not a valid URL"
     if "timed out" in text.lower() or "timeout exception" in text.lower():
@@ -358,7 +397,7 @@ def probe_store(uri: str, hint: str = STORE_HINT) -> None:
     from mlflow.utils.credentials import get_default_host_creds
     from mlflow.utils.rest_utils import http_request
 
-    where = f"MLflow tracking server {uri}"
+    where = f"MLflow tracking server {masked_uri(uri)}"
     try:
         response = http_request(
             get_default_host_creds(uri),
@@ -437,13 +476,14 @@ def default_run_name(variant: str, seed: int, profile: str) -> str:
 
 def _param_value(value: Any) -> str:
     text = json.dumps(value) if isinstance(value, (list, tuple, dict)) else str(value)
+    text = mask_secrets(text)  # a URI's password is never stored
     if len(text) > MAX_PARAM_VAL_LENGTH:  # the full value is in the recipe.yaml artifact
         text = text[: MAX_PARAM_VAL_LENGTH - len(TRUNCATED_MARKER)] + TRUNCATED_MARKER
     return text
 
 
 def _tag_value(value: Any) -> str:
-    text = str(value)
+    text = mask_secrets(str(value))  # a URI's password is never stored
     if len(text) > MAX_TAG_VAL_LENGTH:
         text = text[: MAX_TAG_VAL_LENGTH - len(TRUNCATED_MARKER)] + TRUNCATED_MARKER
     return text
@@ -581,6 +621,8 @@ class MlflowTracker:
     ):
         self.results = Path(results).expanduser().resolve()
         self.tracking_uri = resolve_tracking_uri(self.results, tracking_uri)
+        # what is shown and stored: the URI without its password (tracking_uri is only used)
+        self.shown_uri = masked_uri(self.tracking_uri)
         self.client = open_client(self.tracking_uri, hint)
         self.run_id: str | None = None
         self._buffer: list[Metric] = []
@@ -617,8 +659,8 @@ class MlflowTracker:
                 exp = with_retry(self.client.get_experiment_by_name, name)
                 if exp is None:
                     raise SerlfdError(
-                        f"cannot create MLflow experiment {name!r}: {exc.message}",
-                        path=self.tracking_uri,
+                        f"cannot create MLflow experiment {name!r}: {mask_secrets(exc.message)}",
+                        path=self.shown_uri,
                     ) from None
                 exp_id = exp.experiment_id
         else:
@@ -655,7 +697,7 @@ class MlflowTracker:
             run = with_retry(self.client.get_run, run_id)
         except MlflowException:
             raise SerlfdError(
-                f"no MLflow run {run_id!r} in {self.tracking_uri}", field=field
+                f"no MLflow run {run_id!r} in {self.shown_uri}", field=field
             ) from None
         if run.info.lifecycle_stage == "deleted":
             raise SerlfdError(f"MLflow run {run_id!r} is deleted", field=field)
@@ -752,7 +794,7 @@ class MlflowTracker:
             if backlog and not self._writer.wait(timeout=None, give_up_when_down=True):
                 print(
                     f"tracking: {describe(self._writer.unsent())} of the run are still unsent "
-                    f"to {self.tracking_uri}; they stay first in {self._writer.spool.path}",
+                    f"to {self.shown_uri}; they stay first in {self._writer.spool.path}",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -768,11 +810,13 @@ class MlflowTracker:
     def _open_writer(self, folder: Path, run_id: str, resuming: bool = False) -> None:
         from serlfd_cli.tracking.spool import Spool, Writer
 
-        spool = Spool(folder, uri=self.tracking_uri, run_id=run_id)
+        spool = Spool(folder, uri=self.shown_uri, run_id=run_id)
         self._writer = Writer(
             spool,
-            self._send_record,
-            uri=self.tracking_uri,
+            # only this run's records, only files inside its folder (a resumed folder's spool
+            # was written by whoever wrote the folder)
+            lambda record: self._send_record(record, folder, run_id),
+            uri=self.shown_uri,
             is_permanent=_is_permanent,
             skip=(lambda r: r["op"] == "terminate") if resuming else None,
         )
@@ -785,16 +829,16 @@ class MlflowTracker:
         if left and not quiet:
             print(
                 f"tracking: {describe(left)} of this run could not be sent to "
-                f"{self.tracking_uri}; they are kept in {writer.spool.path}: send them with "
-                f"`serlfd sync {writer.spool.folder}` (or `serlfd train --resume`) when the "
-                "store answers",
+                f"{self.shown_uri}; they are kept in {writer.spool.path}: send them with "
+                f"`serlfd sync {shlex.quote(str(writer.spool.folder))}` (or `serlfd train "
+                "--resume`) when the store answers",
                 file=sys.stderr,
                 flush=True,
             )
         return len(left)
 
-    def _send_record(self, record: dict[str, Any]) -> None:
-        send_record(self.client, record)
+    def _send_record(self, record: dict[str, Any], folder: Path, run_id: str) -> None:
+        send_record(self.client, record, folder=folder, run_id=run_id)
 
     # -- metrics -------------------------------------------------------------------------
 
@@ -952,6 +996,36 @@ class MlflowTracker:
 # --------------------------------------------------------------------------------------------
 
 
+def _check_inside(path: Path, folder: Path) -> None:
+    """``path`` (and, for a folder, every file below it) is inside ``folder`` once every link
+    is followed; else :class:`~serlfd_cli.tracking.spool.PermanentError`."""
+    from serlfd_cli.tracking.spool import PermanentError
+
+    root = folder.resolve()
+
+    def inside(candidate: Path) -> bool:
+        return candidate.resolve().is_relative_to(root)
+
+    if not inside(path):
+        raise PermanentError(f"{path} is not inside the run folder {root}: not sent")
+    if path.is_dir():
+        for below in path.rglob("*"):
+            if not inside(below):
+                raise PermanentError(f"{below} is not inside the run folder {root}: not sent")
+
+
+def _check_artifact_dest(dest: Any) -> None:
+    from serlfd_cli.tracking.spool import PermanentError
+
+    if dest is None:
+        return
+    if not isinstance(dest, str):
+        raise PermanentError(f"artifact path {dest!r} is not a plain relative path: not sent")
+    parts = dest.replace("\\", "/").split("/")
+    if dest.startswith(("/", "\\")) or ".." in parts or ":" in dest:
+        raise PermanentError(f"artifact path {dest!r} is not a plain relative path: not sent")
+
+
 def _artifact_op(run_id: str, path: Path, artifact_path: str | None) -> dict[str, Any]:
     return {
         "op": "artifact",
@@ -985,29 +1059,58 @@ def _is_permanent(exc: BaseException) -> bool:
     return False
 
 
-def send_record(client: MlflowClient, record: dict[str, Any]) -> None:
-    """Send one spool record to the store (raises on failure; see ``spool.Writer``)."""
+def send_record(
+    client: MlflowClient,
+    record: dict[str, Any],
+    *,
+    folder: Path | str | None = None,
+    run_id: str | None = None,
+) -> None:
+    """Send one spool record to the store (raises on failure; see ``spool.Writer``).
+
+    A spool is read from a run folder, which may come from someone else: with ``run_id`` a
+    record of any other run is refused, and with ``folder`` an artifact is sent only when it is
+    a file (or a folder of files) inside the run folder, followed links included, and goes to a
+    plain relative artifact path. (A refusal is a :class:`PermanentError`: the record is kept
+    in ``tracking.rejected``, never sent.)"""
     from serlfd_cli.tracking.spool import PermanentError
 
-    run_id, op = record["run"], record["op"]
+    try:  # a record is read from a file: one that cannot be read is refused, never retried
+        target, op = str(record["run"]), str(record["op"])
+        if op == "metrics":
+            metrics = [
+                Metric(str(k), float(v), int(ts), int(step)) for k, v, ts, step in record["m"]
+            ]
+        elif op == "params":
+            params = [Param(str(k), str(v)) for k, v in record["p"]]
+        elif op == "tags":
+            tags = [RunTag(str(k), str(v)) for k, v in record["t"]]
+        elif op == "artifact":
+            path, dest = Path(record["path"]), record.get("dest")
+        elif op == "terminate":
+            status, end = str(record["status"]), int(record["end"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PermanentError(f"a malformed record ({type(exc).__name__})") from None
+    if run_id is not None and target != run_id:
+        raise PermanentError(f"a record of run {target!r} in the spool of run {run_id!r}")
+    run_id = target
     if op == "metrics":
-        metrics = [Metric(k, float(v), int(ts), int(step)) for k, v, ts, step in record["m"]]
         with_retry(client.log_batch, run_id, metrics=metrics, synchronous=True)
     elif op == "params":
-        params = [Param(k, v) for k, v in record["p"]]
         with_retry(client.log_batch, run_id, params=params, synchronous=True)
     elif op == "tags":
-        tags = [RunTag(k, v) for k, v in record["t"]]
         with_retry(client.log_batch, run_id, tags=tags, synchronous=True)
     elif op == "artifact":
-        path = Path(record["path"])
         if not path.exists():
             raise PermanentError(f"{path} no longer exists")
+        if folder is not None:
+            _check_inside(path, Path(folder))
+            _check_artifact_dest(dest)
         if path.is_dir():
-            with_retry(client.log_artifacts, run_id, str(path), record.get("dest"))
+            with_retry(client.log_artifacts, run_id, str(path), dest)
         else:
-            with_retry(client.log_artifact, run_id, str(path), record.get("dest"))
+            with_retry(client.log_artifact, run_id, str(path), dest)
     elif op == "terminate":
-        with_retry(client.set_terminated, run_id, record["status"], end_time=int(record["end"]))
+        with_retry(client.set_terminated, run_id, status, end_time=end)
     else:
         raise PermanentError(f"unknown record {op!r}")

@@ -8,6 +8,8 @@ only reads the trainer; what the algorithm computes does not depend on which obs
 
 from __future__ import annotations
 
+import itertools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -75,14 +77,31 @@ class MlflowObserver(Observer):
             self.tracker.set_terminated(status)
 
 
+def new_segment(run_dir: Path, episode: int) -> Path:
+    """A recording file no other segment has: ``recording.from<episode>.rrd``, else (a second
+    resume from the same checkpoint) ``recording.from<episode>.2.rrd``, ``.3``...; its name is
+    taken with an exclusive create, so a segment is never written over."""
+    base = f"recording.from{episode:06d}"
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    for n in itertools.count(1):
+        path = Path(run_dir) / (f"{base}.rrd" if n == 1 else f"{base}.{n}.rrd")
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return path
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
 class RerunObserver(Observer):
     """The run's Rerun recording: the diagnostics every episode, every step of a recorded one.
-    A resumed run writes a new segment, ``recording.from<episode>.rrd``."""
+    A resumed run writes a new segment, ``recording.from<episode>.rrd`` (``.2.rrd``, ``.3.rrd``
+    when an earlier resume from the same episode wrote one: see :func:`new_segment`)."""
 
     def __init__(self, trainer, run_dir: Path, tracker=None):
         from serlfd_cli.tracking.rerun import RerunRecorder
 
-        segment = Path(run_dir) / f"recording.from{trainer.episode:06d}.rrd"
+        segment = new_segment(Path(run_dir), trainer.episode)
         self.recorder = RerunRecorder(
             segment,
             f"serlfd-{trainer.recipe.domain}",

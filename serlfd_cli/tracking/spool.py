@@ -21,26 +21,97 @@ artifacts the same file). So the history has every step once.
 A spool has one owner: the process that trains the run (or ``serlfd sync``) holds an exclusive
 ``flock`` on ``tracking.lock`` (released by the kernel if it is killed), so two processes never
 send one run's records, or train one run, at once.
+
+A run folder may come from someone else (a shared machine, a copied folder), so what its files
+say is not taken on trust. ``tracking.sent`` (mode 0600) keeps the store's URI only with its
+password masked (``serlfd_cli.tracking.masked_uri``), and a seal: an HMAC of the URI, the run and
+the folder under a key only this user can read (``$XDG_CONFIG_HOME/serlfd/spool.key``, made on
+first use, mode 0600). :attr:`Spool.sealed` says whether this user's serlfd wrote that URI for this
+folder; ``serlfd sync`` sends to a URI it did not seal only when the user confirms it.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import hashlib
+import hmac
 import json
 import os
+import secrets
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 from serlfd_cli.errors import SerlfdError, one_line
+from serlfd_cli.tracking import masked_uri
 
 SPOOL_NAME, SENT_NAME, LOCK_NAME = "tracking.spool", "tracking.sent", "tracking.lock"
 REJECTED_NAME = "tracking.rejected"  # records the store refused (kept, never dropped)
 RETRY_FIRST_S, RETRY_MAX_S = 2.0, 15.0
+KEY_NAME = "spool.key"  # in the user's config folder: the key of tracking.sent's seal
+
+
+def _config_dir() -> Path:
+    base = os.environ.get("XDG_CONFIG_HOME", "").strip()
+    return (Path(base) if base else Path.home() / ".config") / "serlfd"
+
+
+def _private_dir(folder: Path) -> bool:
+    """``folder`` is a real folder of this user that nobody else may write to."""
+    try:
+        st = folder.lstat()
+    except OSError:
+        return False
+    import stat
+
+    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
+
+
+def user_key(create: bool = True) -> bytes | None:
+    """This user's seal key (32 random bytes), made on first use; None when it cannot be kept
+    privately (no home, a folder others may write to, a file others may read)."""
+    folder = _config_dir()
+    path = folder / KEY_NAME
+    try:
+        if create:
+            folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+        if not _private_dir(folder):
+            return None
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        except FileNotFoundError:
+            if not create:
+                return None
+            tmp = folder / f".{KEY_NAME}.{os.getpid()}.{secrets.token_hex(4)}"
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(secrets.token_bytes(32))
+                fh.flush()
+                os.fsync(fh.fileno())
+            try:
+                os.link(tmp, path)  # the first one made wins; every process then reads it
+            except FileExistsError:
+                pass
+            finally:
+                tmp.unlink(missing_ok=True)
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        with os.fdopen(fd, "rb") as fh:
+            st = os.fstat(fh.fileno())
+            if st.st_uid != os.geteuid() or st.st_mode & 0o077:
+                return None
+            key = fh.read()
+    except OSError:
+        return None
+    return key if len(key) == 32 else None
+
+
+def _seal(key: bytes, folder: Path, uri: str | None, run_id: str | None) -> str:
+    message = json.dumps([str(folder.resolve()), uri, run_id]).encode()
+    return hmac.new(key, message, hashlib.sha256).hexdigest()
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -68,8 +139,14 @@ class Spool:
         try:
             state = self._read_state()
             self.acked = int(state.get("seq", 0))
-            self.uri = uri or state.get("uri")
-            self.run_id = run_id or state.get("run_id")
+            stored_uri = state.get("uri") if isinstance(state.get("uri"), str) else None
+            stored_run = state.get("run_id") if isinstance(state.get("run_id"), str) else None
+            self.uri = masked_uri(uri) or stored_uri
+            self.run_id = run_id or stored_run
+            # the URI and run were given by this process, or sealed by this user for this folder
+            self.sealed = (uri is not None and run_id is not None) or self._sealed(
+                state, stored_uri, stored_run
+            )
             self.records = self._read_records()
             last = self.records[-1]["seq"] if self.records else 0
             self.next_seq = max(self.acked, last) + 1
@@ -104,11 +181,24 @@ class Spool:
         except (OSError, ValueError):
             return {}
 
+    def _sealed(self, state: dict[str, Any], uri: str | None, run_id: str | None) -> bool:
+        seal = state.get("seal")
+        if not isinstance(seal, str) or uri is None:
+            return False
+        key = user_key(create=False)
+        return key is not None and hmac.compare_digest(seal, _seal(key, self.folder, uri, run_id))
+
     def _write_state(self, seq: int) -> None:
         tmp = self.sent_path.with_name(self.sent_path.name + ".tmp")
-        data = json.dumps({"seq": seq, "uri": self.uri, "run_id": self.run_id})
-        with tmp.open("w") as fh:
-            fh.write(data)
+        state: dict[str, Any] = {"seq": seq, "uri": self.uri, "run_id": self.run_id}
+        key = user_key() if self.sealed and self.uri is not None else None
+        if key is not None:
+            state["seal"] = _seal(key, self.folder, self.uri, self.run_id)
+        # a leftover, or a link someone put there: removed, never written through
+        tmp.unlink(missing_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(state))
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, self.sent_path)
@@ -203,6 +293,51 @@ class Spool:
             fh.close()  # releases the flock
 
 
+@contextlib.contextmanager
+def abandoned(folder: Path | str, run_id: str) -> Iterator[bool]:
+    """Whether run ``run_id``'s folder proves the run is this user's and dead: the folder is on
+    this machine, its ``tracking.sent`` names the run under this user's seal (so this user's
+    serlfd opened the run's spool there), and no process holds its ``tracking.lock`` (a run
+    that trains holds it from the opening of its spool to its end; the kernel drops it when the
+    process dies). True is yielded while this process holds the lock, so that nothing can take
+    the folder up meanwhile. Nothing is created or written. A run still setting up (no spool
+    yet), trained elsewhere (no folder here) or by someone else (no seal) is never abandoned."""
+    import fcntl
+
+    folder = Path(folder)
+    lock = folder / LOCK_NAME
+    fd = None
+    try:
+        if not folder.is_dir() or not lock.is_file():
+            yield False
+            return
+        try:
+            fd = os.open(lock, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # held: the run trains (or `serlfd sync` sends it) now
+            yield False
+            return
+        try:
+            state = json.loads((folder / SENT_NAME).read_text())
+        except (OSError, ValueError):
+            state = None
+        if not isinstance(state, dict) or state.get("run_id") != run_id:
+            yield False
+            return
+        key = user_key(create=False)
+        seal = state.get("seal")
+        uri = state.get("uri")
+        yield (
+            key is not None
+            and isinstance(seal, str)
+            and isinstance(uri, str)
+            and hmac.compare_digest(seal, _seal(key, folder, uri, run_id))
+        )
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the flock
+
+
 def describe(records: list[dict[str, Any]]) -> str:
     """``"1,240 metrics and 3 other operations"``."""
     metrics = sum(len(r["m"]) for r in records if r["op"] == "metrics")
@@ -236,7 +371,7 @@ class Writer:
         say: Callable[[str], None] | None = None,
         skip: Callable[[dict[str, Any]], bool] | None = None,
     ):
-        self.spool, self._send, self.uri = spool, send, uri
+        self.spool, self._send, self.uri = spool, send, masked_uri(uri)
         self._is_permanent = is_permanent
         self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
         self._cond = threading.Condition()
