@@ -455,7 +455,7 @@ def ablate(
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
     from serlfd_cli.checkpoints import check_writable
-    from serlfd_cli.runner import removed_if_refused, resolve_device
+    from serlfd_cli.runner import check_label, removed_if_refused, resolve_device
 
     # Every argument is checked before anything is written: no store, no parent run, no run folder.
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
@@ -465,6 +465,7 @@ def ablate(
     if executor not in EXECUTORS:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
     names, seed_list = parse_variants(variants), parse_seeds(seeds)
+    check_label(label, template=True)
     if label and len(names) > 1 and "{variant}" not in label:
         raise SerlfdError(
             f"one label {label!r} for {len(names)} variants; put {{variant}} in it", field="--label"

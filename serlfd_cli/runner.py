@@ -57,6 +57,26 @@ def resolve_device(device: str) -> str:
     return device
 
 
+LABEL_CHARS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789-")  # (the study schema's rule too)
+VARIANT_PLACEHOLDER = "{variant}"
+
+
+def check_label(label: str | None, *, template: bool = False, field: str = "--label") -> None:
+    """A label names a run's folder (and its group): lower case letters, digits and '-', not
+    starting with '-'; with ``template`` (ablate's ``--label``) ``{variant}`` may stand in it for
+    the variant's name. SerlfdError otherwise, before anything is written."""
+    if not label:  # none given: the variant's name
+        return
+    text = label.replace(VARIANT_PLACEHOLDER, "v") if template else label
+    if not set(text) <= LABEL_CHARS or text.startswith("-"):
+        allowed = "lower case letters, digits and '-'" + (
+            f" (and {VARIANT_PLACEHOLDER})" if template else ""
+        )
+        raise SerlfdError(
+            f"a label is {allowed}, not starting with '-'; got {label!r}", field=field
+        )
+
+
 def new_run_dir(
     results: Path,
     recipe: Recipe,
@@ -65,6 +85,7 @@ def new_run_dir(
     profile: str,
     label: str | None = None,
 ) -> Path:
+    check_label(label)
     group = label or variant.name
     name = f"{recipe.domain}_{recipe.agent}_{group}_{profile}_seed{seed}-{uuid.uuid4().hex[:8]}"
     return Path(results) / "runs" / name
@@ -173,6 +194,7 @@ def run_training(
     # Every argument is checked before anything is written (no results folder, store or run folder).
     if threads is not None and threads < 1:
         raise SerlfdError(f"must be at least 1, got {threads}", field="--threads")
+    check_label(label)
     if resume is None:
         check_seed(seed)
         recipe = for_variant(recipe, variant, label)
