@@ -11,6 +11,12 @@ Seeds run 0, 1, 2, ... per domain; robot demos are all recorded in the ``blue_on
 (SPEC section 5: one layout only, so colour and location predicates explain them equally well).
 Each domain is recorded into a staging folder and swapped in only when complete.
 
+``demos/<domain>`` is also where ``serlfd collect`` saves by default, so the folder is replaced
+only when it holds nothing but what this script writes: episode files that say
+``collected_by: "scripted-keys"``. Anything else there (a person's episodes, any other file or
+folder) stops the script with one line naming it, before any recording, and nothing is deleted;
+record elsewhere with ``--out``, or move those files first.
+
     python scripts/record_demos.py [--domain robot-push ...] [--out demos]
 """
 
@@ -26,17 +32,55 @@ from pathlib import Path
 import numpy as np
 
 from serlfd_cli.collect import Collector, ScriptedKeys
-from serlfd_cli.demos import DEMOS_ROOT, load_demos
+from serlfd_cli.demos import DEMOS_ROOT, load_demos, load_trajectory
 from serlfd_cli.envs import DOMAINS, make_env
+from serlfd_cli.errors import SerlfdError
 
 COUNTS = {name: spec.paper_demos for name, spec in DOMAINS.items() if spec.paper_demos}
 LAYOUT = "blue_on_L1"
 MAX_ATTEMPTS_PER_DEMO = 10
+WRITTEN_BY = "scripted-keys"  # what the files this script writes say: collected_by
+
+
+def foreign(folder: Path, domain: str) -> list[Path]:
+    """What ``folder`` holds that this script did not write: any file or folder other than an
+    ``ep_NNN.npz`` of ``domain`` whose meta says ``collected_by: "scripted-keys"`` (an
+    unreadable one counts as foreign too). Empty when the folder may be replaced."""
+    if not folder.exists() and not folder.is_symlink():
+        return []
+    if folder.is_symlink() or not folder.is_dir():
+        return [folder]
+    found = []
+    for path in sorted(folder.iterdir()):
+        if path.is_symlink() or not path.is_file() or not path.name.startswith("ep_"):
+            found.append(path)
+            continue
+        try:
+            traj = load_trajectory(path, expected_domain=domain)
+        except SerlfdError:
+            found.append(path)
+            continue
+        if traj.meta.collected_by != WRITTEN_BY:
+            found.append(path)
+    return found
+
+
+def refuse_foreign(folder: Path, domain: str) -> None:
+    """SystemExit with one line when ``folder`` holds files this script did not write."""
+    found = foreign(folder, domain)
+    if found:
+        more = f" and {len(found) - 1} more" if len(found) > 1 else ""
+        raise SystemExit(
+            f"{folder}: holds {found[0].name}{more}, which record_demos.py did not write (a "
+            f"person's demonstrations?); nothing was changed: record elsewhere with --out, or "
+            "move them first"
+        )
 
 
 def record(domain: str, root: Path, first_seed: int = 0) -> dict:
     n = COUNTS[domain]
     final = root / domain
+    refuse_foreign(final, domain)  # before anything is recorded or moved
     staging = root / f".{domain}.recording"
     shutil.rmtree(staging, ignore_errors=True)
     spec = DOMAINS[domain]
@@ -68,11 +112,20 @@ def record(domain: str, root: Path, first_seed: int = 0) -> dict:
         )
     trajs = load_demos(staging, expected_domain=domain)  # validate what was written
     if final.exists():
+        refuse_foreign(final, domain)  # (again: a collect session may have saved meanwhile)
         old = root / f".{domain}.old"
         shutil.rmtree(old, ignore_errors=True)
         final.rename(old)
         staging.rename(final)
-        shutil.rmtree(old)
+        late = foreign(old, domain)
+        if late:  # saved between the check and the swap: kept, never deleted
+            print(
+                f"{old}: kept, it holds {', '.join(p.name for p in late)}, which "
+                "record_demos.py did not write",
+                file=sys.stderr,
+            )
+        else:
+            shutil.rmtree(old)
     else:
         staging.rename(final)
     lengths = [len(t) for t in trajs]

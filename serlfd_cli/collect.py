@@ -33,8 +33,7 @@ from serlfd_cli.demos import (
     DemoMeta,
     Trajectory,
     is_robot,
-    next_episode_path,
-    save_trajectory,
+    save_next_episode,
 )
 from serlfd_cli.envs.registry import DOMAINS, DomainSpec, domain_spec
 from serlfd_cli.errors import SerlfdError
@@ -538,7 +537,9 @@ class Collector:
         )
 
     def _save(self) -> Path:
-        path = save_trajectory(self.trajectory(), next_episode_path(self.out))
+        # the next free ep_NNN.npz, taken exclusively: another session saving into the same
+        # folder at the same moment gets the one after it
+        path = save_next_episode(self.trajectory(), self.out)
         self.summary.saved.append(path)
         self.saved_current = True
         self.say(

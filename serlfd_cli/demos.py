@@ -2,7 +2,9 @@
 
 Layout on disk: ``demos/<domain>/ep_NNN.npz`` (``NNN`` from 000), written by
 ``np.savez_compressed`` through a temporary file in the same folder, ``fsync`` and ``os.replace``,
-so an interrupted write never leaves a half-written episode behind. The file gets the mode any new
+so an interrupted write never leaves a half-written episode behind. The check that the name is free
+and the rename are one step under an exclusive ``flock`` on the folder, so two sessions saving into
+one folder never both take one name (:func:`save_next_episode` then takes the next one). The file gets the mode any new
 file gets (0666 less the umask: 0644 usually), so a lab can share its demonstrations.
 
 Arrays of one episode of ``T >= 1`` steps (``N`` predicates)::
@@ -34,6 +36,7 @@ Every problem is reported as a :class:`~serlfd_cli.errors.SerlfdError` naming th
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -55,6 +58,23 @@ COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-
 DEMOS_ROOT = Path(__file__).resolve().parent.parent / "demos"
 EPISODE_GLOB = "ep_*.npz"
 _EPISODE_RE = re.compile(r"^ep_(\d+)\.npz$")
+_EPISODE_NAME = re.compile(r"ep_[0-9]+\.npz")  # a plain episode file name, nothing else
+
+
+class EpisodeExists(SerlfdError):
+    """The episode file is there already (another session may have just saved it)."""
+
+
+def check_episode_name(name: str, *, path: str | Path | None = None, field: str | None = None):
+    """``name`` when it is a plain episode file name (``ep_NNN.npz``: no folder, no ``..``, no
+    other character), as a name read from a file someone else wrote must be before it becomes a
+    path; else SerlfdError naming ``path`` and ``field``."""
+    if not isinstance(name, str) or not _EPISODE_NAME.fullmatch(name):
+        raise SerlfdError(
+            f"{name!r} is not a plain episode file name (ep_NNN.npz)", path=path, field=field
+        )
+    return name
+
 
 ARRAY_FIELDS: tuple[str, ...] = TRANSITION_FIELDS
 OPTIONAL_ARRAY_FIELDS: tuple[str, ...] = ("frames",)
@@ -355,15 +375,40 @@ def current_umask() -> int:
     return mask
 
 
+@contextlib.contextmanager
+def _folder_locked(folder: Path):
+    """An exclusive ``flock`` on the folder itself (no lock file among the episodes) while the
+    block runs; where the file system has no such lock, the block runs without it."""
+    try:
+        import fcntl
+
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:
+            pass  # (no flock here: the rename below still never leaves a partial file)
+        yield
+    finally:
+        os.close(fd)  # releases the flock
+
+
 def save_trajectory(traj: Trajectory, path: str | Path, *, overwrite: bool = False) -> Path:
-    """Write ``traj`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``."""
+    """Write ``traj`` to ``path`` atomically: temp file in the same folder, fsync, ``os.replace``.
+
+    Without ``overwrite`` the name is taken exclusively: the check that it is free and the rename
+    run under the folder's lock, so of two sessions saving one name only one succeeds; the other
+    gets :class:`EpisodeExists` (and its temp file is removed)."""
     if not isinstance(traj, Trajectory):
         raise SerlfdError(f"expected a Trajectory, got {type(traj).__name__}", path=path)
     path = Path(path)
     if path.suffix != ".npz":
         raise SerlfdError("a demonstration file must end in .npz", path=path)
-    if path.exists() and not overwrite:
-        raise SerlfdError("already exists (refusing to overwrite a saved episode)", path=path)
+    if (path.exists() or path.is_symlink()) and not overwrite:
+        raise EpisodeExists("already exists (refusing to overwrite a saved episode)", path=path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     tmp = Path(tmp_name)
@@ -375,7 +420,12 @@ def save_trajectory(traj: Trajectory, path: str | Path, *, overwrite: bool = Fal
             np.savez_compressed(fh, meta=np.array(traj.meta.to_json()), **traj.arrays())
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        with _folder_locked(path.parent):
+            if (path.exists() or path.is_symlink()) and not overwrite:
+                raise EpisodeExists(
+                    "already exists (refusing to overwrite a saved episode)", path=path
+                )
+            os.replace(tmp, path)
     except BaseException:
         # Ctrl-C, a full disk or a crash before the rename: the target is untouched, the temp removed.
         tmp.unlink(missing_ok=True)
@@ -445,6 +495,19 @@ def next_episode_path(folder: str | Path) -> Path:
     existing = episode_paths(folder) if folder.is_dir() else []
     n = 1 + max((int(_EPISODE_RE.match(p.name).group(1)) for p in existing), default=-1)
     return folder / f"ep_{n:03d}.npz"
+
+
+def save_next_episode(traj: Trajectory, folder: str | Path, attempts: int = 100) -> Path:
+    """Save ``traj`` as the folder's next ``ep_NNN.npz``; when another session takes that name
+    first, the one after it (never over a saved episode)."""
+    for _ in range(attempts):
+        try:
+            return save_trajectory(traj, next_episode_path(folder))
+        except EpisodeExists:
+            continue
+    raise SerlfdError(
+        f"could not take a free episode name in {attempts} tries (another writer?)", path=folder
+    )
 
 
 def demo_folder(folder_or_domain: str | Path) -> tuple[Path, str | None]:

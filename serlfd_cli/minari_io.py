@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shlex
 import shutil
 import tempfile
 import warnings
@@ -44,6 +45,7 @@ from serlfd_cli.demos import (
     DemoMeta,
     Trajectory,
     check_against_env,
+    check_episode_name,
     demo_folder,
     episode_paths,
     load_demos,
@@ -74,13 +76,16 @@ def check_name(name: str) -> str:
     """A Minari dataset id: ``(namespace/)name-vN``."""
     from minari.dataset.minari_dataset import parse_dataset_id
 
+    bad = (
+        f"{name!r} is not a Minari dataset id: (namespace/)name-vN, e.g. serlfd/robot-push/demos-v0"
+    )
     try:
         parse_dataset_id(name)
     except (ValueError, TypeError):
-        raise SerlfdError(
-            f"{name!r} is not a Minari dataset id: (namespace/)name-vN, e.g. serlfd/robot-push/demos-v0",
-            field="--name",
-        ) from None
+        raise SerlfdError(bad, field="--name") from None
+    # The id becomes folders under the datasets root: no '.' or '..' part, no empty one.
+    if any(part in ("", ".", "..") for part in name.split("/")) or "\\" in name:
+        raise SerlfdError(bad + " (each part a plain name, no '.' or '..')", field="--name")
     return name
 
 
@@ -392,14 +397,18 @@ def import_minari(
     metadatas = list(data.storage.get_episode_metadata(indices))
     trajs, names = [], []
     for episode, metadata in zip(data.iterate_episodes(indices), metadatas, strict=True):
+        where = f"{name} episode {episode.id}"
         try:
             traj = episode_trajectory(dom, episode, metadata, env_version)
         except SerlfdError as err:
-            raise SerlfdError(
-                err.message, path=f"{name} episode {episode.id}", field=err.field
-            ) from None
+            raise SerlfdError(err.message, path=where, field=err.field) from None
         trajs.append(traj)
-        names.append(str(_plain(metadata.get(FILE_ATTR, ""))) or None)
+        # The file name comes from the dataset, which anyone may have written: a plain episode
+        # file name (ep_NNN.npz) or nothing, never a path out of --out.
+        file_name = str(_plain(metadata.get(FILE_ATTR, ""))) or None
+        if file_name is not None:
+            check_episode_name(file_name, path=where, field=FILE_ATTR)
+        names.append(file_name)
     if not trajs:
         raise SerlfdError("the dataset has no episodes", field="DATASET")
     env = make_env(dom)
@@ -420,15 +429,21 @@ def import_minari(
     if any(n is None for n in names) or len(set(names)) != len(names):
         names = [f"ep_{i:03d}.npz" for i in range(len(trajs))]
     written = [save_trajectory(t, out / n) for t, n in zip(trajs, names, strict=True)]
+    # (every name is checked above; a link planted in the folder meanwhile is replaced, never
+    # written through: save_trajectory renames a new file into place)
     exact = sum(META_ATTR in m for m in metadatas)
     return Imported(name, dom, written, sum(len(t) for t in trajs), exact)
 
 
 def describe_export(result: Exported) -> str:
+    code = (
+        f'import minari; d = minari.load_dataset("{result.dataset_id}"); '
+        "env = d.recover_environment()"
+    )
     return (
         f"wrote Minari dataset {result.dataset_id}: {result.episodes} episodes, {result.steps} steps "
-        f"-> {result.path}\nload it: MINARI_DATASETS_PATH={result.root} python -c "
-        f"\"import minari; d = minari.load_dataset('{result.dataset_id}'); env = d.recover_environment()\""
+        f"-> {result.path}\nload it: MINARI_DATASETS_PATH={shlex.quote(str(result.root))} "
+        f"python -c {shlex.quote(code)}"
     )
 
 
@@ -441,7 +456,7 @@ def describe_import(result: Imported, out: Path) -> str:
     return (
         f"imported {result.dataset_id}: {len(result.paths)} episodes, {result.steps} steps of "
         f"{result.domain} ({how}) -> {out}\ntrain on them: serlfd train --domain {result.domain} "
-        f"--demos {out}"
+        f"--demos {shlex.quote(str(out))}"
     )
 
 
