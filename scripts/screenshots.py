@@ -169,6 +169,20 @@ def _wait_line(lines: list[str], text: str, timeout: float = WAIT) -> None:
         time.sleep(0.2)
 
 
+def window_png(window: str, path: Path, timeout: float = 120) -> None:
+    """``xwd -silent -id WINDOW | convert xwd:- PATH`` without a shell: each argument is passed
+    as it is, so a folder name with spaces, quotes or ``;`` is a name, never a command."""
+    grab = subprocess.Popen(["xwd", "-silent", "-id", str(window)], stdout=subprocess.PIPE)
+    try:
+        subprocess.run(
+            ["convert", "xwd:-", f"png:{path}"], stdin=grab.stdout, check=True, timeout=timeout
+        )
+    finally:
+        grab.stdout.close()
+        if grab.wait(timeout=timeout) != 0:
+            raise subprocess.CalledProcessError(grab.returncode, "xwd")
+
+
 def gui_shot(out: Path) -> Path:
     """The pybullet window of `collect --frontend gui` after the first keys of a demonstration."""
     import threading
@@ -195,9 +209,7 @@ def gui_shot(out: Path) -> Path:
             _wait_line(lines, f"step {n:3d} | key '{key}'")
         time.sleep(5)  # let the window draw the last step
         path = out / "collect_pybullet_gui.png"
-        subprocess.run(
-            f"xwd -silent -id {window} | convert xwd:- {path}", shell=True, check=True, timeout=120
-        )
+        window_png(window, path)
         _xdotool("key", "shift+q")
         proc.wait(timeout=WAIT)
         return path

@@ -36,7 +36,7 @@ PROFILES = ("smoke", "quick", "paper")
 DIGEST_AGENT_SECTIONS = ("td3", "sac", "sql")
 # Fields added after runs were tracked, with the value that leaves behaviour as it was: at that
 # value the digest leaves them out, so those runs are still found (and skipped) by their digest.
-DIGEST_NEUTRAL = {("sac", "log_q_min"): None}
+DIGEST_NEUTRAL = {("sac", "log_q_min"): None, ("train", "precision"): "fp32"}
 RECIPES_DIR = Path(
     os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes")
 )
@@ -85,6 +85,12 @@ class TrainConfig(BaseModel):
 class TrackingConfig(BaseModel):
     """What the run writes besides its metrics."""
 
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32",
+        description="fp32, or bf16: the convolutional networks and the SE-Net run in bfloat16 "
+        "under autocast, everything else (weights, optimiser, buffers, losses) in fp32 "
+        "(serlfd_cli.precision); refused on a CPU without bf16 units.",
+    )
     model_config = ConfigDict(extra="forbid")
 
     rerun_every: int = Field(

@@ -20,6 +20,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
+from serlfd_cli.precision import check_bf16
 from serlfd_cli.variants import Variant, for_variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
@@ -198,6 +199,7 @@ def run_training(
     if resume is None:
         check_seed(seed)
         recipe = for_variant(recipe, variant, label)
+        check_bf16(recipe.train.precision, device)
     # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (SPEC section 10).
     torch.set_flush_denormal(True)
     if threads:
