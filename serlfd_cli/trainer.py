@@ -35,6 +35,7 @@ from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
 from serlfd_cli.explain.state import agent_state
 from serlfd_cli.explain.utility_cache import ReplayUtilities
+from serlfd_cli.precision import apply_precision, has_conv
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay
 from serlfd_cli.seeding import RunRNG
@@ -139,6 +140,12 @@ class Trainer:
                 predicate_names=self.predicate_names,
                 device=device,
             )
+
+        # bf16 where it pays (serlfd_cli.precision): the convolutional nets and the SE-Net
+        bf16_nets = [m for m in self.agent._nets.values() if has_conv(m)]
+        if self.explainer is not None:
+            bf16_nets.append(self.explainer.net)
+        apply_precision(tc.precision, bf16_nets, self.device)
 
         buf = (self.x_shape, self.x_dtype, n_pred, a_shape, a_dtype)
         self.replay = PrioritizedReplay(recipe.replay, *buf, rng=self.rng.np)

@@ -110,8 +110,9 @@ def claims_markdown(claims: pd.DataFrame) -> list[str]:
         diff = (
             f"{_num(r.diff, '{:+.1f}')} [{_num(r.ci_low, '{:+.1f}')}, {_num(r.ci_high, '{:+.1f}')}]"
         )
+        what = "" if r.metric == "final_score" else f" ({r.metric.replace('_', ' ')})"
         lines.append(
-            f"| {r.claim} | {domain_title(r.domain)} {r.agent.upper()}, {int(r.episodes) if not math.isnan(r.episodes) else '–'} ep. | "
+            f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {int(r.episodes) if not math.isnan(r.episodes) else '–'} ep. | "
             f"{label_a} − {label_b} | {paper} | {ours} | {r.n_a} v {r.n_b} | {diff} | "
             f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md) |"
         )

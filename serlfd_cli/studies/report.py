@@ -42,6 +42,7 @@ CLAIM_COLUMNS = [
     "p",
     "verdict",
     "study",
+    "metric",
     "seeds",
     "mean_a",
     "mean_b",
@@ -106,63 +107,81 @@ def arm_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def last_means(runs: pd.DataFrame, metric: str, window: int = 100) -> dict[int, float]:
+    """seed -> the mean of ``metric`` over the run's last ``window`` episodes."""
+    out = {}
+    for seed, run in runs.groupby("seed"):
+        if metric in run:
+            last = run[run.episode > run.episode.max() - window][metric]
+            if last.notna().any():
+                out[int(seed)] = float(last.mean())
+    return out
+
+
 def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
+    """Every comparison on every panel both arms ran, on their common seeds (and the unseen ones
+    alone): the final score, and each diagnostic the comparison names with its margin."""
     rows = []
+    rule = study.rule
     for comparison in study.comparisons:
         seed_sets = [("planned", comparison.seeds)]
         if study.unseen_seeds and comparison.seeds is None:
             seed_sets.append(("unseen", study.unseen_seeds))
+        checks = [("final_score", comparison.margin), *comparison.metrics.items()]
         for panel in study.comparison_panels(comparison):
             domain, _, agent = panel.partition("/")
             here = df[(df.domain == domain) & (df.agent == agent)]
-            common = sorted(
-                set(study.arm_seeds(study.arm(comparison.a), panel))
-                & set(study.arm_seeds(study.arm(comparison.b), panel)),
-                key=study.arm_seeds(study.arm(comparison.a), panel).index,
-            )
+            seeds_a = study.arm_seeds(study.arm(comparison.a), panel)
+            common = [s for s in seeds_a if s in study.arm_seeds(study.arm(comparison.b), panel)]
             for which, only in seed_sets:
                 only = common if only is None else only
-                which = "planned" if comparison.seeds is None and which == "planned" else which
-                sides = []
-                for label in (comparison.a, comparison.b):
-                    runs = here[here.variant == label]
-                    if only is not None:
-                        runs = runs[runs.seed.isin(only)]
-                    sides.append(final_scores(runs))
-                (ep_a, a), (ep_b, b) = sides
-                result = stats.compare(
-                    np.array(list(a.values())), np.array(list(b.values())), study.rule
-                )
-                rows.append(
-                    {
-                        "claim": comparison.claim if which == "planned" else None,
-                        "domain": domain,
-                        "agent": agent,
-                        "arm_a": comparison.a,
-                        "arm_b": comparison.b,
-                        "seeds": " ".join(map(str, only)),
-                        "seed_set": which,
-                        "n_a": result.n_a,
-                        "n_b": result.n_b,
-                        "episodes": min(ep_a, ep_b) if a and b else None,
-                        "mean_a": float(np.mean(list(a.values()))) if a else math.nan,
-                        "mean_b": float(np.mean(list(b.values()))) if b else math.nan,
-                        "diff": result.diff,
-                        "ci_low": result.ci_low,
-                        "ci_high": result.ci_high,
-                        "p": result.p(study.rule),
-                        "p_welch": result.p_welch,
-                        "p_permutation": result.p_permutation,
-                        "p_improvement": result.p_improvement,
-                        "pi_low": result.pi_low,
-                        "pi_high": result.pi_high,
-                        "verdict": result.verdict,
-                        "test": f"{study.rule.test} {1 - study.rule.level:.0%}, n>={study.rule.min_seeds}, "
-                        f"min effect {study.rule.min_effect:g}",
-                        "paper_a": study.paper.get(panel, {}).get(comparison.a, math.nan),
-                        "paper_b": study.paper.get(panel, {}).get(comparison.b, math.nan),
-                    }
-                )
+                for metric, margin in checks:
+                    sides = []
+                    for label in (comparison.a, comparison.b):
+                        runs = here[(here.variant == label) & here.seed.isin(only)]
+                        episode, scores = final_scores(runs)
+                        if metric != "final_score":
+                            scores = last_means(runs, metric)
+                        sides.append((episode, scores))
+                    (ep_a, a), (ep_b, b) = sides
+                    result = stats.compare(
+                        np.array(list(a.values())), np.array(list(b.values())), rule, margin
+                    )
+                    test = f"{rule.test} {1 - rule.level:.0%}, n>={rule.min_seeds}, " + (
+                        f"min effect {rule.min_effect:g}"
+                        if margin is None
+                        else f"non-inferiority margin {margin:g}"
+                    )
+                    rows.append(
+                        {
+                            "claim": comparison.claim if which == "planned" else None,
+                            "domain": domain,
+                            "agent": agent,
+                            "arm_a": comparison.a,
+                            "arm_b": comparison.b,
+                            "metric": metric,
+                            "seeds": " ".join(map(str, only)),
+                            "seed_set": which,
+                            "n_a": result.n_a,
+                            "n_b": result.n_b,
+                            "episodes": min(ep_a, ep_b) if a and b else None,
+                            "mean_a": float(np.mean(list(a.values()))) if a else math.nan,
+                            "mean_b": float(np.mean(list(b.values()))) if b else math.nan,
+                            "diff": result.diff,
+                            "ci_low": result.ci_low,
+                            "ci_high": result.ci_high,
+                            "p": result.p(rule),
+                            "p_welch": result.p_welch,
+                            "p_permutation": result.p_permutation,
+                            "p_improvement": result.p_improvement,
+                            "pi_low": result.pi_low,
+                            "pi_high": result.pi_high,
+                            "verdict": result.verdict,
+                            "test": test,
+                            "paper_a": study.paper.get(panel, {}).get(comparison.a, math.nan),
+                            "paper_b": study.paper.get(panel, {}).get(comparison.b, math.nan),
+                        }
+                    )
     return pd.DataFrame(rows)
 
 
@@ -239,6 +258,16 @@ def _p(value) -> str:
     return "–" if value is None or math.isnan(value) else f"{value:.3f}"
 
 
+def _claim(value) -> str:
+    """A comparison's claim for a table: the paper's number, a tag such as ``precision``, or
+    ``control``."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "control"
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
 def _percent(value: float) -> str:
     return "–" if math.isnan(value) else f"{value:.0%}"
 
@@ -288,15 +317,11 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
             "",
             "## Comparisons",
             "",
-            "| claim | panel | a − b | seeds | n | difference [Welch 95% CI] | p (Welch) | p (perm.) | P(a > b) [95% CI] | verdict |",
-            "|---|---|---|---|--:|--:|--:|--:|--:|---|",
+            "| claim | panel | a − b | of | seeds | n | difference [Welch 95% CI] | p (Welch) | p (perm.) | P(a > b) [95% CI] | verdict |",
+            "|---|---|---|---|---|--:|--:|--:|--:|--:|---|",
         ]
         for r in comps.itertuples(index=False):
-            claim = (
-                "control"
-                if r.claim is None or (isinstance(r.claim, float) and math.isnan(r.claim))
-                else str(int(r.claim))
-            )
+            claim = _claim(r.claim)
             diff = f"{_signed(r.diff)} [{_signed(r.ci_low)}, {_signed(r.ci_high)}]"
             pi = (
                 "–"
@@ -305,7 +330,7 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
             )
             lines.append(
                 f"| {claim} | {domain_title(r.domain)} {r.agent.upper()} | `{r.arm_a}` − `{r.arm_b}` | "
-                f"{r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_permutation)} | "
+                f"{r.metric.replace('_', ' ')} | {r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_permutation)} | "
                 f"{pi} | **{r.verdict}** |"
             )
     if screen is not None and len(screen):
@@ -448,7 +473,7 @@ def write_claims(results: Path = Path("results")) -> Path:
         frames.append(comps)
     table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CLAIM_COLUMNS)
     if len(table):
-        table["claim"] = table.claim.astype(int)
+        table["claim"] = table.claim.map(_claim)
     path = Path(results) / "claims.csv"
     table[CLAIM_COLUMNS].to_csv(path, index=False, float_format="%.4f")
     return path

@@ -121,12 +121,24 @@ class Comparison(BaseModel):
 
     a: str
     b: str
-    claim: int | None = Field(
+    claim: int | str | None = Field(
         -1,
-        description="The paper's claim it tests (1-5); null for a control; default: the study's.",
+        description="The paper's claim it tests (1-5), or a tag of a claim of ours (precision); "
+        "null for a control; default: the study's.",
     )
     panels: list[str] | None = None
     seeds: list[int] | None = Field(None, description="Only these seeds of both arms.")
+    margin: float | None = Field(
+        None,
+        ge=0,
+        description="A non-inferiority comparison: a holds when the interval of a - b lies above "
+        "-margin, fails when it lies below -margin; the score's margin in points.",
+    )
+    metrics: dict[str, float] = Field(
+        default_factory=dict,
+        description="Non-inferiority of diagnostics too: metric -> margin, each metric's mean "
+        "over a run's last 100 episodes compared as the score is.",
+    )
 
 
 class Screen(BaseModel):

@@ -143,9 +143,25 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> tuple[float, flo
     return float(point["ab"]), low, high
 
 
-def verdict(rule: Rule, n_a: int, n_b: int, low: float, high: float, p: float, diff: float) -> str:
-    """``holds``, ``fails`` or ``undecided`` by ``rule`` (see ``Rule``)."""
+def verdict(
+    rule: Rule,
+    n_a: int,
+    n_b: int,
+    low: float,
+    high: float,
+    p: float,
+    diff: float,
+    margin: float | None = None,
+) -> str:
+    """``holds``, ``fails`` or ``undecided`` by ``rule`` (see ``Rule``); with a non-inferiority
+    ``margin``: holds when the interval lies above ``-margin``, fails when below it."""
     if min(n_a, n_b) < rule.min_seeds or math.isnan(diff):
+        return "undecided"
+    if margin is not None:
+        if not math.isnan(low) and low > -margin:
+            return "holds"
+        if not math.isnan(high) and high < -margin:
+            return "fails"
         return "undecided"
     if rule.test == "welch":
         significant = not math.isnan(low) and low > 0
@@ -158,7 +174,9 @@ def verdict(rule: Rule, n_a: int, n_b: int, low: float, high: float, p: float, d
     return "undecided"
 
 
-def compare(a: np.ndarray, b: np.ndarray, rule: Rule) -> ComparisonStats:
+def compare(
+    a: np.ndarray, b: np.ndarray, rule: Rule, margin: float | None = None
+) -> ComparisonStats:
     a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
     diff = float(a.mean() - b.mean()) if a.size and b.size else math.nan
     low, high, p_welch = welch(a, b, rule.level)
@@ -176,5 +194,5 @@ def compare(a: np.ndarray, b: np.ndarray, rule: Rule) -> ComparisonStats:
         pi,
         pi_low,
         pi_high,
-        verdict(rule, a.size, b.size, low, high, p, diff),
+        verdict(rule, a.size, b.size, low, high, p, diff, margin),
     )

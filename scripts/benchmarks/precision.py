@@ -1,0 +1,129 @@
+"""fp32 against bf16 (``train.precision``), side by side in one process, interleaved.
+
+For each case (domain, agent, variant, replay rows) two trainers are built from the same recipe
+and seed, one per precision, set up, and their replays filled to ``rows`` (copies of their own
+rows, ``serlfd_cli.estimate.grow_replay``). Then ``rounds`` times: one training episode of the
+fp32 trainer, one of the bf16 trainer, each timed per env step (its agent updates and SE-Net
+updates included). The line gives each one's best and median seconds per step and the ratio of
+env steps per second, bf16 over fp32 (medians). One torch thread, as a worker of the grid runs.
+
+    python scripts/benchmarks/precision.py            # every case, 5 rounds
+    python scripts/benchmarks/precision.py --quick    # 2 rounds, for a check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass
+
+import torch
+
+from serlfd_cli.estimate import grow_replay
+from serlfd_cli.recipes import load_recipe, recipe_path
+from serlfd_cli.trainer import Trainer
+from serlfd_cli.variants import get_variant
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    domain: str
+    agent: str
+    variant: str
+    rows: int  # replay rows when timed
+    target: float | None = None  # the bf16 / fp32 steps-per-second ratio aimed at
+
+
+CASES = (
+    Case("TD3fD", "robot-push-simple", "td3", "rlfd", 5_000),
+    Case("TD3fD+SE (early)", "robot-push-simple", "td3", "se-rfree", 5_000),
+    Case("TD3fD+SE (51,200 rows)", "robot-push-simple", "td3", "se-rfree", 51_200, 1.25),
+    Case("SACfD+SE", "robot-push-simple", "sac", "se-rfree", 5_000),
+    Case("SQLfD+SE on Pacman", "pacman", "sql", "se", 5_000, 2.0),
+)
+EPISODE_STEPS = 60  # Pacman's long episodes are cut to this while timing
+
+
+def trainer_for(case: Case, precision: str, tmp: str) -> Trainer:
+    overrides = [
+        f"train.precision={precision}",
+        "train.initial_random_steps=300",
+        "train.pretrain_steps=0",
+        "tracking.rerun_every=0",
+    ]
+    if case.domain == "pacman":
+        overrides.append(f"train.max_episode_steps={EPISODE_STEPS}")
+    recipe = load_recipe(recipe_path(case.domain, case.agent), "quick", overrides)
+    trainer = Trainer(recipe, get_variant(case.variant), seed=0, run_dir=f"{tmp}/{precision}")
+    trainer.setup()
+    grow_replay(trainer.replay, case.rows)
+    return trainer
+
+
+def time_episode(trainer: Trainer) -> float:
+    steps0, t0 = trainer.env_steps, time.perf_counter()
+    trainer.train_episode()
+    return (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
+
+
+def measure(case: Case, rounds: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        trainers = {p: trainer_for(case, p, tmp) for p in ("fp32", "bf16")}
+        for trainer in trainers.values():  # one untimed episode each: caches and allocators warm
+            time_episode(trainer)
+        times: dict[str, list[float]] = {"fp32": [], "bf16": []}
+        for _ in range(rounds):
+            for precision, trainer in trainers.items():
+                times[precision].append(time_episode(trainer))
+    median = {p: statistics.median(t) for p, t in times.items()}
+    ratio = median["fp32"] / median["bf16"]
+    return {
+        "case": case.name,
+        "rows": case.rows,
+        "fp32_ms_per_step": median["fp32"] * 1e3,
+        "bf16_ms_per_step": median["bf16"] * 1e3,
+        "fp32_best_ms": min(times["fp32"]) * 1e3,
+        "bf16_best_ms": min(times["bf16"]) * 1e3,
+        "steps_per_s_ratio": ratio,
+        "target": case.target,
+        "verdict": None if case.target is None else ("ok" if ratio >= case.target else "FAIL"),
+    }
+
+
+def line(row: dict) -> str:
+    aim = "" if row["target"] is None else f" (target >= {row['target']:.2f}x: {row['verdict']})"
+    return (
+        f"{row['case']:24s} {row['rows']:>7,} rows: fp32 {row['fp32_ms_per_step']:6.1f} ms/step, "
+        f"bf16 {row['bf16_ms_per_step']:6.1f} ms/step: bf16 runs {row['steps_per_s_ratio']:.2f}x "
+        f"the env steps per second of fp32{aim}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--quick", action="store_true", help="2 rounds")
+    parser.add_argument("--only", default=None, help="cases whose name contains this")
+    parser.add_argument("--json", default=None, help="write the rows here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    rounds = 2 if args.quick else args.rounds
+    rows = []
+    print("bf16 against fp32, one thread, interleaved episodes (median seconds per env step):")
+    for case in CASES:
+        if args.only and args.only not in case.name:
+            continue
+        rows.append(measure(case, rounds))
+        print("  " + line(rows[-1]), flush=True)
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(rows, handle, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""``train.precision: bf16``: bfloat16 matmuls and convolutions where they pay, fp32 elsewhere.
+
+Under ``bf16`` a chosen network runs its forward pass (and so its backward) inside
+``torch.autocast(device, dtype=torch.bfloat16)``; its output is cast back to float32 at once,
+so everything computed from it stays fp32: TD targets and losses, log q (SAC's density, SQL's
+softmax of Q / alpha), the SE-Net's utilities, h and the discriminator's logit, the priorities.
+Master weights, Adam's moments, the replay buffers and every target network's weights stay
+fp32; the optimisers step in fp32. Convolutional networks also take channels-last inputs and
+weights, where oneDNN's bf16 kernels are fastest.
+
+Which networks, chosen from measurements on this machine (one thread, an Adam update, best of
+4; ``make bench`` has the side-by-side line):
+
+| network | rows | bf16 / fp32 time | chosen |
+|---|---|---|---|
+| [400, 300] MLP (TD3 and SAC actor and critics) | 64 | 1.06 (slower) | no |
+| [400, 300] MLP (the SE-Net over an update's window states) | 128 to 640 | 0.85 to 0.55 | yes |
+| Pacman CNN, channels-last (SQL's Q-network, the SE-Net) | 64 to 256 | 0.37 to 0.25 | yes |
+
+``fp32`` (the default) changes nothing: no hook is installed and every number is bit-identical.
+bf16 is emulated, and slower, on a CPU without bf16 units (AVX512-BF16 or AMX): such a run is
+refused before it trains (``check_bf16``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from serlfd_cli.errors import SerlfdError
+
+PRECISIONS = ("fp32", "bf16")
+BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
+# A test (or a user checking the guard) can pretend to be another CPU: a space-separated list
+# of /proc/cpuinfo flags.
+CPU_FLAGS_ENV = "SERLFD_CPU_FLAGS"
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags (``/proc/cpuinfo``), or ``$SERLFD_CPU_FLAGS`` when set."""
+    forced = os.environ.get(CPU_FLAGS_ENV)
+    if forced is not None:
+        return set(forced.split())
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.partition(":")[2].split())
+    return set()
+
+
+def check_bf16(precision: str, device: str | torch.device) -> None:
+    """One line and exit 2 when ``bf16`` would be emulated: a CPU without bf16 units, or a
+    CUDA device without bf16 support."""
+    if precision != "bf16":
+        return
+    kind = torch.device(device).type
+    if kind == "cuda":
+        if not torch.cuda.is_bf16_supported():
+            raise SerlfdError(
+                "this CUDA device has no bfloat16 support; use train.precision=fp32",
+                field="train.precision",
+            )
+        return
+    if not set(BF16_CPU_FLAGS) & cpu_flags():
+        raise SerlfdError(
+            "this CPU has no bfloat16 units (neither avx512_bf16 nor amx_bf16 in /proc/cpuinfo): "
+            "bf16 would be emulated and slower than fp32; use train.precision=fp32",
+            field="train.precision",
+        )
+
+
+def _to_fp32(out):
+    if isinstance(out, torch.Tensor):
+        return out.float() if out.is_floating_point() else out
+    if isinstance(out, tuple):
+        return tuple(_to_fp32(o) for o in out)
+    if isinstance(out, list):
+        return [_to_fp32(o) for o in out]
+    return out
+
+
+def _channels_last(arg):
+    """A 4-d input (frames) in channels-last order; uint8 frames stay uint8 (a one-byte pass),
+    and the encoder's own float conversion keeps the order (``ImageEncoder``, ``SENet``)."""
+    if isinstance(arg, torch.Tensor) and arg.ndim == 4:
+        return arg.contiguous(memory_format=torch.channels_last)
+    return arg
+
+
+def in_bf16(module: nn.Module, device: str | torch.device) -> nn.Module:
+    """Run ``module``'s forward under bf16 autocast and hand back fp32 (see the module
+    docstring); a network with convolutions also goes channels-last. Returns ``module``.
+
+    Forward hooks, not a wrapper: the module keeps its attributes and its state-dict keys, and a
+    ``deepcopy`` (a target network) carries the hooks with it."""
+    kind = torch.device(device).type
+    convolutional = has_conv(module)
+    if convolutional:
+        module.to(memory_format=torch.channels_last)
+    stack: list = []
+
+    def enter(mod, args):
+        context = torch.autocast(kind, dtype=torch.bfloat16)
+        context.__enter__()
+        stack.append(context)
+        if convolutional:
+            return tuple(_channels_last(a) for a in args)
+        return None
+
+    def leave(mod, args, out):
+        stack.pop().__exit__(None, None, None)
+        return _to_fp32(out)
+
+    module.register_forward_pre_hook(enter)
+    module.register_forward_hook(leave, always_call=True)
+    return module
+
+
+def has_conv(module: nn.Module) -> bool:
+    return any(isinstance(m, nn.Conv2d) for m in module.modules())
+
+
+def apply_precision(precision: str, modules: Iterable[nn.Module], device) -> None:
+    """``in_bf16`` on each of ``modules`` under ``bf16``; nothing under ``fp32``."""
+    if precision == "fp32":
+        return
+    for module in modules:
+        in_bf16(module, device)

@@ -1,0 +1,30 @@
+# Issue 24, item 5: claim 5, a discrete domain. Written 2026-12-18 before any Pacman run past a
+# smoke test. Measured first (this machine, one thread): a uniformly random policy's episodes
+# last 66.7 steps on average (median 50, 90th percentile 144, 100 episodes, 1 success); SQLfD+SE
+# takes about 90 ms an env step in fp32 on an idle core and about half that in bf16
+# (scripts/benchmarks/precision.py). 300 episodes of ~70 to 150 steps are then 0.5 to 1.1 hours
+# a run in fp32 and about half in bf16. The runs use bf16 only if bf16-equivalence holds on
+# Pacman; otherwise this file is changed to fp32 before its first run, and says so.
+name: claim5-pacman
+claim: 5
+question: >-
+  Does SQLfD+SE beat SQLfD on Pacman (the paper's discrete domain), with the r-free logit and
+  with the paper's, at 300 episodes?
+written: "2026-12-18"
+profile: quick
+episodes: 300
+seeds: [777, 92, 450]
+panels: [pacman/sql]
+arms:
+  - {label: rlfd-bf16, variant: rlfd, set: [train.precision=bf16], about: "SQLfD, bf16"}
+  - {label: se-rfree-bf16, variant: se-rfree, set: [train.precision=bf16], about: "SQLfD+SE (r-free logit), bf16"}
+  - {label: se-bf16, variant: se, set: [train.precision=bf16], about: "SQLfD+SE (paper logit), bf16"}
+comparisons:
+  - {a: se-rfree-bf16, b: rlfd-bf16}
+  - {a: se-bf16, b: rlfd-bf16}
+rule:
+  statistic: final_score    # Pacman's score: 1 for a success (every ghost eaten while scared), else 0
+  test: welch
+  level: 0.05
+  min_seeds: 3
+  min_effect: 0.1           # a tenth more successes over the last 100 episodes
