@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -16,8 +18,31 @@ from serlfd_cli.completion import (
     complete_variant,
     complete_variants,
 )
-from serlfd_cli.envs.registry import domain_help
+from serlfd_cli.envs.registry import DOMAINS, default_agent, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
+
+DEFAULT_PROFILE = "quick"  # train's and ablate's: a 2-core CPU budget (paper: the paper's)
+PROFILE_HELP = (
+    "Recipe profile: smoke (seconds, a check that it runs), quick (the default: a 2-core CPU "
+    "budget) or paper (the paper's budget)."
+)
+NAMES_WIDTH = 24  # the help's option column: the names, and the value's kind where it fits
+
+
+def _domains_help() -> str:
+    """The --domain help: every registered name, and the short names `serlfd runs` shows."""
+    return f"Domain: {domain_names_help()}."
+
+
+def _agents_help() -> str:
+    """The --agent help: the agents and each domain's own (what runs when none is given)."""
+    own: dict[str, list[str]] = {}
+    for name in DOMAINS:
+        with contextlib.suppress(SerlfdError):  # a user's domain no agent fits
+            own.setdefault(default_agent(name), []).append(name)
+    defaults = "; ".join(f"{agent} for {one_of(names)}" for agent, names in own.items())
+    return f"Agent: {agent_help()}, one that fits the domain's actions. Default: {defaults}."
+
 
 app = typer.Typer(
     name="serlfd",
@@ -48,13 +73,14 @@ _register()
 def train(
     domain: str = typer.Option(
         None,
-        help=f"Domain: {domain_help()}.",
+        help=_domains_help() + " Default with --recipe: the recipe's.",
         autocompletion=complete_domain,
     ),
-    agent: str = typer.Option(
-        "td3",
-        help=f"Agent: {agent_help()}, one that fits the domain's actions.",
+    agent: str | None = typer.Option(
+        None,
+        help=_agents_help(),
         autocompletion=complete_agent,
+        show_default=False,
     ),
     variant: str = typer.Option(
         "se",
@@ -63,16 +89,18 @@ def train(
     ),
     seed: int = typer.Option(777, help="Seed of the run's one generator."),
     profile: str = typer.Option(
-        "paper",
-        help="Recipe profile: smoke (seconds), quick or paper.",
-        autocompletion=complete_profile,
+        DEFAULT_PROFILE, help=PROFILE_HELP, autocompletion=complete_profile
     ),
     episodes: int | None = typer.Option(None, help="Override train.episodes."),
     recipe: Path | None = typer.Option(
         None, help="Recipe YAML (default: recipes/<domain>_<agent>.yaml)."
     ),
     set_: list[str] = typer.Option(
-        [], "--set", help="Override a recipe field: --set train.batch_size=128 (repeatable)."
+        [],
+        "--set",
+        metavar="<key=value>",
+        help="Override a recipe field: --set train.batch_size=128 (repeatable).",
+        show_default=False,
     ),
     device: str = typer.Option("cpu", help="Torch device: cpu, cuda or cuda:N."),
     threads: int | None = typer.Option(None, help="Torch CPU threads (default: torch's choice)."),
@@ -98,7 +126,10 @@ def train(
         help="Folder of demonstrations (default: demos/<domain>), e.g. one written by import-demos.",
     ),
 ) -> None:
-    """Train one seed of one variant (Algorithm 1) with a live progress bar."""
+    """Train one seed of one variant (Algorithm 1) with a live progress bar.
+
+    Recipe: recipes/<domain>_<agent>.yaml (or --recipe), then its profile, then every --set."""
+    from serlfd_cli.envs import domain_name
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.variants import get_variant
@@ -108,14 +139,16 @@ def train(
         with sigterm_as_interrupt():
             run_training(None, None, seed, profile, results, resume=resume, **common)
         return
-    if domain is None:
-        raise SerlfdError("give --domain (or --resume RUN)", field="--domain")
+    if domain is None and recipe is None:
+        raise SerlfdError("give --domain (or --recipe FILE, or --resume RUN)", field="--domain")
+    domain = None if domain is None else domain_name(domain, "--domain")
     path = recipe if recipe is not None else recipe_path(domain, agent)
     overrides = list(set_) + ([f"train.episodes={episodes}"] if episodes is not None else [])
     loaded = load_recipe(path, profile=profile, overrides=overrides)
-    if recipe is not None and (loaded.domain != domain or loaded.agent != agent):
+    wanted = (domain or loaded.domain, agent or loaded.agent)
+    if recipe is not None and (loaded.domain, loaded.agent) != wanted:
         raise SerlfdError(
-            f"recipe is for {loaded.domain}/{loaded.agent}, not {domain}/{agent}",
+            f"recipe is for {loaded.domain}/{loaded.agent}, not {'/'.join(wanted)}",
             path=path,
             field="domain",
         )
@@ -209,8 +242,10 @@ _register_studies()
 
 @app.command()
 def ablate(
-    domain: str = typer.Option(..., help="Domain short name.", autocompletion=complete_domain),
-    agent: str = typer.Option("td3", help=f"Agent: {agent_help()}.", autocompletion=complete_agent),
+    domain: str = typer.Option(..., help=_domains_help(), autocompletion=complete_domain),
+    agent: str | None = typer.Option(
+        None, help=_agents_help(), autocompletion=complete_agent, show_default=False
+    ),
     variants: str = typer.Option(
         "all",
         help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl).",
@@ -218,7 +253,7 @@ def ablate(
     ),
     seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),
     profile: str = typer.Option(
-        "quick", help="Recipe profile: smoke, quick or paper.", autocompletion=complete_profile
+        DEFAULT_PROFILE, help=PROFILE_HELP, autocompletion=complete_profile
     ),
     workers: int | None = typer.Option(
         None, help="Parallel runs (default: one per core; torch threads = cores / workers)."
@@ -233,7 +268,11 @@ def ablate(
         help="MLflow tracking URI (default: MLFLOW_TRACKING_URI, else sqlite:///<results>/mlflow.db).",
     ),
     set_: list[str] = typer.Option(
-        [], "--set", help="Override a recipe field for every run of the grid (repeatable)."
+        [],
+        "--set",
+        metavar="<key=value>",
+        help="Override a recipe field for every run of the grid (repeatable).",
+        show_default=False,
     ),
     device: str = typer.Option("cpu", help="Torch device for every run."),
     label: str | None = typer.Option(
@@ -254,8 +293,11 @@ def ablate(
     from rich.console import Console
 
     from serlfd_cli.ablate import ablate as run_grid
+    from serlfd_cli.envs import domain_name
     from serlfd_cli.progress import GridProgress
 
+    domain = domain_name(domain, "--domain")
+    agent = default_agent(domain) if agent is None else agent
     console = Console(stderr=True)
     reporter = GridProgress(console, title=f"{domain}/{agent}", every=progress_every)
     out = run_grid(
@@ -280,8 +322,103 @@ def ablate(
     )
 
 
+def _options_panel(*, name, params, ctx, markup_mode, console) -> None:
+    """typer's options panel, laid out to read at 80 columns: each option's names (its
+    ``--no-`` form on a line of its own) and the kind of value it takes (none for a flag) in a
+    narrow column, the help and the default in the rest, nothing cut."""
+    from rich.panel import Panel
+    from rich.table import Table
+    from rich.text import Text
+    from typer import rich_utils as ru
+    from typer.core import TyperArgument
+
+    if not params:
+        return
+    table = Table(show_header=False, box=None, expand=True, padding=(0, 1), pad_edge=False)
+    required = any(param.required for param in params)
+    if required:
+        table.add_column(no_wrap=True, width=1)
+    table.add_column(no_wrap=True, max_width=NAMES_WIDTH)
+    table.add_column(ratio=1, overflow="fold")
+    for param in params:
+        if isinstance(param, TyperArgument):
+            names = param.display_name_raw + ("..." if param.nargs != 1 else "")
+            kind = "" if param.nargs != 1 else param.display_type_rich(ctx=ctx) or ""
+        else:
+            longs = [o for o in param.opts if o.startswith("--")]
+            names = ", ".join(longs + [o for o in param.opts if o not in longs])
+            flag = getattr(param, "is_flag", False)
+            kind = "" if flag else param.display_type_rich(ctx=ctx) or ""
+        kind = kind.replace(" range>", ">")  # <int range> [x>=1]: the range says it
+        limits = param._get_number_range_help_str()
+        kind += f" [{limits}]" if limits else ""
+        kind = kind.strip()
+        text = ru.highlighter(Text(names))
+        if kind:
+            gap = " " if len(names) + 1 + len(kind) <= NAMES_WIDTH else "\n  "
+            text.append(gap + kind, style=ru.STYLE_TYPES)
+        for negative in getattr(param, "secondary_opts", ()):
+            text.append("\n")
+            text.append_text(ru.negative_highlighter(Text(negative)))
+        help_ = ru._get_parameter_help(param=param, ctx=ctx, markup_mode=markup_mode)
+        parts = list(getattr(help_, "renderables", ()))
+        if parts and all(isinstance(part, Text) for part in parts):
+            help_ = Text(" ").join(parts)  # the default right after the help, not in a column
+            help_.overflow = "fold"  # a long path breaks, never ends in "…"
+        row = [text, help_]
+        if required:
+            mark = ru.REQUIRED_SHORT_STRING if param.required else ""
+            row.insert(0, Text(mark, style=ru.STYLE_REQUIRED_SHORT))
+        table.add_row(*row)
+    console.print(
+        Panel(
+            table,
+            border_style=ru.STYLE_OPTIONS_PANEL_BORDER,
+            title=name,
+            title_align=ru.ALIGN_OPTIONS_PANEL,
+        )
+    )
+
+
+def _paragraphs(paragraphs: list[str], markup_mode) -> str:
+    """A command's help after its first line: each paragraph's lines joined into one (typer
+    keeps the docstring's line breaks there, which a narrow terminal then breaks again); a
+    ``\\b`` paragraph (the collector's key table) stays as it is written."""
+    joined = [p if p.startswith("\b") else " ".join(p.split()) for p in paragraphs]
+    return "\n\n".join(joined)
+
+
+def _compact_help() -> None:
+    """Every command's --help uses ``_options_panel`` and ``_paragraphs``; installed on the
+    first help shown, so that a command (or a TAB press of the shell completion) that shows
+    none never imports typer's rich help."""
+    from typer import core
+
+    def installed(original):
+        def format_help(self, ctx, formatter):
+            from typer import rich_utils
+
+            rich_utils._print_options_panel = _options_panel
+            rich_utils._fix_linebreaks = _paragraphs
+            return original(self, ctx, formatter)
+
+        return format_help
+
+    for cls in (core.TyperCommand, core.TyperGroup):
+        if not getattr(cls.format_help, "_serlfd", False):
+            cls.format_help = installed(cls.format_help)
+            cls.format_help._serlfd = True
+
+
+_compact_help()
+
+
 def main() -> None:
-    """Entry point: bad input becomes one line on stderr and exit code 2, never a traceback."""
+    """Entry point: bad input becomes one line on stderr and exit code 2, never a traceback.
+
+    A bare ``serlfd`` (or ``serlfd plot``) prints its help and exits 0; MLflow's INFO lines
+    (creating a store's tables) stay off the terminal unless MLFLOW_LOGGING_LEVEL asks for them."""
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # read when mlflow is imported
     try:
         app(standalone_mode=False)
     except SerlfdError as err:
@@ -296,6 +433,8 @@ def main() -> None:
         typer.echo("aborted", err=True)
         sys.exit(1)
     except typer.TyperException as exc:  # usage errors (typer 0.29 vendors click): one line, exit 2
+        if type(exc).__name__ == "NoArgsIsHelpError":  # the help is printed: nothing went wrong
+            sys.exit(0)
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         typer.echo(f"error: {one_line(message)}", err=True)
         sys.exit(getattr(exc, "exit_code", 2))

@@ -12,6 +12,7 @@ the keys of the key map below.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import select
@@ -35,19 +36,19 @@ from serlfd_cli.demos import (
     is_robot,
     save_next_episode,
 )
-from serlfd_cli.envs.registry import DOMAINS, DomainSpec, domain_spec
+from serlfd_cli.envs.registry import DOMAINS, DomainSpec, domain_names_help, domain_spec
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.views import VIEWS, LineView, View
 
 KEYMAP_HELP = """\
 \b
 Keys (one key is one move):
-  robot   w / s   away from / towards the robot (+x / -x: up / down the map)
-          a / d   to the robot's left / right (+y / -y: left / right on the map)
+  robot   w / s   away from / towards the robot (+x / -x, map up / down)
+          a / d   to the robot's left / right (+y / -y, map left / right)
           r / f   raise / lower the gripper
           q / e   turn the gripper left / right (+yaw / -yaw)
   Pacman  w / s / a / d   up / down / left / right;   space   wait one step
-  The arrow keys move like w / s / a / d (in the terminal and the pybullet window).
+  The arrow keys work as w / s / a / d, here and in the pybullet window.
 \b
 Session keys:
   n        save this episode and start the next one
@@ -65,12 +66,9 @@ FRONTENDS = ("terminal", "gui")
 
 
 def collected_domain(domain: str) -> DomainSpec:
-    """The registry's entry for a domain given by short name or env id; unknown -> SerlfdError."""
-    try:
-        return domain_spec(domain)
-    except SerlfdError:
-        known = ", ".join(DOMAINS)
-        raise SerlfdError(f"unknown domain {domain!r} (known: {known})", field="--domain") from None
+    """The registry's entry for any name of a domain (its name, short name or env id); unknown
+    -> SerlfdError, worded as every command words it."""
+    return domain_spec(domain, "--domain")
 
 
 def action_keymap(domain: str) -> dict[str, Any]:
@@ -79,7 +77,7 @@ def action_keymap(domain: str) -> dict[str, Any]:
 
 
 def check_domain(domain: str) -> str:
-    """The short name of a domain given by short name or env id; unknown -> SerlfdError."""
+    """The name of a domain given by any of its names; unknown -> SerlfdError."""
     return collected_domain(domain).name
 
 
@@ -724,7 +722,7 @@ def _check_rerun(rerun_url: str | None) -> None:
 
 def collect_demos(
     domain: str = typer.Option(
-        ..., "--domain", "-d", help=f"What to demonstrate: {', '.join(DOMAINS)}."
+        ..., "--domain", "-d", help=f"What to demonstrate: {domain_names_help()}."
     ),
     out: Path = typer.Option(
         None,
@@ -852,13 +850,17 @@ def check_demos(
     if not targets:
         raise SerlfdError("no demonstration folders found", path=DEMOS_ROOT)
     for target in targets:
+        if not target.endswith(".npz") and not Path(target).exists():
+            with contextlib.suppress(SerlfdError):  # a domain by any of its names
+                target = domain_spec(target).name
         if target.endswith(".npz"):
             trajs = [load_trajectory(target)]
         else:
             trajs = load_demos(target)
         lengths = [len(t) for t in trajs]
         wins = sum(t.success for t in trajs)
+        n = len(trajs)
         print(
-            f"{target}: {len(trajs)} episodes of {trajs[0].domain}, mean length "
+            f"{target}: {n} episode{'s' if n != 1 else ''} of {trajs[0].domain}, mean length "
             f"{np.mean(lengths):.1f} (min {min(lengths)}, max {max(lengths)}), {wins} successful"
         )

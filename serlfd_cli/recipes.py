@@ -1,17 +1,21 @@
 """Recipes: one YAML per (domain, agent) holding the paper's settings, validated on load.
 
 A recipe file has the sections of :class:`Recipe` plus ``profiles``: named sets of dotted
-overrides (``train.episodes: 3``) applied before validation. Command-line ``--set key=value``
-overrides are applied after the profile. Every error names the file and the dotted field.
+overrides (``train.episodes: 3``). Command-line ``--set key=value`` overrides are applied after the
+profile. Validation runs in that order, so that no override hides a bad field: the file on its own,
+then the file with each of its profiles, then with the chosen profile and the ``--set`` values.
+An error names where the bad value was written (the file and its dotted field, the profile, or the
+``--set`` flag and its value) and every field that is wrong there, not only the first.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from pydantic import (
@@ -24,7 +28,8 @@ from pydantic import (
 )
 
 from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
-from serlfd_cli.envs import DOMAINS
+from serlfd_cli.envs import DOMAINS, domain_spec
+from serlfd_cli.envs.registry import default_agent
 from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import ShapingConfig
@@ -80,17 +85,17 @@ class TrainConfig(BaseModel):
     max_episode_steps: int | None = Field(
         None, ge=1, description="Override the domain's step limit (50 robot, 2000 Pacman)."
     )
-
-
-class TrackingConfig(BaseModel):
-    """What the run writes besides its metrics."""
-
     precision: Literal["fp32", "bf16"] = Field(
         "fp32",
         description="fp32, or bf16: the convolutional networks and the SE-Net run in bfloat16 "
         "under autocast, everything else (weights, optimiser, buffers, losses) in fp32 "
         "(serlfd_cli.precision); refused on a CPU without bf16 units.",
     )
+
+
+class TrackingConfig(BaseModel):
+    """What the run writes besides its metrics."""
+
     model_config = ConfigDict(extra="forbid")
 
     rerun_every: int = Field(
@@ -113,7 +118,9 @@ class Recipe(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    domain: str = Field(description="Domain short name (a registered domain).")
+    domain: str = Field(
+        description="Domain: a registered domain's name (its short name or env id are read as it)."
+    )
     agent: str = Field(description="RLfD agent (a registered agent).")
     train: TrainConfig = Field(default_factory=TrainConfig)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
@@ -127,9 +134,10 @@ class Recipe(BaseModel):
     @field_validator("domain")
     @classmethod
     def _registered_domain(cls, name: str) -> str:
-        if name not in DOMAINS:
-            raise ValueError(unknown_choice("domain", name, DOMAINS))
-        return name
+        try:
+            return domain_spec(name).name  # one name per domain, whichever of its names was given
+        except SerlfdError:
+            raise ValueError(unknown_choice("domain", name, DOMAINS)) from None
 
     @field_validator("agent")
     @classmethod
@@ -210,23 +218,29 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key.strip(), raw
 
 
-def recipe_path(domain: str, agent: str) -> Path:
-    check_choice(domain, DOMAINS, "domain", field="domain")
-    check_choice(agent, AGENTS, "agent", field="agent")
+def recipe_path(domain: str, agent: str | None = None) -> Path:
+    """``recipes/<domain>_<agent>.yaml`` for any name of the domain; ``agent`` None: the
+    domain's own (``serlfd_cli.envs.registry.default_agent``)."""
+    domain = domain_spec(domain, "--domain").name
+    agent = default_agent(domain) if agent is None else agent
+    check_choice(agent, AGENTS, "agent", field="--agent")
     path = RECIPES_DIR / f"{domain}_{agent}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in RECIPES_DIR.glob("*.yaml"))
+        ours = [k.split("_", 1)[1] for k in known if k.split("_", 1)[0] == domain]
+        hint = (
+            f"{domain} has recipes for {', '.join(ours)}"
+            if ours
+            else f"recipes: {', '.join(known)}"
+        )
         raise SerlfdError(
-            f"no recipe for {domain} with {agent}; recipes: {', '.join(known)}", path=path
+            f"no recipe for {domain} with {agent}; {hint} (give --agent, or --recipe FILE)",
+            path=path,
         )
     return path
 
 
-def load_recipe(
-    path: str | Path, profile: str = "paper", overrides: list[str] | tuple[str, ...] = ()
-) -> Recipe:
-    """Read, apply the profile and the overrides, validate. Raises SerlfdError naming file and field."""
-    path = Path(path)
+def _read_yaml(path: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -236,25 +250,90 @@ def load_recipe(
         raise SerlfdError(f"not a readable YAML recipe ({first})", path=path) from None
     if not isinstance(data, dict):
         raise SerlfdError("a recipe must be a YAML mapping of sections", path=path)
+    return data
 
+
+def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+    """(dotted field, message) of every error pydantic found, in its order."""
+    found = []
+    for err in exc.errors():
+        field = ".".join(str(p) for p in err["loc"])
+        message = "no such field" if err["type"] == "extra_forbidden" else err["msg"]
+        found.append((field, message))
+    return found
+
+
+def _joined(problems: list[tuple[str, str]]) -> str:
+    """The message of a SerlfdError whose field is the first problem's: that problem's message,
+    then every other problem as ``; field 'x': message``."""
+    (_, first), *rest = problems
+    return "; ".join([first, *(f"field '{f}': {m}" if f else m for f, m in rest)])
+
+
+def _covers(key: str, field: str) -> bool:
+    """A dotted override ``key`` set ``field`` (or a section around it, or a field inside it)."""
+    return field == key or field.startswith(key + ".") or key.startswith(field + ".")
+
+
+def _validate(data: dict) -> tuple[Recipe | None, list[tuple[str, str]]]:
+    try:
+        return Recipe.model_validate(data), []
+    except ValidationError as exc:
+        return None, _problems(exc)
+
+
+def load_recipe(
+    path: str | Path, profile: str = "paper", overrides: list[str] | tuple[str, ...] = ()
+) -> Recipe:
+    """Read, validate, apply the profile and the overrides, validate again.
+
+    The file is validated on its own first, then with each of its profiles, then with the
+    chosen profile and ``overrides`` (``--set`` values): a bad field is reported where it was
+    written, even where a profile or an override would replace it. Raises SerlfdError naming the
+    file and field(s), the profile, or ``--set`` and the values given there."""
+    path = Path(path)
+    data = _read_yaml(path)
     profiles = data.pop("profiles", {}) or {}
     if not isinstance(profiles, dict):
         raise SerlfdError("must map profile names to overrides", path=path, field="profiles")
-    check_choice(profile, PROFILES, "profile", field="profile")
-    profile_overrides = profiles.get(profile, {}) or {}
-    if not isinstance(profile_overrides, dict):
-        raise SerlfdError(
-            "must be a mapping of dotted keys to values", path=path, field=f"profiles.{profile}"
-        )
-    for key, value in profile_overrides.items():
-        _set_dotted(data, str(key), value, str(path))
+    check_choice(profile, PROFILES, "profile", field="--profile")
+
+    # 1. the file as written (what --profile smoke or a --set would otherwise hide)
+    _, problems = _validate(data)
+    if problems:
+        raise SerlfdError(_joined(problems), path=path, field=problems[0][0] or None)
+    # 2. the file with each of its profiles (one the user did not ask for is checked too)
+    chosen, recipe = None, None
+    for name in (profile, *sorted(set(profiles) - {profile})):
+        entries = profiles.get(name, {}) or {}
+        where = f"profiles.{name}"
+        if not isinstance(entries, dict):
+            raise SerlfdError("must be a mapping of dotted keys to values", path=path, field=where)
+        merged = copy.deepcopy(data)
+        for key, value in entries.items():
+            _set_dotted(merged, str(key), value, str(path))
+        validated, problems = _validate(merged)
+        if problems:
+            named = [(f"{where}.{f}" if f else where, m) for f, m in problems]
+            raise SerlfdError(_joined(named), path=path, field=named[0][0])
+        if name == profile:
+            chosen, recipe = merged, validated
+    if not overrides:
+        return recipe
+    # 3. the chosen profile with the command line's overrides
+    given = []
     for text in overrides:
         key, value = parse_override(text)
-        _set_dotted(data, key, value, "--set")
-
-    try:
-        return Recipe.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        field = ".".join(str(p) for p in err["loc"]) or None
-        raise SerlfdError(err["msg"], path=path, field=field) from None
+        _set_dotted(chosen, key, value, "--set")
+        given.append((key, text))
+    recipe, problems = _validate(chosen)
+    if problems:
+        from_set = []
+        for field, message in problems:
+            texts = [text for key, text in given if field and _covers(key, field)]
+            if texts:
+                from_set.append(f"{texts[-1]}: {message}")
+        if from_set:
+            raise SerlfdError("; ".join(from_set), field="--set")
+        raise SerlfdError(_joined(problems), path=path, field=problems[0][0] or None)
+    return recipe

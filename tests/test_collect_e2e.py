@@ -118,7 +118,7 @@ def test_a_push_simple_success_recorded_from_the_terminal_map(tmp_path, record_p
         f"in all (with n and Q); {time.monotonic() - start:.1f} s"
     )
     report = _check_demos(out, tmp_path)
-    assert "1 episodes of robot-push-simple" in report and "1 successful" in report, report
+    assert "1 episode of robot-push-simple" in report and "1 successful" in report, report
     (traj,) = load_demos(out)
     assert "".join(traj.meta.keys) == keys and traj.meta.collected_by == "keyboard-terminal"
     assert traj.meta.success and len(traj) == moves
@@ -148,7 +148,7 @@ def test_a_pacman_episode_that_eats_the_capsule(tmp_path, record_property):
     )
     assert any(scared_seen), "the screen never showed the ghost scared"
     report = _check_demos(out, tmp_path)
-    assert "1 episodes of pacman" in report and "1 successful" in report, report
+    assert "1 episode of pacman" in report and "1 successful" in report, report
     (traj,) = load_demos(out)
     eaten = np.flatnonzero(traj.p2[:, 1] > 0)  # is_eat_capsule after a step
     assert eaten.size > 0, "the capsule was never eaten"

@@ -236,7 +236,7 @@ def test_bad_files_through_the_cli_exit_2_with_one_line(tmp_path, serlfd):
         assert re.search(pattern, lines[0]), (name, lines[0])
     good = tmp_path / "robot-push-simple" / "ep_002.npz"
     proc = serlfd("check-demos", good, timeout=60)
-    assert proc.returncode == 0 and "1 episodes of robot-push-simple" in proc.stdout, proc.stderr
+    assert proc.returncode == 0 and "1 episode of robot-push-simple" in proc.stdout, proc.stderr
 
 
 # --- atomic writes --------------------------------------------------------------------------------

@@ -872,7 +872,7 @@ def test_mutated_demo_files_are_one_line_errors(case, as_file, in_sandbox, capfd
     code, out, err = cli(["check-demos", target], capfd)
     assert files_under(folder.parent) == before
     if expected is None:
-        assert code == 0 and "1 episodes of" in out, (kind, err)
+        assert code == 0 and "1 episode of" in out, (kind, err)
         return
     assert code == 2 and one_error_line(err) == expected, (kind, err)
 
@@ -902,6 +902,10 @@ def paths_for_options(sandbox):
     empty = sandbox / "empty_dir"
     empty.mkdir(exist_ok=True)
     return {"file": afile, "garbage": garbage, "empty": empty}
+
+
+# every name a domain goes by (its name, the short one `serlfd runs` shows, its env id): valid
+DOMAIN_NAMES = {n for spec in DOMAINS.values() for n in (spec.name, spec.short_title, spec.env_id)}
 
 
 def option_strategies(command: str, paths: dict) -> dict:
@@ -941,7 +945,7 @@ def option_strategies(command: str, paths: dict) -> dict:
             **common,
             "--domain": (
                 st.just(DOMAIN),
-                not_in(set(PROFILES) | {DOMAIN, "robot-push", "pacman", "robot-remove-and-push"}),
+                not_in(set(PROFILES) | DOMAIN_NAMES),
                 ["domain"],
             ),
             "--agent": (
@@ -971,7 +975,7 @@ def option_strategies(command: str, paths: dict) -> dict:
         **common,
         "--domain": (
             st.just(DOMAIN),
-            not_in({DOMAIN, "robot-push", "pacman", "robot-remove-and-push"}),
+            not_in(DOMAIN_NAMES),
             ["domain"],
         ),
         "--agent": (st.just(AGENT), not_in(AGENTS), ["agent"]),
@@ -996,7 +1000,7 @@ def command_line(draw, paths):
     if command == "check-demos":  # paths in order: the first bad one is named
         bad = st.one_of(
             st.sampled_from([str(paths["file"]), str(paths["empty"]), str(paths["garbage"])]),
-            TEXT.filter(lambda s: not Path(s).exists() and s not in DOMAINS),
+            TEXT.filter(lambda s: not Path(s).exists() and s not in DOMAIN_NAMES),
         )
         targets = draw(
             st.lists(st.one_of(bad, st.just(DOMAIN)), min_size=1, max_size=3).filter(

@@ -114,3 +114,22 @@ def test_bad_override_and_profile_and_yaml(tmp_path):
 def test_recipe_digests_stay_those_of_the_tracked_runs(stem, profile, digest):
     """Finished runs are found again by their recipe's digest: a refactor must not move it."""
     assert load_recipe(RECIPES_DIR / f"{stem}.yaml", profile=profile).digest() == digest
+
+
+def test_every_profile_is_checked_and_an_error_names_where_the_value_was_written(tmp_path):
+    """A bad value in a profile not asked for is still refused, named by its profile; one that a
+    profile would replace is refused where the file wrote it (issue 26)."""
+    bad_profile = _write(
+        tmp_path, GOOD.replace("    train.episodes: 1000", "    train.episodes: 0")
+    )
+    with pytest.raises(SerlfdError) as info:
+        load_recipe(bad_profile, profile="smoke")
+    assert info.value.field == "profiles.quick.train.episodes"
+    hidden = _write(tmp_path, GOOD.replace("  batch_size: 64", "  batch_size: lots"))
+    with pytest.raises(SerlfdError) as info:
+        load_recipe(hidden, profile="smoke")  # smoke sets train.batch_size: 16
+    assert info.value.field == "train.batch_size" and str(hidden) in info.value.line()
+    with pytest.raises(SerlfdError) as info:
+        load_recipe(recipe_path("push"), profile="smoke", overrides=["train.batch_size=x"])
+    assert info.value.field == "--set" and info.value.path is None
+    assert info.value.line().startswith("field '--set': train.batch_size=x: ")

@@ -22,9 +22,10 @@ def env_id(name: str) -> str:
     return domain_spec(name).env_id
 
 
-def domain_name(name: str) -> str:
-    """A short domain name or a registered id -> the short name."""
-    return domain_spec(name).name
+def domain_name(name: str, field: str | None = "domain") -> str:
+    """Any name of a domain (its name, its ``serlfd runs`` short name, its env id) -> its name;
+    unknown -> SerlfdError naming ``field``."""
+    return domain_spec(name, field).name
 
 
 def make_env(name: str, **kwargs) -> gym.Env:

@@ -41,7 +41,8 @@ class DomainSpec:
             decides which agents fit (``AgentSpec.action_space``).
         max_episode_steps: the env's own step limit (``train.max_episode_steps`` overrides it).
         title: the figures' panel title.
-        short_title: the name in the narrow ``serlfd runs`` table (default: ``name``).
+        short_title: the name in the narrow ``serlfd runs`` table (default: ``name``); every
+            command takes it for ``name`` (``domain_spec``).
         state_shape: the raw state x of one step; None for a flat float32 vector of any length.
         state_dtype: the dtype of x.
         keymap: key -> action, what ``serlfd collect`` sends for each key press.
@@ -124,14 +125,28 @@ def unregister_domain(name: str) -> None:
     gym.registry.pop(spec.env_id, None)
 
 
-def domain_spec(name: str) -> DomainSpec:
-    """A short domain name or its env id -> its spec; unknown -> SerlfdError."""
+def domain_spec(name: str, field: str | None = "domain") -> DomainSpec:
+    """A domain's spec from any of its names: its name (``robot-push-simple``), the short one of
+    the narrow ``serlfd runs`` table (``push-simple``) or its env id; every command takes all
+    three. Unknown -> SerlfdError naming ``field``, with the one wording every command uses."""
     if name in DOMAINS:
         return DOMAINS[name]
     for spec in DOMAINS.values():
-        if name == spec.env_id:
+        if name in (spec.env_id, spec.short_title):
             return spec
-    raise SerlfdError(unknown_choice("domain", name, DOMAINS), field="domain")
+    raise SerlfdError(unknown_choice("domain", name, DOMAINS), field=field)
+
+
+def default_agent(name: str, field: str | None = "--domain") -> str:
+    """The agent ``train`` and ``ablate`` use on a domain when none is given: the first
+    registered agent that fits its actions (td3 on the robot domains, sql on Pacman)."""
+    from serlfd_cli.agents import AGENTS  # (the agents' registry imports this one)
+
+    spec = domain_spec(name, field)
+    for agent, agent_spec in AGENTS.items():
+        if agent_spec.fits(spec):
+            return agent
+    raise SerlfdError(f"no registered agent fits domain {spec.name!r}", field=field)
 
 
 def domain_names() -> tuple[str, ...]:
@@ -141,6 +156,14 @@ def domain_names() -> tuple[str, ...]:
 def domain_help() -> str:
     """``"a, b, c or d"``: the registered domains, for help texts."""
     return one_of(list(DOMAINS))
+
+
+def domain_names_help() -> str:
+    """The registered domains for a ``--domain`` help, with the short names ``serlfd runs``
+    shows (every command takes them too)."""
+    short = [spec.short_title for spec in DOMAINS.values() if spec.short_title]
+    aka = f" (or the short name `serlfd runs` shows: {one_of(short)})" if short else ""
+    return domain_help() + aka
 
 
 def one_of(items: list[str]) -> str:

@@ -261,6 +261,11 @@ def _filter_runs(df, domain, agent, labels, variants):
     from serlfd_cli.plots.diagnostics import run_labels
 
     base = "base_variant" if "base_variant" in df.columns else "variant"
+    if domain is not None:
+        from serlfd_cli.envs import DOMAINS, domain_name
+
+        names = {n for spec in DOMAINS.values() for n in (spec.name, spec.short_title, spec.env_id)}
+        domain = domain_name(domain, "--domain") if domain in names else domain
     checks = [
         ("--domain", df["domain"].astype(str), None if domain is None else [domain]),
         ("--agent", df["agent"].astype(str), None if agent is None else [agent]),
@@ -442,8 +447,9 @@ def explain_command(
                     else "it has no explain/ records (written every tracking.rerun_every episodes by variants with an SE-Net)"
                 )
             )
-            raise SerlfdError(
-                f"run {run_id} ({run_name}) has no {wanted}; {have}", field="--episode"
+            raise SerlfdError(  # blame --episode only where it was given
+                f"run {run_id} ({run_name}) has no {wanted}; {have}",
+                field="--episode" if episode is not None and available else "RUN",
             )
         with tempfile.TemporaryDirectory(prefix="serlfd-explain-") as tmp:
             local = with_retry(client.download_artifacts, run_id, wanted, tmp)
