@@ -212,6 +212,82 @@ def output_to(log: str | Path) -> Iterator[None]:
             os.close(saved_fd)
 
 
+def import_quietly(module: str) -> None:
+    """Import ``module`` with file descriptors 1 and 2 sent to /dev/null: pybullet's C code
+    prints its "pybullet build time" banner on import, which would split ``train``'s live bar
+    in two. An import that fails is left to the module's first real use to report."""
+    import importlib
+
+    if module in sys.modules:
+        return
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    try:
+        saved = [os.dup(1), os.dup(2)]
+        null = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        return
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        with contextlib.suppress(ImportError):
+            importlib.import_module(module)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
+def clock(seconds: float | None) -> str:
+    """``H:MM:SS`` (hours past 24 stay hours: ``31:02:00``); ``-:--:--`` when unknown."""
+    if seconds is None or not math.isfinite(seconds) or seconds < 0:
+        return "-:--:--"
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+def train_bar_columns(width: int, total: int) -> tuple:
+    """The columns of ``serlfd train``'s live bar, on one line of a ``width``-column terminal:
+    episodes, the bar (whatever width is left), the 100-episode score, the success rate, steps
+    per second, the elapsed time and the time left. Nothing is cut at 80 columns whatever the
+    episode budget; narrower terminals drop steps/s, then the success rate."""
+    from rich.progress import BarColumn, ProgressColumn, TextColumn
+    from rich.table import Column
+    from rich.text import Text
+
+    class Clock(ProgressColumn):
+        def __init__(self, label: str, remaining: bool):
+            self.label, self.remaining = label, remaining
+            super().__init__(table_column=Column(no_wrap=True))
+
+        def render(self, task) -> Text:
+            if self.remaining:
+                seconds = 0.0 if task.finished else task.time_remaining
+                style = "progress.remaining"
+            else:
+                seconds = task.finished_time if task.finished else task.elapsed
+                style = "progress.elapsed"
+            return Text(f"{self.label}{clock(seconds)}", style=style)
+
+    def text(template: str) -> TextColumn:
+        return TextColumn(template, table_column=Column(no_wrap=True))
+
+    digits = len(str(int(total)))
+    columns = [
+        text(f"ep {{task.completed:>{digits}.0f}}/{int(total)}"),
+        BarColumn(bar_width=None, table_column=Column(ratio=1, min_width=3)),
+        text("score {task.fields[score]:7.2f}"),
+    ]
+    if width >= 64:
+        columns.append(text("success {task.fields[success]:4.0%}"))
+    if width >= 78:
+        columns.append(text("{task.fields[sps]:6.1f} steps/s"))
+    columns += [Clock("", remaining=False), Clock("ETA ", remaining=True)]
+    return tuple(columns)
+
+
 def progress_file_name(label: str, seed: int) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", f"{label}_seed{seed}") + ".json"
 

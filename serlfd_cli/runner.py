@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import Progress
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe
@@ -235,21 +235,23 @@ def run_training(
 
     console = Console(stderr=True, quiet=quiet)
     console.print(
-        f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/] seed {seed} profile {profile}: "
-        f"{recipe.train.episodes} episodes{' (resumed)' if resume else ''} -> {run_dir}"
+    from serlfd_cli.progress import (
+        ProgressFile,
+        failure_reported,
+        import_quietly,
+        train_bar_columns,
+        write_interval,
     )
-    columns = (
-        TextColumn("ep {task.completed:>5.0f}/{task.total:.0f}"),
-        BarColumn(),
-        TextColumn(
-            "score100 {task.fields[score]:7.2f}  success {task.fields[success]:5.1%}  {task.fields[sps]:6.1f} steps/s"
-        ),
-        TimeElapsedColumn(),
-        TextColumn("left"),
-        TimeRemainingColumn(),
+
+        f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/], seed {seed}, "
+        f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resume else ''}",
+        highlight=False,
     )
     t0 = time.perf_counter()
-    from serlfd_cli.progress import ProgressFile, failure_reported, write_interval
+    console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
+    if progress_path is None:  # (a grid worker's banner goes to its log, with its other output)
+        import_quietly("pybullet")  # its banner would split the live bar
+    columns = train_bar_columns(console.width, recipe.train.episodes)
 
     reporter = (
         None
@@ -257,7 +259,7 @@ def run_training(
         else ProgressFile(progress_path, recipe.train.episodes, interval=write_interval())
     )
     with (
-        Progress(*columns, console=console, transient=False, disable=quiet) as bar,
+        Progress(*columns, console=console, transient=False, disable=quiet, expand=True) as bar,
         failure_reported(reporter),
     ):
         task = bar.add_task("train", total=recipe.train.episodes, score=0.0, success=0.0, sps=0.0)

@@ -375,3 +375,27 @@ def test_the_write_interval_comes_from_the_environment(monkeypatch):
     assert write_interval() == 2.5
     monkeypatch.setenv("SERLFD_PROGRESS_INTERVAL", "soon")
     assert write_interval() == WRITE_INTERVAL
+
+
+# --- serlfd train's own bar ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("total, width", [(3000, 80), (6000, 80), (2, 80), (3000, 64), (3000, 50)])
+def test_the_train_bar_is_one_uncut_line(total, width):
+    """Every budget fits one 80-column line with the elapsed time and the ETA whole; a narrower
+    terminal drops steps/s, then the success rate, never the clocks."""
+    from rich.progress import Progress
+
+    from serlfd_cli.progress import clock, train_bar_columns
+
+    console = Console(width=width, record=True, file=io.StringIO(), color_system=None)
+    bar = Progress(*train_bar_columns(width, total), console=console, expand=True)
+    task = bar.add_task("train", total=total, score=-123.45, success=1.0, sps=1234.5)
+    bar.update(task, completed=total - 1)
+    console.print(bar.make_tasks_table(bar.tasks))  # one frame, drawn by hand
+    (text,) = [t for t in console.export_text().splitlines() if t.strip()]
+    assert len(text) <= width and "…" not in text, text
+    assert re.search(r" \d+:\d\d:\d\d ETA (\d+:\d\d:\d\d|-:--:--)$", text), text
+    assert text.startswith(f"ep {total - 1}/{total} ") and "score -123.45" in text
+    assert ("steps/s" in text) == (width >= 78) and ("success 100%" in text) == (width >= 64)
+    assert clock(31 * 3600 + 62) == "31:01:02" and clock(None) == "-:--:--"

@@ -344,3 +344,41 @@ def test_screen_view_shows_the_help_then_the_board_and_keeps_saves_on_close(tmp_
     assert "\x1b[0;1;93mC" in frames[1]  # colour: Pacman in bright yellow
     after = text.rsplit("\x1b[?1049l", 1)[1]  # printed on the normal screen after the session
     assert after.startswith("saved ep_000.npz (2 steps") and "1 episode saved in" in after
+
+
+# --- nothing cut at 80 x 24 (issue 26) --------------------------------------------------------------
+
+
+def test_a_long_panel_line_continues_on_the_next_row_and_the_help_is_whole(tmp_path):
+    env = make_env("robot-remove-and-push")
+    try:
+        collector = Collector(env, "robot-remove-and-push", ScriptedKeys([]), tmp_path, views=[])
+        collector._new_episode()
+        collector.rewards = [10.0, 119.3]  # a score the panel's old line had no room for
+        frame = render_frame(collector, 80, 24).lines()
+        help_frame = render_frame(collector, 80, 24, help_text=KEYMAP_HELP.replace("\b\n", ""))
+    finally:
+        env.close()
+    text = "\n".join(frame)
+    assert all(len(line) <= 80 for line in frame)
+    assert "score +129.300" in text and "last step's reward +119.300" in text
+    helped = help_frame.lines()
+    assert any(line.endswith("here and in the pybullet window.") for line in helped)
+    assert helped[-1].startswith("w/s a/d move")
+
+
+def test_a_terminal_below_80_by_24_gets_a_frame_of_its_size_that_says_so(tmp_path):
+    from serlfd_cli.views.screen import too_small_frame
+
+    env = make_env("pacman")
+    try:
+        collector = Collector(env, "pacman", ScriptedKeys([]), tmp_path, views=[])
+        collector._new_episode()
+        for width, height in ((79, 24), (80, 23), (40, 10)):
+            frame = too_small_frame(collector, width, height, [("saved ep_000.npz", "saved")])
+            lines = frame.lines()
+            assert len(lines) == height and all(len(line) <= width for line in lines)
+            assert lines[0] == f"terminal too small: {width} x {height}"
+            assert "80 x 24" in " ".join(lines) and "Q quits" in " ".join(lines)
+    finally:
+        env.close()

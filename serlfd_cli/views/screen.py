@@ -7,6 +7,9 @@ Layout (80 x 24 at least; a larger terminal gets a larger robot map)::
     3 rows       the last messages (saved, undone, episode over ...)
     last row     the keys
 
+Nothing is cut: a panel line too long for its column continues on the next row. A smaller
+terminal gets a frame of its own size that says so (``too_small_frame``), the keys still work.
+
 ``render_frame(collector, width, height, ...)`` builds the frame as a Canvas (no terminal needed,
 so tests read it as text); ``ScreenView`` shows it on a terminal with ``FullScreen``.
 """
@@ -94,16 +97,26 @@ def _robot_board(collector: Any, width: int, height: int) -> Canvas:
     pw = width - col
     lines = panel_lines(scene, scale)
     last = collector.rewards[-1] if collector.rewards else 0.0
-    lines.append(
-        (f"reward of the last step {signed(last)}  score {signed(collector.score)}", Style())
-    )
+    lines.append((f"last step's reward {signed(last)}  score {signed(collector.score)}", Style()))
     preds = _changed_predicates(collector)
     lines.append(("true: " + ("" if preds else "(none)"), Style(bold=True)))
     for text, style in preds:
         lines.append(("  " + text, style))
-    for i, (text, style) in enumerate(lines[: m.height]):
-        board.put(i, col, text[:pw], style)
+    rows = [(piece, style) for text, style in lines for piece in _fitted(text, pw)]
+    for i, (text, style) in enumerate(rows[: m.height]):
+        board.put(i, col, text, style)
     return board
+
+
+def _fitted(text: str, width: int) -> list[str]:
+    """``text`` in lines of at most ``width``: a longer one continues on the next, indented
+    two more than it (a number never cut off at the edge)."""
+    if len(text) <= width or width < 8:
+        return [text[: max(width, 0)]]
+    indent = " " * (len(text) - len(text.lstrip()) + 2)
+    return textwrap.wrap(
+        text, width, initial_indent="", subsequent_indent=indent, drop_whitespace=True
+    ) or [""]
 
 
 def _pacman_board(collector: Any, width: int, height: int) -> Canvas:
@@ -138,10 +151,36 @@ def _pacman_board(collector: Any, width: int, height: int) -> Canvas:
 
 def _help_board(width: int, height: int, help_text: str) -> Canvas:
     board = Canvas(width, height)
-    for i, line in enumerate(help_text.splitlines()[:height]):
+    rows = [piece for line in help_text.splitlines() for piece in _fitted(line, width)]
+    for i, line in enumerate(rows[: height - 1]):
         board.put(i, 0, line)
     board.put(height - 1, 0, "(any key: back to the board)", S_DIM)
     return board
+
+
+def too_small_frame(
+    collector: Any, width: int, height: int, messages: list[tuple[str, str]] | None = None
+) -> Canvas:
+    """The frame for a terminal below 80 x 24: what is wrong and what to do, the step, the last
+    message and the keys, each wrapped to the width, as much as fits."""
+    frame = Canvas(max(width, 1), max(height, 1))
+    limit = getattr(collector.env.unwrapped, "max_episode_steps", None)
+    step = f"step {collector.steps}" + (f"/{limit}" if limit else "")
+    lines: list[tuple[str, Style]] = [
+        (f"terminal too small: {width} x {height}", S_BAD),
+        (
+            f"serlfd collect needs at least {MIN_WIDTH} x {MIN_HEIGHT}: make the window larger.",
+            Style(),
+        ),
+        (f"{collector.domain}  episode {collector.attempts}  {step}", S_HEADER),
+    ]
+    if messages:
+        lines.append((messages[-1][0], Style()))
+    lines.append(("the keys still work: n saves, x discards, z undoes, Q quits", S_DIM))
+    rows = [(piece, style) for text, style in lines for piece in textwrap.wrap(text, max(width, 1))]
+    for i, (text, style) in enumerate(rows[:height]):
+        frame.put(i, 0, text, style)
+    return frame
 
 
 def render_frame(
@@ -212,12 +251,10 @@ class ScreenView(View):
         if not collector.xs:
             return
         width, height = self.screen.size()
-        if width < MIN_WIDTH or height < MIN_HEIGHT:
-            note = (
-                f"this terminal is {width} x {height}: make it at least {MIN_WIDTH} x {MIN_HEIGHT}"
-            )
-            if not self.messages or self.messages[-1][0] != note:
-                self.messages.append((note, "warn"))
+        if width < MIN_WIDTH or height < MIN_HEIGHT:  # the board would be cut: say so instead
+            self.screen.draw(too_small_frame(collector, width, height, self.messages))
+            self.frames_drawn += 1
+            return
         frame = render_frame(
             collector,
             width,
