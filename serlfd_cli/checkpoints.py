@@ -3,11 +3,19 @@
 ``save_checkpoint`` writes atomically and keeps the previous checkpoint; ``load_checkpoint`` falls
 back to it when the newest is unreadable, and refuses (naming every file) when neither is usable,
 so a run never silently restarts from scratch.
+
+A checkpoint holds only tensors and plain data (numbers, strings, lists, dicts; numpy values are
+stored as tensors and Python numbers), and is loaded with ``torch.load(..., weights_only=True)``:
+unpickling it runs no code. A run folder can be written by others (a shared disk, a cluster's
+results folder, a colleague's run); a file that names anything else to build (a crafted pickle)
+is refused with one line, and nothing of it runs. It is not tried as a fallback either.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
+import re
 import threading
 import warnings
 from pathlib import Path
@@ -32,7 +40,7 @@ def save_checkpoint(trainer, run_dir: Path) -> Path:
     )
     with interrupts_held():
         with tmp.open("wb") as fh:
-            torch.save(trainer.state_dict(), fh)
+            torch.save(plain_state(trainer.state_dict()), fh)
             fh.flush()
             os.fsync(fh.fileno())
         if path.exists():
@@ -41,11 +49,60 @@ def save_checkpoint(trainer, run_dir: Path) -> Path:
     return path
 
 
+def plain_state(value: Any) -> Any:
+    """``value`` with every numpy value made loadable by ``weights_only=True``: an array becomes
+    a tensor (its bits, dtype and shape kept), a numpy scalar the Python number it holds; dicts,
+    lists and tuples are walked, anything else is kept (tensors, plain numbers and strings)."""
+    if isinstance(value, dict):
+        return {k: plain_state(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        items = [plain_state(v) for v in value]
+        return type(value)(*items) if hasattr(value, "_fields") else type(value)(items)
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(value))
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+_BLOCKED_GLOBAL = re.compile(r"GLOBAL (\S+)")
+
+
+def _refused(path: Path, exc: Exception) -> SerlfdError:
+    """The one line for a checkpoint the safe loader would not unpickle."""
+    found = _BLOCKED_GLOBAL.search(str(exc))
+    what = f" (it asks to build {found.group(1).rstrip('.,')})" if found else ""
+    return SerlfdError(
+        f"refused: this checkpoint holds more than tensors and plain data{what}, which loading "
+        "it could run as code; serlfd never writes such a file, so it was not loaded (nor the "
+        "previous one): check who wrote into this run folder",
+        path=path,
+    )
+
+
+def refuse_unsafe_checkpoint(run_dir: Path) -> None:
+    """Before a resume prints anything or opens its tracker: the checkpoint it would load (the
+    newest readable one) names nothing but tensors and plain data, read from the pickle alone
+    (no tensor data). A file that does not parse is left to ``load_checkpoint`` (its fallback)."""
+    for name in (CHECKPOINT, PREVIOUS_CHECKPOINT):
+        path = run_dir / name
+        if not path.is_file():
+            continue
+        try:
+            unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+        except Exception:  # noqa: BLE001 - unreadable: load_checkpoint falls back and reports
+            continue
+        if unsafe:
+            raise _refused(path, ValueError(f"GLOBAL {unsafe[0]}"))
+        return
+
+
 def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
     """The newest readable checkpoint of a run folder; a corrupt one falls back to the previous.
 
-    Raises SerlfdError naming every file tried when none is usable: a run never silently
-    restarts from scratch.
+    Loaded with ``weights_only=True``. Raises SerlfdError naming every file tried when none is
+    usable (a run never silently restarts from scratch), and at once for a file that holds
+    anything but tensors and plain data (a crafted pickle: see the module docstring).
     """
     problems = []
     for name in (CHECKPOINT, PREVIOUS_CHECKPOINT):
@@ -54,7 +111,14 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
             problems.append(f"{name}: missing")
             continue
         try:
-            state = torch.load(path, map_location="cpu", weights_only=False)
+            try:
+                state = torch.load(path, map_location="cpu", weights_only=True)
+            except pickle.UnpicklingError as exc:  # nothing ran; a file that names a global
+                if _BLOCKED_GLOBAL.search(str(exc)):  # to build was crafted, not damaged
+                    raise _refused(path, exc) from None
+                # damaged: say how, without torch's advice to load it unsafely
+                found = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", str(exc))
+                raise pickle.UnpicklingError(found.group(1) if found else "damaged") from None
             if not isinstance(state, dict) or "episode" not in state:
                 raise ValueError("not a serlfd checkpoint")
             if problems:
@@ -63,6 +127,8 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
                     stacklevel=2,
                 )
             return state, path
+        except SerlfdError:
+            raise
         except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, not raised
             problems.append(
                 f"{name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"

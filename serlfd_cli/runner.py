@@ -214,6 +214,7 @@ def run_training(
         PREVIOUS_CHECKPOINT,
         check_writable,
         load_checkpoint,
+        refuse_unsafe_checkpoint,
     )
     from serlfd_cli.train import train
 
@@ -230,11 +231,10 @@ def run_training(
             load_checkpoint(
                 run_dir
             )  # killed before its first checkpoint: the one-line refusal, now
+        refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
     else:
         run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
 
-    console = Console(stderr=True, quiet=quiet)
-    console.print(
     from serlfd_cli.progress import (
         ProgressFile,
         failure_reported,
@@ -243,15 +243,17 @@ def run_training(
         write_interval,
     )
 
+    console = Console(stderr=True, quiet=quiet)
+    console.print(
         f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/], seed {seed}, "
         f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resume else ''}",
         highlight=False,
     )
-    t0 = time.perf_counter()
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
     if progress_path is None:  # (a grid worker's banner goes to its log, with its other output)
         import_quietly("pybullet")  # its banner would split the live bar
     columns = train_bar_columns(console.width, recipe.train.episodes)
+    t0 = time.perf_counter()
 
     reporter = (
         None
