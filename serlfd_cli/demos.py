@@ -447,6 +447,16 @@ def load_trajectory(path: str | Path, expected_domain: str | None = None) -> Tra
     if not path.is_file():
         raise SerlfdError("no such demonstration file", path=path)
     try:
+        with path.open("rb") as fh:
+            head = fh.read(4)
+    except OSError as err:
+        raise SerlfdError(f"cannot read it ({err.strerror or err})", path=path) from None
+    if head not in (b"PK\x03\x04", b"PK\x05\x06"):  # numpy would try it as a pickle
+        raise SerlfdError(
+            "not an .npz file: it is not a zip archive of arrays (another file renamed .npz?)",
+            path=path,
+        )
+    try:
         with np.load(path, allow_pickle=False) as data:
             names = set(data.files)
             loaded = {

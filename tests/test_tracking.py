@@ -510,3 +510,21 @@ def test_a_store_creation_stopped_by_a_lock_halfway_starts_again_from_nothing(
     assert len(calls) == 2 and db.exists()
     monkeypatch.setattr(tm, "MlflowClient", real)
     assert tm.open_client(f"sqlite:///{db}").search_experiments()
+
+
+def test_the_viewer_command_names_the_rerun_that_runs_here(tmp_path, monkeypatch):
+    """`rerun` only in the venv (not on PATH): the command printed is the one that works."""
+    import shutil
+
+    from serlfd_cli.tracking.rerun import viewer_command
+
+    venv_bin = tmp_path / "venv" / "bin"
+    venv_bin.mkdir(parents=True)
+    (venv_bin / "rerun").write_text("#!/bin/sh\n")
+    (venv_bin / "rerun").chmod(0o755)
+    monkeypatch.setattr("sys.executable", str(venv_bin / "python"))
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    path = tmp_path / "v.rrd"
+    assert viewer_command(path) == f"{venv_bin / 'rerun'} {path.resolve()}"
+    monkeypatch.setattr(shutil, "which", lambda name: "/usr/bin/rerun")
+    assert viewer_command(path) == f"rerun {path.resolve()}"

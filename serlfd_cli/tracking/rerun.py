@@ -294,8 +294,10 @@ def read_recording(path: Path | str) -> RecordingContents:
 
 
 def viewer_command(path: Path | str) -> str:
-    """The exact shell command that opens the recording."""
-    return f"rerun {shlex.quote(str(Path(path).expanduser().resolve()))}"
+    """The exact shell command that opens the recording: ``rerun FILE`` where ``rerun`` is on
+    PATH, else with the full path of the one beside this Python (a venv's, not on PATH)."""
+    binary = "rerun" if shutil.which("rerun") else rerun_binary() or "rerun"
+    return f"{shlex.quote(binary)} {shlex.quote(str(Path(path).expanduser().resolve()))}"
 
 
 def has_display() -> bool:
