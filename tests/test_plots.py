@@ -747,3 +747,57 @@ def test_the_same_figure_saves_to_the_same_bytes(tmp_path):
     pdf = first[1]
     assert b"CreationDate" not in pdf
     assert save("b") == first
+
+
+# --- small runs do not mislead (issue 26) ------------------------------------------------------------
+
+
+def test_a_two_episode_run_does_not_stretch_its_noise_over_the_panel():
+    from serlfd_cli.plots.curves import MIN_Y_SPAN
+
+    rows = [
+        ("robot-push-simple", "td3", variant, f"{variant}-{seed}", episode, score)
+        for variant, base in (("rlfd", -1e-4), ("se", -2e-4))
+        for seed in (1, 2)
+        for episode, score in ((1, base), (2, base * seed))
+    ]
+    df = pd.DataFrame(
+        rows, columns=["domain", "agent", "variant", "run_id", "episode", "score_100"]
+    )
+    (ax,) = plot_curves(df).axes[:1]
+    low, high = ax.get_ylim()
+    assert high - low >= MIN_Y_SPAN and low < -2e-4 and high > 0
+
+
+def test_the_table_warns_where_rows_end_before_the_papers_budget():
+    from serlfd_cli.plots.table import TABLE_COLUMNS, to_markdown
+
+    row = dict.fromkeys(TABLE_COLUMNS, float("nan"))
+    row.update(domain="robot-push-simple", agent="td3", variant="se", label="TD3fD+SE")
+    row.update(n_seeds=1, final_episode=2, mean=0.0, iqm=0.0, iqm_low=0.0, iqm_high=0.0)
+    row.update(paper=37.0)
+    text = to_markdown(pd.DataFrame([row], columns=TABLE_COLUMNS))
+    assert "Caveat: 1 of these rows ends at episode 2, before the 3,000 episodes" in text
+    assert "SPEC" not in text
+    done = to_markdown(pd.DataFrame([{**row, "final_episode": 3000}], columns=TABLE_COLUMNS))
+    assert "Caveat" not in done
+
+
+def test_explain_on_a_run_without_an_se_net_blames_the_run_not_episode(store):
+    """Through the real CLI: no --episode given, none blamed."""
+    import subprocess
+
+    from terminal_session import CLI
+
+    bare = store.run_ids[("robot-push", "td3", "rlfd", 777)]
+    env = {**os.environ, "MLFLOW_TRACKING_URI": ""}
+    proc = subprocess.run(
+        [*CLI, "plot", "explain", bare, "--results", str(store.results), "--no-log-to-mlflow"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    (line,) = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and line.startswith("error: field 'RUN': run ")
+    assert "--episode" not in line and "no explain/ records" in line

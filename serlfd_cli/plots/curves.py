@@ -3,6 +3,8 @@
 One panel per (domain, agent) in the paper's order, one curve per variant in the paper's colours:
 the mean over seeds of the 100-episode score at each episode, with a lighter band (mean +- std, or
 min..max over seeds with ``minmax=True``), a dot on the last point, the legend above the panel.
+A panel's y axis spans at least ``MIN_Y_SPAN`` score points: a short run's curves that differ by
+1e-4 are drawn as the near-equal lines they are, not stretched over the whole panel.
 
 Figures are built with ``matplotlib.figure.Figure`` directly (no pyplot, no display, nothing kept
 alive in pyplot's figure registry).
@@ -33,6 +35,7 @@ from serlfd_cli.plots.data import (
 BAND_ALPHA = 0.2
 PANEL_SIZE = (4.6, 3.5)  # inches per panel (legend included)
 MAX_COLUMNS = 3
+MIN_Y_SPAN = 1.0  # score points: the least a panel's y axis shows
 
 
 def curve_stats(group: pd.DataFrame, smooth: int = 1, minmax: bool = False) -> pd.DataFrame:
@@ -136,6 +139,10 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
                 label=f"_{variant} band",
                 zorder=2,
             )
+        low, high = ax.get_ylim()
+        if high - low < MIN_Y_SPAN:  # noise would otherwise fill the panel (autoscale)
+            middle = 0.5 * (low + high)
+            ax.set_ylim(middle - 0.5 * MIN_Y_SPAN, middle + 0.5 * MIN_Y_SPAN)
         ax.set_xlabel("Episode")
         ax.set_ylabel("Score (100-episode mean)")
         ax.xaxis.set_major_locator(MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10], integer=True))

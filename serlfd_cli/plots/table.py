@@ -157,7 +157,42 @@ def to_markdown(table: pd.DataFrame) -> str:
         "seeds the IQM is the mean and the interval lies within the seeds' range. Paper: read "
         "off its Fig. 3; – where it gives no number.",
     ]
+    early = [
+        (r.label, r.final_episode, budget)
+        for r in table.itertuples(index=False)
+        if not math.isnan(r.paper)
+        and (budget := _paper_budget(r.domain, r.agent)) is not None
+        and r.final_episode < budget
+    ]
+    if early:
+        ends = sorted({episode for _, episode, _ in early})
+        budgets = sorted({budget for _, _, budget in early})
+        span = f"{ends[0]:,}" if len(ends) == 1 else f"{ends[0]:,} to {ends[-1]:,}"
+        notes += [
+            "",
+            f"Caveat: {len(early)} of these rows {'ends' if len(early) == 1 else 'end'} at "
+            f"episode {span}, before the "
+            f"{' or '.join(f'{b:,}' for b in budgets)} episodes the paper trained for (a smoke "
+            "or quick profile, or runs still going). Their scores are early-training numbers: "
+            "they cannot be set against the paper's column, whose scores are read at the end "
+            "of its budget.",
+        ]
     return "\n".join(lines + notes) + "\n"
+
+
+def _paper_budget(domain: str, agent: str) -> int | None:
+    """The episodes the paper trained ``domain`` with ``agent`` for: ``train.episodes`` of the
+    paper profile of its shipped recipe (read as YAML, so the table imports no torch); None
+    without a recipe."""
+    import yaml
+
+    folder = Path(os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[2] / "recipes"))
+    try:
+        data = yaml.safe_load((folder / f"{domain}_{agent}.yaml").read_text())
+        paper = (data.get("profiles") or {}).get("paper") or {}
+        return int(paper.get("train.episodes", data["train"]["episodes"]))
+    except (OSError, ValueError, TypeError, KeyError, AttributeError, yaml.YAMLError):
+        return None
 
 
 def _atomic_write(path: Path, text: str) -> None:
