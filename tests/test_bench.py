@@ -39,6 +39,7 @@ def test_bench_tiny_writes_every_section(tmp_path):
     for key in SECTIONS:
         section = report["sections"][key]
         assert {"ratio", "target", "passed", "skipped"} <= set(section), key
+        assert section["compares"], key  # every line says what it compares, in words
         if key == "sb3" and not sb3_installed:
             assert section["skipped"] and "not installed" in section["skipped"]
             assert "SKIPPED" in proc.stdout
@@ -77,3 +78,26 @@ def test_update_matmul_work_counts_what_torch_counts(arm_name, td3fd):
         assert counted == floor.update_matmul_work(obs_dim, act_dim, hidden, batch, td3fd)
     finally:
         arm.close()
+
+
+def test_every_line_says_what_it_compares_and_sums_of_arms_are_floors():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from benchmarks.arms import Arm, sum_ratio
+    from benchmarks.checks import FLOOR_TARGET, SB3_TARGET, SE_LATE_TARGET, TRACKING_TARGET, Check
+
+    # issue 26's re-based targets
+    assert (SB3_TARGET, FLOOR_TARGET, SE_LATE_TARGET, TRACKING_TARGET) == (1.10, 1.10, 1.05, 1.03)
+    check = Check("x", "2 ours vs floor", 1.2, 1.1, "max", "detail", {}, compares="a over b")
+    lines = check.line().splitlines()
+    assert "FAIL" in lines[0] and lines[1] == "    a over b"
+    assert check.as_json()["compares"] == "a over b"
+
+    def arm(*per_step):
+        a = Arm()
+        a.rounds = [(10, 10 * t, 10 * t) for t in per_step]
+        return a
+
+    ours, sb3, fu, fl = arm(12, 13), arm(13, 14), arm(10.5, 11), arm(9.5, 10)
+    # ours over SB3 plus the extra math (fu - fl): 12 / 14 and 13 / 15, median of the two
+    expected = (12 / 14 + 13 / 15) / 2
+    assert abs(sum_ratio(ours, [(1, sb3), (1, fu), (-1, fl)]) - expected) < 1e-12

@@ -92,6 +92,22 @@ def time_ratio(a: Arm, b: Arm, cpu: bool = False) -> float:
     return float(np.median(per_round)) if per_round else float("nan")
 
 
+def sum_ratio(a: Arm, parts: list[tuple[float, Arm]], cpu: bool = False) -> float:
+    """Time per step of ``a`` over a floor built of other arms, ``sum(weight * arm)`` of their
+    times per step in the same round (``[(1, sb3), (1, td3fd_floor), (-1, plain_floor)]``: SB3
+    plus the extra math TD3fD does): the median over rounds, as ``time_ratio``."""
+    k = 2 if cpu else 1
+    per_round = []
+    for i, ra in enumerate(a.rounds):
+        rows = [arm.rounds[i] for _, arm in parts]
+        if not ra[0] or any(not r[0] for r in rows):
+            continue
+        floor = sum(w * r[k] / r[0] for (w, _), r in zip(parts, rows, strict=True))
+        if floor > 0:
+            per_round.append((ra[k] / ra[0]) / floor)
+    return float(np.median(per_round)) if per_round else float("nan")
+
+
 def ratio_numbers(a: Arm, b: Arm) -> dict[str, Any]:
     k = [
         (ra[1] / ra[0]) / (rb[1] / rb[0])

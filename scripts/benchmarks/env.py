@@ -89,4 +89,7 @@ def run_env(s: Settings, log) -> Check:
         f"env.step {1e6 * env_arm.s_per_step:.0f} vs raw {1e6 * raw.s_per_step:.0f} us",
         {"env_step": env_arm.summary(), "raw": raw.summary(), **ratio_numbers(env_arm, raw)},
         cpu_ratio=time_ratio(env_arm, raw, cpu=True),
+        compares="time of one env.step (random actions) over the inverse kinematics, motor "
+        "commands and stepSimulation substeps it performs, called directly on the same "
+        "pybullet client",
     )

@@ -158,4 +158,7 @@ def run_memory(s: Settings, log) -> Check:
         f"{data['checkpoint_bytes'] / GIB:.2f} GiB on disk)",
         {"memory": data, "capacity": s.capacity},
         unit="GiB",
+        compares=f"peak resident memory (ru_maxrss) of a fresh process holding one paper-setting "
+        f"TD3fD+SE run with its replay, success and failure buffers full at {s.capacity:,} "
+        "rows each, after updates and a checkpoint",
     )

@@ -212,4 +212,7 @@ def run_tracking(s: Settings, tmp: Path, log, every: int, verdict: bool) -> Chec
             "CPU time is the whole process's (Rerun and MLflow work in their own threads)",
         },
         cpu_ratio=time_ratio(on, off, cpu=True),
+        compares=f"time per env step of train() (TD3fD+SE) with MLflow (SQLite) and Rerun "
+        f"recording every {every} episodes over the same run with both off"
+        + (" (the recipe's rerun_every: the verdict)" if verdict else " (shown, no target)"),
     )
