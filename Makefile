@@ -13,7 +13,7 @@ export PYTHONHASHSEED := 0
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# The CPU wheel of torch 2.13.0 lies on this disk; asking for it first keeps pip off the CUDA build.
+	# torch first, pinned. From PyPI alone (an ordinary machine) this is the CUDA build; for the CPU-only wheel, before make: python3.11 -m venv .venv && .venv/bin/pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e '.[test,ray,minari]'
 	touch $(STAMP)
