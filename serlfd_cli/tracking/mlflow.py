@@ -101,17 +101,35 @@ class _MaskedLog(logging.Filter):
     masked (``serlfd_cli.tracking.mask_secrets``)."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        text = record.getMessage()
+        try:
+            text = record.getMessage()
+        except Exception:  # noqa: BLE001 - a record logging cannot format: left as it is
+            return True
         masked = mask_secrets(text)
         if masked != text:
             record.msg, record.args = masked, None
         return True
 
 
-for _logger in (logging.getLogger("mlflow"), logging.getLogger("urllib3")):
-    _logger.addFilter(_MaskedLog())  # records logged to the logger itself
-    for _handler in _logger.handlers:  # and those of its children its own handlers print
-        _handler.addFilter(_MaskedLog())
+def _install_masked_records() -> None:
+    """Every log record of MLflow and urllib3 is masked where it is made, so whichever handler
+    prints it (MLflow replaces its own when it configures logging again) prints no password."""
+    previous = logging.getLogRecordFactory()
+    if getattr(previous, "serlfd_masked", False):
+        return
+    masker = _MaskedLog()
+
+    def factory(*args: Any, **kwargs: Any) -> logging.LogRecord:
+        record = previous(*args, **kwargs)
+        if record.name.startswith(("mlflow", "urllib3", "requests", "sqlalchemy", "alembic")):
+            masker.filter(record)
+        return record
+
+    factory.serlfd_masked = True  # type: ignore[attr-defined]
+    logging.setLogRecordFactory(factory)
+
+
+_install_masked_records()
 PROBE_TIMEOUT = (5.0, 10.0)  # connect, read: a dead or mistyped server is named within ~15 s
 STORE_HINT = "check the URI, or give another with --tracking-uri or MLFLOW_TRACKING_URI"
 TRAIN_HINT = STORE_HINT + ", or train without tracking with --no-track"
