@@ -18,9 +18,9 @@ from rich.console import Console
 from rich.progress import Progress
 
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.precision import check_bf16
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
-from serlfd_cli.precision import check_bf16
 from serlfd_cli.variants import Variant, for_variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
