@@ -67,6 +67,7 @@ class RobotEnv(gym.Env):
         yaw_step: float | None = None,
         substeps: int | None = None,
         panda_meshes: str | None = None,
+        task_options: dict[str, Any] | None = None,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown robot task {task!r}; choose from {sorted(TASKS)}")
@@ -74,6 +75,8 @@ class RobotEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         self.render_mode = render_mode
         self.task: RobotTask = TASKS[task]()
+        if task_options:  # e.g. the authors' settings, ``fidelity.authors_task_options``
+            self.task.configure(**task_options)
         cfg = self.task.config
         self.sim = PyBulletSim(
             gui=gui or render_mode == "human",

@@ -60,7 +60,7 @@ angles are relative to the pointing-down gripper, see ``panda.py``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import pybullet as pb
@@ -135,6 +135,10 @@ class RobotTask:
     )
     L1 = np.array([0.10, 0.10, REGION_Z])
     L2 = np.array([0.10, -0.10, REGION_Z])
+    TABLE_X = TABLE_X  # the table's extent in x (build, off_table); an option may move its far edge
+    TABLE_FRICTION = TABLE_FRICTION
+    REWARD_MODE = "signed"  # the push tasks' reward: "signed" (ours) or "authors" (evaluate)
+    REWARD_MODES = ("signed", "authors")
 
     def __init__(self) -> None:
         self.sim: PyBulletSim | None = None
@@ -142,15 +146,36 @@ class RobotTask:
         self.colour_layout = "blue_on_L1"
         self.steps = 0
 
+    def configure(self, **options) -> None:
+        """Options for this instance, before ``build`` (``RobotEnv(task_options=...)``; the
+        authors' settings of ``fidelity.py``): a ``TaskConfig`` field replaces that field of
+        ``config``, an UPPER_CASE constant of the task (geometry, physics, reward) is set on the
+        instance. Anything else is an error. No options: every default stays."""
+        config_fields = {f.name for f in fields(TaskConfig)}
+        unknown = [
+            k for k in options if k not in config_fields and not (k.isupper() and hasattr(self, k))
+        ]
+        if unknown:
+            raise ValueError(f"unknown task option(s) {unknown} for task {self.name!r}")
+        if options.get("REWARD_MODE", self.REWARD_MODE) not in self.REWARD_MODES:
+            raise ValueError(f"REWARD_MODE must be one of {self.REWARD_MODES}")
+        config = {k: v for k, v in options.items() if k in config_fields}
+        if config:
+            self.config = replace(self.config, **config)
+        for k, v in options.items():
+            if k not in config_fields:
+                setattr(self, k, v)
+
     # --- building -------------------------------------------------------------------------
     def build(self, sim: PyBulletSim, robot: PandaRobot) -> None:
         self.sim, self.robot = sim, robot
-        cx, cy = 0.5 * sum(TABLE_X), 0.5 * sum(TABLE_Y)
-        hx, hy = 0.5 * (TABLE_X[1] - TABLE_X[0]), 0.5 * (TABLE_Y[1] - TABLE_Y[0])
+        table_x = self.TABLE_X
+        cx, cy = 0.5 * sum(table_x), 0.5 * sum(TABLE_Y)
+        hx, hy = 0.5 * (table_x[1] - table_x[0]), 0.5 * (TABLE_Y[1] - TABLE_Y[0])
         self.table = sim.create_box(
             [hx, hy, 0.5 * TABLE_THICKNESS], [cx, cy, -0.5 * TABLE_THICKNESS], TABLE_RGBA
         )
-        sim.set_friction(self.table, TABLE_FRICTION)
+        sim.set_friction(self.table, self.TABLE_FRICTION)
         self.floor = sim.load_urdf("plane.urdf", [0.0, 0.0, FLOOR_Z], fixed=True)
         self.region_l1 = sim.create_box(
             [REGION_HALF, REGION_HALF, 0.0005], self.L1, BLUE, collision=False
@@ -221,12 +246,10 @@ class RobotTask:
         """(reward of the last step, success, failure) from the cached poses."""
         raise NotImplementedError
 
-    @staticmethod
-    def off_table(pos) -> bool:
+    def off_table(self, pos) -> bool:
         x, y, z = pos
-        return (
-            not (TABLE_X[0] <= x <= TABLE_X[1] and TABLE_Y[0] <= y <= TABLE_Y[1]) or z < OFF_TABLE_Z
-        )
+        x0, x1 = self.TABLE_X
+        return not (x0 <= x <= x1 and TABLE_Y[0] <= y <= TABLE_Y[1]) or z < OFF_TABLE_Z
 
 
 class PushSimpleTask(RobotTask):
@@ -242,14 +265,16 @@ class PushSimpleTask(RobotTask):
     BLOCK_START = (-0.06, -0.10)
     RING_START = (-0.06, 0.10)
     BLOCK_YAW_JITTER = 0.2
+    OBJECT_MASS = 0.1
+    OBJECT_FRICTION = OBJECT_FRICTION
 
     def build_objects(self, sim: PyBulletSim) -> None:
         self.block = sim.create_box(
             self.BLOCK_HALF,
             [*self.BLOCK_START, self.BLOCK_HALF[2]],
             RED,
-            mass=0.1,
-            lateral_friction=OBJECT_FRICTION,
+            mass=self.OBJECT_MASS,
+            lateral_friction=self.OBJECT_FRICTION,
         )
         self.ring = sim.create_ring(
             self.RING_INNER,
@@ -257,8 +282,8 @@ class PushSimpleTask(RobotTask):
             2 * self.RING_HALF_H,
             [*self.RING_START, self.RING_HALF_H],
             GREEN,
-            mass=0.1,
-            lateral_friction=OBJECT_FRICTION,
+            mass=self.OBJECT_MASS,
+            lateral_friction=self.OBJECT_FRICTION,
         )
 
     def dynamic_bodies(self) -> list[int]:
@@ -279,6 +304,7 @@ class PushSimpleTask(RobotTask):
         self.block0, self.ring0 = self.block_pose[0], self.ring_pose[0]
         self.entered = {"block": False, "ring": False}
         self.prev_dist = self._distances()
+        self.best_dist, self.best_in = sum(self.prev_dist), 0  # REWARD_MODE "authors"
 
     def observe(self) -> None:
         self.block_pose = self.sim.pose(self.block)
@@ -319,6 +345,8 @@ class PushSimpleTask(RobotTask):
         )
 
     def evaluate(self) -> tuple[float, bool, str | None]:
+        if self.REWARD_MODE == "authors":
+            return self._evaluate_authors()
         dist = self._distances()
         reward = 100.0 * ((self.prev_dist[0] - dist[0]) + (self.prev_dist[1] - dist[1]))
         self.prev_dist = dist
@@ -332,6 +360,32 @@ class PushSimpleTask(RobotTask):
         success = block_in and ring_in
         if success:
             reward += 50.0
+        failure = None
+        if self.off_table(self.block_pose[0]) or self.off_table(self.ring_pose[0]):
+            failure = "off_table"
+            success = False
+        return reward, success, failure
+
+    def _evaluate_authors(self) -> tuple[float, bool, str | None]:
+        """The authors' reward (YantianZha/SERLfD, pushing_env_fetch.py:582-603): 50 on the
+        success step and nothing else; else 25 on a step where more objects are in their targets
+        than ever before this episode; else 100 x how far the two objects' summed distance to
+        their targets fell below its smallest value so far (never negative). Success and failure
+        are ours."""
+        dist = self._distances()
+        self.prev_dist = dist
+        t = self.targets()
+        block_in = P.in_region(self.block_pose[0], self.block0, t["block"])
+        ring_in = P.in_region(self.ring_pose[0], self.ring0, t["ring"])
+        success = block_in and ring_in
+        n_in, total = int(block_in) + int(ring_in), dist[0] + dist[1]
+        reward = 0.0
+        if success:
+            reward = 50.0
+        elif n_in > self.best_in:
+            self.best_in, reward = n_in, 25.0
+        elif total < self.best_dist:
+            reward, self.best_dist = 100.0 * (self.best_dist - total), total
         failure = None
         if self.off_table(self.block_pose[0]) or self.off_table(self.ring_pose[0]):
             failure = "off_table"
