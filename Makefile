@@ -8,7 +8,7 @@ RESULTS ?= results
 FUZZ_EXAMPLES ?= 250
 export PYTHONHASHSEED := 0
 
-.PHONY: venv test lint fuzz bench reproduce-paper demos clean
+.PHONY: venv test lint fuzz bench reproduce-paper reports demos clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -43,6 +43,10 @@ demos: $(STAMP)
 
 reproduce-paper: $(STAMP)
 	$(BIN)/python scripts/reproduce_paper.py --profile $(PROFILE) --results $(RESULTS)
+
+reports: $(STAMP)
+	# every study's page, results/claims.csv and results/README.md from the committed ledgers
+	$(BIN)/python scripts/reproduce_paper.py --report-only --results $(RESULTS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

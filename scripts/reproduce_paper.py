@@ -18,8 +18,17 @@ def main() -> None:
     parser.add_argument("--profile", default=os.environ.get("PROFILE", "quick"), choices=PROFILES)
     parser.add_argument("--results", type=Path, default=Path(os.environ.get("RESULTS", "results")))
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument(
+        "--report-only", action="store_true", help="rebuild every study's page, train nothing"
+    )
     args = parser.parse_args()
-    reproduce(args.profile, args.results, args.workers, say=lambda t: print(t, flush=True))
+    reproduce(
+        args.profile,
+        args.results,
+        args.workers,
+        say=lambda t: print(t, flush=True),
+        report_only=args.report_only,
+    )
 
 
 if __name__ == "__main__":

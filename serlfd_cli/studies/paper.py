@@ -57,15 +57,17 @@ def reproduce(
     results: Path = Path("results"),
     workers: int | None = None,
     say=print,
+    report_only: bool = False,
 ) -> Path:
-    """Run the profile's studies, report each, write ``claims.csv`` and ``README.md``."""
+    """Run the profile's studies, report each, write ``claims.csv`` and ``README.md``;
+    ``report_only``: rebuild the pages from the ledgers and train nothing."""
     from serlfd_cli.progress import GridProgress
     from serlfd_cli.studies.report import report, write_claims
     from serlfd_cli.studies.run import run_study
 
     t0 = time.perf_counter()
     command = "make reproduce-paper" + ("" if profile == "quick" else f" PROFILE={profile}")
-    for name, only in selection(profile):
+    for name, only in [] if report_only else selection(profile):
         say(f"== study {name}" + (f" ({only})" if only else ""))
         run_study(
             name,
@@ -77,7 +79,7 @@ def reproduce(
             command=command,
             say=say,
         )
-    for name, _ in selection(profile):
+    for name, _ in selection("paper" if report_only else profile):
         for line in report(name, results):
             say(line)
     write_claims(results)
