@@ -250,6 +250,7 @@ def execute(
         with grid_signals.Signals() as signals:
             pool = None
             futures: dict = {}
+            handled: set = set()
             try:
                 # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
                 with signals.blocked():
@@ -262,6 +263,7 @@ def execute(
                     futures = {pool.submit(run_job, job): job for job in jobs}
                 for future in as_completed(futures):
                     error = future.exception()
+                    handled.add(future)
                     done(futures[future], None if error else future.result(), error)
                 pool.shutdown(wait=True)
             except grid_signals.Stop as stop:
@@ -291,8 +293,8 @@ def execute(
                 left = [f for f in futures if not f.done()]
                 wait(left, timeout=grid_signals.STOP_GRACE_S)
                 for future, job in futures.items():
-                    if not future.done() or future.cancelled():
-                        continue
+                    if not future.done() or future.cancelled() or future in handled:
+                        continue  # (a run that ended before the stop was counted then)
                     with contextlib.suppress(CancelledError):
                         error = future.exception()
                         done(job, None if error else future.result(), error)

@@ -63,7 +63,7 @@ from serlfd_cli.demos import DEMOS_ROOT, episode_paths, load_demos, load_traject
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.recipes import AGENTS, PROFILES, RECIPES_DIR, load_recipe, recipe_path
-from serlfd_cli.tracking import KIND_TAG, RESUMED_TAG, SEED_TAG, VARIANT_TAG
+from serlfd_cli.tracking import KIND_TAG, RESUMED_TAG, SEED_TAG, VARIANT_TAG, masked_uri
 from serlfd_cli.variants import VARIANTS
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -1235,7 +1235,7 @@ def test_random_tracking_uris_are_one_line_errors_and_write_nothing(
         return
     line = one_error_line(err)
     assert code == 2, (uri, err)
-    assert shown(named) in line, (uri, line)
+    assert shown(masked_uri(named)) in line, (uri, line)
     assert files_under(in_sandbox) == before and not results.exists(), uri
 
 

@@ -44,6 +44,8 @@ from serlfd_cli.tracking import (
     PROFILE_TAG,
     SEED_TAG,
     VARIANT_TAG,
+    mask_secrets,
+    masked_uri,
 )
 
 if TYPE_CHECKING:
@@ -100,7 +102,7 @@ def _mlflow_errors(uri: str) -> Iterator[None]:
         yield
     except MlflowException as exc:
         message = " ".join(str(exc.message).split())
-        raise SerlfdError(f"MLflow: {message}", path=uri) from None
+        raise SerlfdError(f"MLflow: {mask_secrets(message)}", path=masked_uri(uri)) from None
 
 
 def _store(results: Path, tracking_uri: str | None) -> str:
@@ -118,7 +120,7 @@ def _histories(uri: str, profile: str | None):
     if df.empty:
         which = f" with profile {profile!r}" if profile is not None else ""
         raise SerlfdError(
-            f"no finished seed runs{which} in {uri} (see `serlfd runs`)",
+            f"no finished seed runs{which} in {masked_uri(uri)} (see `serlfd runs`)",
             field="--profile" if profile else None,
         )
     return df
@@ -361,7 +363,7 @@ def table_command(
     log_to_mlflow: LogToMlflowOption = True,
     label: LabelsOption = None,
 ) -> None:
-    """Final scores per domain, agent and variant (mean ± std, IQM, bootstrap CI) beside the paper's."""
+    """Final scores per domain, agent and variant (mean ± std, IQM with its bootstrap CI, n) beside the paper's."""
     uri = _store(results, tracking_uri)
     with _mlflow_errors(uri):
         df = _histories(uri, profile)

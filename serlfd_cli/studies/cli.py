@@ -66,6 +66,7 @@ def run_command(
 
     from serlfd_cli.progress import GridProgress
     from serlfd_cli.studies.run import run_study
+    from serlfd_cli.tracking import mask_secrets
 
     console = Console(stderr=True)
     plan = run_study(
@@ -80,7 +81,7 @@ def run_command(
         _names(panels),
         _seeds(seeds),
         progress=GridProgress(console, title=f"study {name}", every=progress_every),
-        command=shlex.join(["serlfd", *sys.argv[1:]]),
+        command=mask_secrets(shlex.join(["serlfd", *sys.argv[1:]])),
         say=lambda text: console.print(text, highlight=False),
         threads=threads,
     )
