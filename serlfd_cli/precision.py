@@ -14,8 +14,11 @@ Which networks, chosen from measurements on this machine (one thread, an Adam up
 | network | rows | bf16 / fp32 time | chosen |
 |---|---|---|---|
 | [400, 300] MLP (TD3 and SAC actor and critics) | 64 | 1.06 (slower) | no |
-| [400, 300] MLP (the SE-Net over an update's window states) | 128 to 640 | 0.85 to 0.55 | yes |
-| Pacman CNN, channels-last (SQL's Q-network, the SE-Net) | 64 to 256 | 0.37 to 0.25 | yes |
+| [400, 300] MLP (the SE-Net over an update's window states) | 128 to 1,024 | 0.93 to 0.53 | from 128 rows |
+| Pacman CNN, channels-last (SQL's Q-network, the SE-Net) | 16 to 256 | 0.88 to 0.62 | from 16 rows |
+
+A call with fewer rows (a single state when the agent acts, a small batch) stays in fp32
+(``MIN_ROWS_MLP``, ``MIN_ROWS_CONV``), on the CPU; on CUDA every call runs in bf16.
 
 ``fp32`` (the default) changes nothing: no hook is installed and every number is bit-identical.
 bf16 is emulated, and slower, on a CPU without bf16 units (AVX512-BF16 or AMX): such a run is
@@ -35,6 +38,12 @@ from serlfd_cli.errors import SerlfdError
 
 PRECISIONS = ("fp32", "bf16")
 BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
+# Below these many rows a call stays in fp32: autocast's fixed cost (entering it, casting the
+# weights) is more than bf16 saves. Measured here, one thread, forward of the SE-Net: the
+# [400, 300] MLP is 0.17x at 1 row, 0.69x at 64, 1.08x at 128, 1.38x at 432, 1.87x at 1,024; the
+# Pacman CNN 0.24x at 1, 0.88x at 4, 1.13x at 16, 1.29x at 64, 1.61x at 256.
+MIN_ROWS_MLP = 128
+MIN_ROWS_CONV = 16
 # A test (or a user checking the guard) can pretend to be another CPU: a space-separated list
 # of /proc/cpuinfo flags.
 CPU_FLAGS_ENV = "SERLFD_CPU_FLAGS"
@@ -102,11 +111,16 @@ def in_bf16(module: nn.Module, device: str | torch.device) -> nn.Module:
     ``deepcopy`` (a target network) carries the hooks with it."""
     kind = torch.device(device).type
     convolutional = has_conv(module)
+    min_rows = MIN_ROWS_CONV if convolutional else MIN_ROWS_MLP
     if convolutional:
         module.to(memory_format=torch.channels_last)
     stack: list = []
 
     def enter(mod, args):
+        rows = args[0].shape[0] if args and isinstance(args[0], torch.Tensor) else 0
+        if kind == "cpu" and rows < min_rows:  # too few rows to pay: this call stays fp32
+            stack.append(None)
+            return None
         context = torch.autocast(kind, dtype=torch.bfloat16)
         context.__enter__()
         stack.append(context)
@@ -115,7 +129,10 @@ def in_bf16(module: nn.Module, device: str | torch.device) -> nn.Module:
         return None
 
     def leave(mod, args, out):
-        stack.pop().__exit__(None, None, None)
+        context = stack.pop()
+        if context is None:
+            return None
+        context.__exit__(None, None, None)
         return _to_fp32(out)
 
     module.register_forward_pre_hook(enter)

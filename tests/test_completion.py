@@ -85,6 +85,9 @@ def test_commands_and_option_values_complete(tmp_path):
         "rlfd,se",
         "rlfd,se-nu",
         "rlfd,se-nrs",
+        "rlfd,se-rfree",
+        "rlfd,se-nu-rfree",
+        "rlfd,se-nrs-rfree",
     ]
     assert "--domain" in _complete(tmp_path, "serlfd ablate --do", 2)
 

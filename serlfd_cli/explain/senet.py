@@ -87,6 +87,7 @@ class SENetConfig(BaseModel):
         from serlfd_cli.variants import LOGIT_REWARD_WEIGHT
 
         return LOGIT_REWARD_WEIGHT.get(value, value) if isinstance(value, str) else value
+
     log_p_clamp: float | None = Field(
         None,
         description="Upper clamp of f = log p inside the logit; null: none (the paper); the "
