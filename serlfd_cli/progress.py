@@ -398,7 +398,8 @@ class GridProgress:
         self.clock = clock
         self.rows: list[Row] = []
         self.workers = 1
-        self._panels = False  # the jobs span several (domain, agent) panels
+        self._panels = False  # rows named by panel and label (several panels, or a study)
+        self.panel_labels = False  # a study sets it: its progress files always name the panel
         self.started = clock()
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -430,7 +431,9 @@ class GridProgress:
             self._stop = threading.Event()
             self.started = self.clock()
             self.workers = max(1, min(workers, len(jobs) or 1))
-            self._panels = len({(j.recipe.get("domain"), j.recipe.get("agent")) for j in jobs}) > 1
+            self._panels = self.panel_labels or (
+                len({(j.recipe.get("domain"), j.recipe.get("agent")) for j in jobs}) > 1
+            )
             for variant, seed, run_id in skipped:
                 # labelled by its variant until the store says (``_fill_skipped``)
                 self.rows.append(

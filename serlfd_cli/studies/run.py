@@ -285,6 +285,7 @@ def run_study(
         say(f"ledger: {cell} written (score100 {result.get('score_100', float('nan')):.2f})")
 
     if progress is not None:
+        progress.panel_labels = True  # `study status` finds a cell's file by panel and label
         jobs, on_done = progress.begin(
             jobs,
             [],
@@ -322,9 +323,8 @@ def status(name: str, results: Path = Path("results"), workers: int = 2) -> dict
     unknown = 0
     for cell in study.cells:
         entry = entries.get(cell)
-        record = None
-        for label in (f"{cell.domain}/{cell.agent} {cell.arm}", cell.arm):
-            record = read_progress(folder / progress_file_name(label, cell.seed)) or record
+        label = f"{cell.domain}/{cell.agent} {cell.arm}"
+        record = read_progress(folder / progress_file_name(label, cell.seed))
         recipe_episodes = study.episodes
         if entry is not None:
             state, note = "done", f"{entry.wall_seconds or 0:.0f} s"
