@@ -88,7 +88,7 @@ from benchmarks.settings import (  # noqa: E402
 from benchmarks.throughput import run_throughput  # noqa: E402
 from benchmarks.tracking import run_tracking  # noqa: E402
 
-SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory")
+SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,6 +190,15 @@ def main(argv: list[str] | None = None) -> int:
             log(f"[5] tracking on vs off, recording every {s.rerun_every} episodes")
             checks.append(run_tracking(s, tmp, log, s.rerun_every, verdict=False))
 
+    bf16_rows = []
+    if "bf16" in want:  # train.precision: fp32 against bf16, interleaved episodes, in this process
+        from benchmarks.precision import CASES, line, measure
+
+        log("[7] bf16 against fp32 (train.precision), interleaved training episodes")
+        for case in CASES if not args.tiny else CASES[:1] + CASES[-1:]:
+            bf16_rows.append(measure(case, 1 if args.tiny else 4, tiny=args.tiny))
+            log("  " + line(bf16_rows[-1]))
+
     info["load_average_end"] = os.getloadavg()
     total = time.perf_counter() - t_start
     log("")
@@ -200,8 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     for c in sorted(checks, key=lambda c: c.title):
         log(c.line())
     failed = [c.key for c in checks if c.passed is False]
+    for row in bf16_rows:  # the bf16 lines: what each compares, in words, and its target
+        log(line(row))
+    failed += [f"bf16 {row['case']}" for row in bf16_rows if row["verdict"] == "FAIL"]
+    n = len(checks) + len([r for r in bf16_rows if r["target"] is not None])
     log(
-        f"\n{len(checks) - len(failed)} of {len(checks)} comparisons met their targets (or were skipped); "
+        f"\n{n - len(failed)} of {n} comparisons met their targets (or were skipped); "
         f"total {total:.0f} s"
     )
     report = {
@@ -221,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         "git": git_state(),
         "total_seconds": total,
         "sections": {c.key: c.as_json() for c in checks},
+        "bf16": bf16_rows,
         "failed": failed,
     }
     out = Path(args.out)

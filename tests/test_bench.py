@@ -47,6 +47,10 @@ def test_bench_tiny_writes_every_section(tmp_path):
             assert section["skipped"] is None, key
             assert section["ratio"] is not None and section["ratio"] > 0, key
     assert "PASS" in proc.stdout or "FAIL" in proc.stdout
+    bf16 = report["bf16"]  # fp32 against bf16: a robot case and Pacman, each with its ratio
+    assert [r["case"] for r in bf16] == ["TD3fD", "SQLfD+SE on Pacman"]
+    assert all(r["steps_per_s_ratio"] > 0 for r in bf16)
+    assert "env steps per second of fp32" in proc.stdout
     # the tracking cost at the recipe's rerun_every has the verdict, the one at --rerun-every is shown
     informative = [k for k in report["sections"] if k.startswith("tracking_every")]
     assert informative and report["sections"][informative[0]]["passed"] is None

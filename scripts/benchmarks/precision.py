@@ -48,19 +48,21 @@ CASES = (
 EPISODE_STEPS = 60  # Pacman's long episodes are cut to this while timing
 
 
-def trainer_for(case: Case, precision: str, tmp: str) -> Trainer:
+def trainer_for(case: Case, precision: str, tmp: str, tiny: bool = False) -> Trainer:
     overrides = [
         f"train.precision={precision}",
         "train.initial_random_steps=300",
         "train.pretrain_steps=0",
         "tracking.rerun_every=0",
     ]
-    if case.domain == "pacman":
+    if tiny:  # a check that the section runs: seconds, numbers meaningless
+        overrides += ["train.max_episode_steps=8", "train.initial_random_steps=40"]
+    elif case.domain == "pacman":
         overrides.append(f"train.max_episode_steps={EPISODE_STEPS}")
     recipe = load_recipe(recipe_path(case.domain, case.agent), "quick", overrides)
     trainer = Trainer(recipe, get_variant(case.variant), seed=0, run_dir=f"{tmp}/{precision}")
     trainer.setup()
-    grow_replay(trainer.replay, case.rows)
+    grow_replay(trainer.replay, 300 if tiny else case.rows)
     return trainer
 
 
@@ -70,9 +72,10 @@ def time_episode(trainer: Trainer) -> float:
     return (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
 
 
-def measure(case: Case, rounds: int) -> dict:
+def measure(case: Case, rounds: int, tiny: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        trainers = {p: trainer_for(case, p, tmp) for p in ("fp32", "bf16")}
+        trainers = {p: trainer_for(case, p, tmp, tiny) for p in ("fp32", "bf16")}
+        rows = len(trainers["fp32"].replay)
         for trainer in trainers.values():  # one untimed episode each: caches and allocators warm
             time_episode(trainer)
         times: dict[str, list[float]] = {"fp32": [], "bf16": []}
@@ -83,7 +86,7 @@ def measure(case: Case, rounds: int) -> dict:
     ratio = median["fp32"] / median["bf16"]
     return {
         "case": case.name,
-        "rows": case.rows,
+        "rows": rows,
         "fp32_ms_per_step": median["fp32"] * 1e3,
         "bf16_ms_per_step": median["bf16"] * 1e3,
         "fp32_best_ms": min(times["fp32"]) * 1e3,
