@@ -1,6 +1,6 @@
 """How hard are our robot tasks, and how hard is the authors' environment? (issue 29)
 
-    .venv/bin/python scripts/env_fidelity.py [--authors-mirror DIR] [--no-authors] [--quick]
+    .venv/bin/python scripts/env_fidelity.py [--quick]
 
 Measured, not guessed, on each robot domain (robot-push-simple, robot-push, robot-remove-and-push):
 
@@ -16,14 +16,11 @@ Measured, not guessed, on each robot domain (robot-push-simple, robot-push, robo
 - how far each object starts from its target region (``start-distances.csv``).
 
 The same measures run with the authors' settings (``serlfd_cli/envs/fidelity.py``: all factors
-together, and on Robot-Push each factor alone), and in the authors' own environment
-(YantianZha/SERLfD, ``pushing_env_fetch.py`` for Push-Simple and ``pushing_env_2_fetch.py`` for
-Push, their Fetch), run from a checkout written out of the fetched mirror into a temp folder.
-That checkout is only read: two stand-ins let it import (a minimal ``gym`` with ``Env`` and
-``spaces.Box``, and a ``cv2`` whose ``resize`` is never called with ``simple_observations``), and
-two visual meshes missing from the stored repository (the Fetch's base and torso) are drawn
-with their collision meshes; physics is unchanged. The authors' reward, success and failure are
-their code's; episodes end where their ``_termination`` says (50 steps).
+together, and on Robot-Push each factor alone). The rows of source ``authors-code`` were measured
+once in the authors' own environment (YantianZha/SERLfD at ``serlfd_cli.envs.fidelity.AUTHORS_COMMIT``, their Fetch, their
+reward, success and failure), run beside ours from a temporary checkout; that runner is not in
+this repository, since their code and whatever builds it are never committed here, and a rerun of
+this script keeps those rows (``kept_rows``).
 
 Writes ``results/env-fidelity/difficulty.csv`` (one row per setting, domain, policy and noise;
 ``seconds`` is the block's CPU time in our env, and for the authors' env the child process's wall
@@ -37,16 +34,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
-import os
-import re
-import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -60,9 +52,6 @@ MOVED = 0.03  # an object "touched": its (x, y) moved more than this from where 
 PUSHER_STEP = 0.06  # metres: the most one waypoint move asks of our arm
 SKIP_STEPS = 2  # the gripper's motion per step is averaged from the third step on (the authors'
 # arm swings down from its stretched start pose in its first two steps)
-AUTHORS_MIRROR = Path("/work/.mirror/YantianZha+SERLfD/repo")
-AUTHORS_TABLE_TOP = 0.365  # table_big.urdf: a 0.3 m box centred at z 0.215
-AUTHORS_MODULES = {"robot-push-simple": "pushing_env_fetch", "robot-push": "pushing_env_2_fetch"}
 
 # episodes per block: (policy, noise) -> n, per kind of setting
 PLAN_OURS = {("random", 0.0): 100, ("zero", 0.0): 100, ("pusher", 0.0): 20} | {
@@ -75,10 +64,6 @@ PLAN_AUTHORS_SETTINGS = {
     ("expert", 0.0): 10,
 }
 PLAN_FACTOR = PLAN_AUTHORS_SETTINGS | {("random", 0.0): 40}
-PLAN_AUTHORS_CODE = {
-    "robot-push-simple": {("random", 0.0): 30, ("zero", 0.0): 2, ("pusher", 0.0): 2},
-    "robot-push": {("random", 0.0): 30, ("zero", 0.0): 4, ("pusher", 0.0): 4},
-}
 
 
 @dataclass
@@ -307,224 +292,6 @@ def measure_ours(
     return out, seconds
 
 
-# --------------------------------------------------------------------------------------------------
-# The authors' environment (run in a child process, from a checkout in a temp folder)
-# --------------------------------------------------------------------------------------------------
-
-AUTHORS_FILES = (
-    "SERLfD_Robot/config/fetch_serl_push_env.yaml",
-    "SERLfD_Robot/config/fetch_serl_push_env_2.yaml",
-    "SERLfD_Robot/scripts/algorithms/common/load_config_utils.py",
-    "SERLfD_Robot/scripts/envs/fetch/",
-    "SERLfD_Robot/scripts/envs/models/",
-)
-SHIMS = {
-    "gym/__init__.py": (
-        '"""Stand-in for the old gym API: what the authors\' env imports."""\n'
-        "from . import spaces\n\n\nclass Env:\n    pass\n"
-    ),
-    "gym/spaces.py": (
-        "import numpy as np\n\n\nclass Box:\n"
-        "    def __init__(self, low, high, shape=None, dtype='float32'):\n"
-        "        if shape is not None and np.isscalar(low):\n"
-        "            low, high = np.full(shape, low), np.full(shape, high)\n"
-        "        self.low, self.high = np.asarray(low, float), np.asarray(high, float)\n"
-        "        self.shape = self.low.shape\n"
-    ),
-    "cv2.py": (
-        "def resize(*args, **kwargs):\n"
-        "    raise RuntimeError('cv2 stand-in: use simple_observations=True')\n"
-    ),
-}
-
-
-def authors_checkout(mirror: Path, dest: Path, commit: str) -> Path:
-    """Write the files the two push envs need (at ``commit``) under ``dest``; return the folder
-    to run them from (``SERLfD_Robot/scripts``). Files the stored repository lacks are skipped;
-    a URDF visual mesh among them is replaced by that link's collision mesh."""
-    git = ["git", "--git-dir", str(mirror)]
-    names = subprocess.run(
-        [*git, "ls-tree", "-r", "--name-only", commit, *AUTHORS_FILES],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.split("\n")
-    for name in filter(None, names):
-        blob = subprocess.run([*git, "cat-file", "blob", f"{commit}:{name}"], capture_output=True)
-        if blob.returncode == 0:
-            path = dest / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(blob.stdout)
-    urdf = dest / "SERLfD_Robot/scripts/envs/fetch/fetch_description_old/robots/fetch.urdf"
-    meshes = dest / "SERLfD_Robot/scripts/envs/fetch/fetch_description/meshes"
-
-    def visual(m: re.Match) -> str:
-        block = m.group(0)
-        ref = re.search(r'filename="package://fetch_description/meshes/([^"]+)"', block)
-        if ref and not (meshes / ref.group(1)).exists():
-            stem = Path(ref.group(1)).stem
-            if (meshes / f"{stem}_collision.STL").exists():
-                block = block.replace(ref.group(1), f"{stem}_collision.STL")
-        return block
-
-    urdf.write_text(re.sub(r"<visual>.*?</visual>", visual, urdf.read_text(), flags=re.S))
-    for rel, text in SHIMS.items():
-        path = dest / "shims" / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-    return dest / "SERLfD_Robot/scripts"
-
-
-class AuthorsPushWorld(PushWorld):
-    """``PushWorld`` over the authors' env (their cube1 is the block, cylinder1 the "ring"). A
-    move may ask for their full 0.2 m: their one-iteration IK (fetch_step.py:337-340) covers
-    5 to 8 cm of a straight 0.2 m command (measured), about what our arm does with 6 cm."""
-
-    HALF = {"block": 0.04, "ring": 0.0645}
-    BODY = {"block": "cube1", "ring": "cylinder1"}
-    TARGET = {"block": "insert_task_block_2", "ring": "insert_task_block_1"}
-    max_step = 0.2
-    gap = 0.035
-
-    def __init__(self, env, record):
-        self.env, self.record = env, record
-
-    def ee_xy(self):
-        return np.array(self.env.simple_states["ee"][:2])
-
-    def objects(self):
-        return [("block", self.HALF["block"]), ("ring", self.HALF["ring"])]
-
-    def obj_xy(self, name):
-        return np.array(self.env.simple_states[self.BODY[name]][:2])
-
-    def target_xy(self, name):
-        return np.array(self.env.simple_states[self.TARGET[name]][:2])
-
-    def move(self, dxy):
-        return self.record(np.array([*(dxy / self.max_step), 0.0, 0.0]))
-
-
-def _authors_worker(config_path: str, out_path: str) -> None:
-    """In the child: run the authors' env as ``config`` says, write the episodes as JSON."""
-    config = json.loads(Path(config_path).read_text())
-    os.chdir(config["scripts_dir"])
-    sys.path[:0] = [str(Path(config["scripts_dir"]).parents[1] / "shims"), "."]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)  # their code prints every step; pybullet writes to fd 1 from C
-    import pybullet as pb
-
-    module = __import__(f"envs.fetch.{config['module']}", fromlist=["fetchGraspingProceduralEnv"])
-    np.random.seed(config["seed"])  # their env draws the Push layout from numpy's global RNG
-    rng = np.random.default_rng(config["seed"] + 1)
-    env = module.fetchGraspingProceduralEnv(render_mode="DIRECT", simple_observations=True)
-    lo, hi = env.action_space.low, env.action_space.high
-    episodes = []
-    for policy, n in config["plan"]:
-        for _ in range(n):
-            env.reset()
-            uid, cid = env._fetch.fetchUid, env.cid
-            fingers = [
-                j
-                for j in range(pb.getNumJoints(uid, physicsClientId=cid))
-                if b"finger" in pb.getJointInfo(uid, j, physicsClientId=cid)[12]
-            ]
-            s = env.simple_states
-            start = {k: np.array(s[b][:2]) for k, b in AuthorsPushWorld.BODY.items()}
-            target = {k: np.array(s[t][:2]) for k, t in AuthorsPushWorld.TARGET.items()}
-            layout = (
-                "straight"
-                if np.sign(target["block"][1]) == np.sign(start["block"][1])
-                else "crossed"
-            )
-            state = {"score": 0.0, "steps": 0, "moves": [], "tips": [], "done": False}
-            prev = np.array(s["ee"][:2])
-
-            def record(a, state=state, fingers=fingers, uid=uid, cid=cid):
-                nonlocal prev
-                _, r, done, _ = env.step(np.clip(a * (hi - lo) / 2 + (hi + lo) / 2, lo, hi))
-                state["score"] += float(r)
-                state["steps"] += 1
-                ee = np.array(env.simple_states["ee"][:2])
-                if state["steps"] > SKIP_STEPS:
-                    state["moves"].append(float(np.linalg.norm(ee - prev)))
-                prev = ee
-                tip = min(pb.getAABB(uid, j, physicsClientId=cid)[0][2] for j in fingers)
-                state["tips"].append(float(tip - AUTHORS_TABLE_TOP))
-                state["done"] = bool(done)
-                return bool(done)
-
-            if policy == "pusher":
-                waypoint_push(AuthorsPushWorld(env, record))
-            else:
-                while not state["done"]:
-                    a = rng.uniform(-1, 1, 4) if policy == "random" else np.zeros(4)
-                    record(a)
-            s = env.simple_states
-            fell = any(s[b][2] <= 0.35 for b in AuthorsPushWorld.BODY.values())
-            end = {k: np.array(s[b][:2]) for k, b in AuthorsPushWorld.BODY.items()}
-            episodes.append(
-                {
-                    "policy": policy,
-                    **asdict(
-                        Episode(
-                            score=state["score"],
-                            success=bool(env.success),
-                            steps=state["steps"],
-                            failure=None if env.success else ("off_table" if fell else "timeout"),
-                            layout=layout,
-                            touched=any(np.linalg.norm(end[k] - start[k]) > MOVED for k in start),
-                            ee_step=float(np.mean(state["moves"] or [0.0])),
-                            tip_height=float(np.mean(state["tips"])),
-                            start_dist={
-                                k: float(np.linalg.norm(start[k] - target[k])) for k in start
-                            },
-                        )
-                    ),
-                }
-            )
-    Path(out_path).write_text(json.dumps(episodes))
-
-
-def measure_authors(
-    domain: str,
-    plan: dict[tuple[str, float], int],
-    rng: np.random.Generator,
-    mirror: Path,
-    workdir: Path,
-) -> dict[tuple[str, float], list[Episode]]:
-    """The authors' env for ``domain`` (push-simple or push) in a child process."""
-    from serlfd_cli.envs.fidelity import AUTHORS_COMMIT
-
-    scripts = workdir / "SERLfD_Robot/scripts"
-    if not scripts.is_dir():
-        scripts = authors_checkout(mirror, workdir, AUTHORS_COMMIT)
-    config = {
-        "scripts_dir": str(scripts),
-        "module": AUTHORS_MODULES[domain],
-        "seed": int(rng.spawn(1)[0].integers(0, 2**31 - 2)),
-        "plan": [(policy, n) for (policy, _), n in plan.items()],
-    }
-    cfg, out = workdir / f"{domain}.json", workdir / f"{domain}.out.json"
-    cfg.write_text(json.dumps(config))
-    proc = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), "--authors-worker", str(cfg), str(out)],
-        capture_output=True,
-        text=True,
-    )
-    if proc.returncode != 0:
-        raise RuntimeError(f"the authors' env failed for {domain}:\n{proc.stderr[-3000:]}")
-    episodes: dict[tuple[str, float], list[Episode]] = {}
-    for e in json.loads(out.read_text()):
-        policy = e.pop("policy")
-        episodes.setdefault((policy, 0.0), []).append(Episode(**e))
-    return episodes
-
-
-# --------------------------------------------------------------------------------------------------
-# Summaries
-# --------------------------------------------------------------------------------------------------
-
 COLUMNS = (
     "source",
     "domain",
@@ -667,9 +434,7 @@ def settings(quick: bool = False) -> list[tuple[str, str, dict | None, dict]]:
     return out
 
 
-def run_all(
-    rng: np.random.Generator, authors_mirror: Path | None, quick: bool = False
-) -> tuple[list[dict], list[dict]]:
+def run_all(rng: np.random.Generator, quick: bool = False) -> tuple[list[dict], list[dict]]:
     rows, dist_rows = [], []
 
     def add(source: str, domain: str, result: dict, seconds: dict) -> None:
@@ -685,36 +450,30 @@ def run_all(
 
     for source, domain, opts, plan in settings(quick):
         add(source, domain, *measure_ours(domain, plan, rng, opts))
-    if authors_mirror is not None:
-        with tempfile.TemporaryDirectory(prefix="serlfd-authors-") as tmp:
-            for domain, plan in PLAN_AUTHORS_CODE.items():
-                if quick:
-                    plan = {k: max(1, n // 10) for k, n in plan.items()}
-                t0 = time.time()
-                result = measure_authors(domain, plan, rng, authors_mirror, Path(tmp))
-                elapsed = (time.time() - t0) / max(1, len(result))
-                add("authors-code", domain, result, dict.fromkeys(result, elapsed))
     return rows, dist_rows
+
+
+def kept_rows(path: Path, source: str) -> list[dict]:
+    """The rows of ``source`` already in ``path``: the authors' env was measured once, on
+    2026-12-18, from a temporary checkout of their repository at ``fidelity.AUTHORS_COMMIT`` that ran
+    beside ours on this machine; that runner is not part of this repository (their code, and
+    what builds it, is never committed), so a rerun keeps those rows as they were."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as handle:
+        return [row for row in csv.DictReader(handle) if row.get("source") == source]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--authors-mirror", type=Path, default=AUTHORS_MIRROR)
-    parser.add_argument("--no-authors", action="store_true", help="skip the authors' env")
     parser.add_argument("--quick", action="store_true", help="a tenth of the episodes")
     parser.add_argument("--out", type=Path, default=OUT)
-    parser.add_argument("--authors-worker", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.authors_worker:
-        _authors_worker(*args.authors_worker)
-        return 0
-    mirror = None if args.no_authors else args.authors_mirror
-    if mirror is not None and not mirror.is_dir():
-        print(f"no mirror of the authors' repository at {mirror}: skipping their env")
-        mirror = None
     rng = np.random.default_rng(SEED)
     t0 = time.time()
-    rows, dist_rows = run_all(rng, mirror, quick=args.quick)
+    rows, dist_rows = run_all(rng, quick=args.quick)
+    rows += kept_rows(args.out / "difficulty.csv", "authors-code")  # measured once, see below
+    dist_rows += kept_rows(args.out / "start-distances.csv", "authors-code")
     write_csv(args.out / "difficulty.csv", rows, COLUMNS)
     write_csv(
         args.out / "start-distances.csv",
