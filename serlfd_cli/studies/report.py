@@ -25,7 +25,7 @@ import pandas as pd
 
 from serlfd_cli.studies import stats
 from serlfd_cli.studies.run import ledger_for
-from serlfd_cli.studies.schema import Study, list_studies, load_study, study_path
+from serlfd_cli.studies.schema import Study, list_studies
 
 CLAIM_COLUMNS = [
     "claim",
@@ -402,8 +402,10 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
     """Write the study's outputs (see the module docstring); returns what it printed."""
     from serlfd_cli.plots.curves import plot_curves, save_figure
     from serlfd_cli.plots.diagnostics import plot_diagnostics
+    from serlfd_cli.studies.run import settle
 
-    study = load_study(study_path(name))
+    # the reused studies' runs of this one come in first (and a stale ledger is refused)
+    study = settle(name, results, use_store=False).study
     out = Path(results) / study.name
     df = ledger_for(study, results).histories()
     arms = arm_table(study, df)
@@ -467,7 +469,12 @@ def write_claims(results: Path = Path("results")) -> Path:
         path = Path(results) / study.name / "comparisons.csv"
         if not path.is_file():
             continue
-        comps = pd.read_csv(path)
+        try:
+            comps = pd.read_csv(path)
+        except pd.errors.EmptyDataError:  # a study with no comparisons (a search)
+            continue
+        if "claim" not in comps:
+            continue
         comps = comps[comps.claim.notna()].copy()
         comps["study"] = study.name
         frames.append(comps)
