@@ -265,7 +265,7 @@ def test_a_label_column_groups_runs_where_not_empty():
     df = synthetic_histories(groups=(("se", "se"), ("rlfd", "rlfd")))
     df["label"] = np.where(df["seed"] == 92, "", df["variant"] + "-x")  # seed 92: no label
     lines = _data_lines(_panels(plot_diagnostics(df, smooth=1))[TITLES["score"]])
-    assert [ln.get_label() for ln in lines] == ["TD3fD", "rlfd-x", "TD3fD+SE", "se-x"]
+    assert [ln.get_label() for ln in lines] == ["TD3fD", "rlfd-x", "TD3fD+SE (paper logit)", "se-x"]
     assert [ln.get_gid() for ln in lines][::2] == ["rlfd:score_100", "se:score_100"]
     colours = [to_rgba(ln.get_color()) for ln in lines]
     assert colours[0] == to_rgba(VARIANTS["rlfd"].colour) and len(set(colours)) == 4
@@ -369,7 +369,7 @@ def test_diagnostics_command_writes_png_pdf_and_logs(store, plot_app, tmp_path):
     fig = plot_diagnostics(df, smooth=5)
     assert png.read_bytes() == save_figure(fig, tmp_path / "direct")[0].read_bytes()
     legend = [t.get_text() for t in group_legend(fig).get_texts()]
-    assert legend == ["TD3fD (2 seeds)", "TD3fD+SE (2 seeds)", "se-frozen (2 seeds)"]
+    assert legend == ["TD3fD (2 seeds)", "TD3fD+SE (paper logit) (2 seeds)", "se-frozen (2 seeds)"]
     assert len(_panels(fig)) == len(PANELS)
     client, run_id = _figures_run(uri, "robot-push")
     assert f"logged figures/diagnostics.png, figures/diagnostics.pdf to MLflow run {run_id}" in (
