@@ -21,7 +21,7 @@ from serlfd_cli.errors import SerlfdError
 from serlfd_cli.precision import check_bf16
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
-from serlfd_cli.variants import Variant, for_variant, get_variant
+from serlfd_cli.variants import Variant, check_label, for_variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
@@ -56,26 +56,6 @@ def resolve_device(device: str) -> str:
             f"device {device!r} requested but CUDA is not available here", field="--device"
         )
     return device
-
-
-LABEL_CHARS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789-")  # (the study schema's rule too)
-VARIANT_PLACEHOLDER = "{variant}"
-
-
-def check_label(label: str | None, *, template: bool = False, field: str = "--label") -> None:
-    """A label names a run's folder (and its group): lower case letters, digits and '-', not
-    starting with '-'; with ``template`` (ablate's ``--label``) ``{variant}`` may stand in it for
-    the variant's name. SerlfdError otherwise, before anything is written."""
-    if not label:  # none given: the variant's name
-        return
-    text = label.replace(VARIANT_PLACEHOLDER, "v") if template else label
-    if not set(text) <= LABEL_CHARS or text.startswith("-"):
-        allowed = "lower case letters, digits and '-'" + (
-            f" (and {VARIANT_PLACEHOLDER})" if template else ""
-        )
-        raise SerlfdError(
-            f"a label is {allowed}, not starting with '-'; got {label!r}", field=field
-        )
 
 
 def new_run_dir(

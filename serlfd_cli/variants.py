@@ -140,3 +140,23 @@ def for_variant(recipe, variant: Variant, label: str | None = None):
         f"recipe gives {have:g}; give the runs a --label of their own",
         field="senet.reward_weight",
     )
+
+
+LABEL_CHARS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789-")  # runs, grids and study arms
+VARIANT_PLACEHOLDER = "{variant}"
+
+
+def check_label(label: str | None, *, template: bool = False, field: str = "--label") -> None:
+    """A label names a run's folder (and its group): lower case letters, digits and '-', not
+    starting with '-'; with ``template`` (ablate's ``--label``) ``{variant}`` may stand in it for
+    the variant's name. SerlfdError otherwise, before anything is written."""
+    if not label:  # none given: the variant's name
+        return
+    text = label.replace(VARIANT_PLACEHOLDER, "v") if template else label
+    if not set(text) <= LABEL_CHARS or text.startswith("-"):
+        allowed = "lower case letters, digits and '-'" + (
+            f" (and {VARIANT_PLACEHOLDER})" if template else ""
+        )
+        raise SerlfdError(
+            f"a label is {allowed}, not starting with '-'; got {label!r}", field=field
+        )

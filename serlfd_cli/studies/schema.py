@@ -27,7 +27,6 @@ from serlfd_cli.errors import SerlfdError
 STUDIES_DIR = Path(
     os.environ.get("SERLFD_STUDIES", Path(__file__).resolve().parents[2] / "studies")
 )
-LABEL_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789-")
 
 
 def parse_panel(text: str) -> tuple[str, str]:
@@ -90,8 +89,14 @@ class Arm(BaseModel):
     @field_validator("label")
     @classmethod
     def _slug(cls, label: str) -> str:
-        if not label or not set(label) <= LABEL_CHARS or label.startswith("-"):
-            raise ValueError(f"a label is lower case letters, digits and '-', got {label!r}")
+        from serlfd_cli.variants import check_label
+
+        if not label:
+            raise ValueError("an arm needs a label")
+        try:
+            check_label(label)  # the rule of every run's label
+        except SerlfdError as exc:
+            raise ValueError(exc.message) from None
         return label
 
     @field_validator("variant")
