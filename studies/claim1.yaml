@@ -13,8 +13,8 @@ episodes: 1000
 seeds: [777, 92, 450]
 panels: [robot-push-simple/td3, robot-push/td3]
 paper:                  # final scores read off the paper's Fig. 3
-  robot-push-simple/td3: {rlfd: 1, se: 37}
-  robot-push/td3: {rlfd: 0.5, se: 29}
+  robot-push-simple/td3: {rlfd: 1, se: 37, se-rfree: 37}
+  robot-push/td3: {rlfd: 0.5, se: 29, se-rfree: 29}
 arms:
   - label: rlfd
     variant: rlfd

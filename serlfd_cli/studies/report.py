@@ -481,6 +481,9 @@ def write_claims(results: Path = Path("results")) -> Path:
     table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CLAIM_COLUMNS)
     if len(table):
         table["claim"] = table.claim.map(_claim)
+        # the paper's claims in order, then claims of ours (precision); a stable sort
+        rank = table.claim.map(lambda c: (0, int(c), "") if c.isdigit() else (1, 0, c))
+        table = table.iloc[sorted(range(len(table)), key=lambda i: rank.iloc[i])]
     path = Path(results) / "claims.csv"
     table[CLAIM_COLUMNS].to_csv(path, index=False, float_format="%.4f")
     return path
