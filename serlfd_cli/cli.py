@@ -20,6 +20,7 @@ from serlfd_cli.completion import (
 )
 from serlfd_cli.envs.registry import DOMAINS, default_agent, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
+from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS
 
 DEFAULT_PROFILE = "quick"  # train's and ablate's: a 2-core CPU budget (paper: the paper's)
 PROFILE_HELP = (
@@ -84,7 +85,7 @@ def train(
     ),
     variant: str = typer.Option(
         "se",
-        help="Variant: rlfd, se, se-nu, se-nrs or gan-gcl.",
+        help=f"Variant: {one_of(list(VARIANTS))}.",
         autocompletion=complete_variant,
     ),
     seed: int = typer.Option(777, help="Seed of the run's one generator."),
@@ -248,7 +249,8 @@ def ablate(
     ),
     variants: str = typer.Option(
         "all",
-        help="Comma-separated variants, or all (rlfd, se, se-nu, se-nrs, gan-gcl).",
+        help="Comma-separated variants, all (every one), or paper (the five of the paper's Fig. 3: "
+        f"{', '.join(PAPER_VARIANTS)}).",
         autocompletion=complete_variants,
     ),
     seeds: str = typer.Option("777,92,450", help="Comma-separated seeds."),

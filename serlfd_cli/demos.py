@@ -42,13 +42,14 @@ import json
 import os
 import re
 import tempfile
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from serlfd_cli import __version__
+from serlfd_cli.envs import split_observation
 from serlfd_cli.envs.registry import DOMAINS, DomainSpec
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.transitions import TRANSITION_FIELDS
@@ -570,3 +571,41 @@ def check_against_env(traj: Trajectory, env: Any, *, path: str | Path | None = N
     space = env.action_space
     if getattr(space, "shape", None) and tuple(space.shape) != traj.a.shape[1:]:
         fail("a", f"action shape {traj.a.shape[1:]} != env {tuple(space.shape)}")
+
+
+def replay_in(env: Any, demos: list[Trajectory], setting: str) -> list[Trajectory]:
+    """The demonstrations as they play out in ``env``: each one's actions replayed from its own
+    reset (``meta.seed``, ``meta.reset_options``), with the states, rewards and ends that ``env``
+    gives. Where ``env`` differs from the demonstrations' own env only in its reward, that is
+    a relabelling; where its dynamics differ a little, the person's actions are kept and the
+    states follow. A demonstration that no longer succeeds is refused, naming it and ``setting``
+    (what makes ``env`` differ)."""
+    out = []
+    for i, demo in enumerate(demos):
+        n_pred = len(demo.meta.predicate_names)
+        obs, _ = env.reset(seed=demo.meta.seed, options=demo.meta.reset_options)
+        x, p = split_observation(obs, n_pred)
+        steps: dict[str, list] = {
+            k: [] for k in ("x", "p", "a", "r", "x2", "p2", "terminated", "truncated")
+        }
+        info: dict = {}
+        for action in demo.a:
+            obs, r, terminated, truncated, info = env.step(action)
+            x2, p2 = split_observation(obs, n_pred)
+            for key, value in zip(
+                steps, (x, p, action, r, x2, p2, terminated, truncated), strict=True
+            ):
+                steps[key].append(value)
+            x, p = x2, p2
+            if terminated or truncated:
+                break
+        if not info.get("is_success", False):
+            raise SerlfdError(
+                f"demonstration {i + 1} (seed {demo.meta.seed}) does not succeed under {setting} "
+                f"(it ran {len(steps['r'])} of its {len(demo.r)} steps); record demonstrations "
+                "in that env (serlfd collect)",
+                field="train.env_options",
+            )
+        arrays = {k: np.asarray(v, dtype=getattr(demo, k).dtype) for k, v in steps.items()}
+        out.append(replace(demo, **arrays, frames=None))
+    return out

@@ -41,7 +41,11 @@ PROFILES = ("smoke", "quick", "paper")
 DIGEST_AGENT_SECTIONS = ("td3", "sac", "sql")
 # Fields added after runs were tracked, with the value that leaves behaviour as it was: at that
 # value the digest leaves them out, so those runs are still found (and skipped) by their digest.
-DIGEST_NEUTRAL = {("sac", "log_q_min"): None, ("train", "precision"): "fp32"}
+DIGEST_NEUTRAL = {
+    ("sac", "log_q_min"): None,
+    ("train", "precision"): "fp32",
+    ("train", "env_options"): [],
+}
 RECIPES_DIR = Path(
     os.environ.get("SERLFD_RECIPES", Path(__file__).resolve().parents[1] / "recipes")
 )
@@ -91,6 +95,25 @@ class TrainConfig(BaseModel):
         "under autocast, everything else (weights, optimiser, buffers, losses) in fp32 "
         "(serlfd_cli.precision); refused on a CPU without bf16 units.",
     )
+    env_options: tuple[str, ...] = Field(
+        (),
+        description="The authors' settings of the push tasks to train on, by factor: control, "
+        "table_height, start, reward, table_edge, objects (serlfd_cli.envs.fidelity; "
+        "results/env-fidelity/). The demonstrations are replayed in that env and take its "
+        "rewards; one that no longer replays is refused. Empty: our tasks as they are.",
+    )
+
+    @field_validator("env_options")
+    @classmethod
+    def _known_factors(cls, factors: tuple[str, ...]) -> tuple[str, ...]:
+        from serlfd_cli.envs.fidelity import FACTORS
+
+        for factor in factors:
+            if factor not in FACTORS:
+                raise ValueError(unknown_choice("env option", factor, FACTORS))
+        if len(set(factors)) != len(factors):
+            raise ValueError("an env option is named twice")
+        return factors
 
 
 class TrackingConfig(BaseModel):
@@ -155,6 +178,14 @@ class Recipe(BaseModel):
                 f"agent {self.agent!r} does not fit domain {self.domain!r} "
                 f"({domain.name} takes {' or '.join(fitting) or 'no registered agent'})"
             )
+        if self.train.env_options:
+            from serlfd_cli.envs.fidelity import PUSH_TASKS
+
+            if self.domain.removeprefix("robot-") not in PUSH_TASKS:
+                raise ValueError(
+                    f"train.env_options: the authors' settings exist for robot-push-simple and "
+                    f"robot-push, not {self.domain!r}"
+                )
         if getattr(self, self.agent) is None:
             setattr(self, self.agent, agent.load("config")())
         if agent.check_fits is not None:

@@ -19,6 +19,7 @@ Every random draw comes from the ``rng`` given to the constructor (one per run, 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -257,6 +258,8 @@ class OutcomeBatch:
     r: np.ndarray
     x2: np.ndarray
     p2: np.ndarray
+    terminated: np.ndarray | None = None  # the optional fields (``EXTRA_SPECS``) a buffer keeps
+    log_q: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.idx.shape[0])
@@ -277,6 +280,14 @@ def _specs(x_shape, x_dtype, n_predicates, action_shape, action_dtype) -> dict[s
         "x2": (x_shape, np.dtype(x_dtype)),
         "p2": ((int(n_predicates),), np.dtype(np.float32)),
     }
+
+
+# Per-row fields a buffer keeps only when asked (SA-GAN-GCL's): whether the transition ended the
+# episode, and the log-density of the stored action under the policy that sampled it.
+EXTRA_SPECS: dict[str, tuple] = {
+    "terminated": ((), np.dtype(bool)),
+    "log_q": ((), np.dtype(np.float32)),
+}
 
 
 def _allocate(capacity: int, specs: dict[str, tuple]) -> dict[str, np.ndarray]:
@@ -341,6 +352,7 @@ class PrioritizedReplay:
         action_shape: tuple[int, ...],
         action_dtype: Any,
         rng: np.random.Generator,
+        keep_log_q: bool = False,
     ):
         if not isinstance(rng, np.random.Generator):
             raise TypeError("PrioritizedReplay needs an explicit np.random.Generator (RunRNG.np)")
@@ -353,6 +365,8 @@ class PrioritizedReplay:
             episode_end=((), np.dtype(bool)),
             is_demo=((), np.dtype(bool)),
         )
+        if keep_log_q:  # the behaviour policy's log q of each agent row; NaN for a demonstration
+            self._specs["log_q"] = EXTRA_SPECS["log_q"]
         self._arrays = _allocate(self.capacity, self._specs)
         for k, v in self._arrays.items():
             setattr(self, k, v)
@@ -401,8 +415,10 @@ class PrioritizedReplay:
         )
 
     # -- writes -----------------------------------------------------------------------------------
-    def _rows(self, x, p, a, r, x2, p2, terminated, truncated) -> dict[str, np.ndarray]:
+    def _rows(self, x, p, a, r, x2, p2, terminated, truncated, log_q=None) -> dict[str, np.ndarray]:
         sp = self._specs
+        if log_q is not None and "log_q" not in sp:
+            raise ValueError("this replay keeps no log q (build it with keep_log_q)")
         xs = _as_rows("x", x, *sp["x"], None)
         n = xs.shape[0]
         rows = {"x": xs}
@@ -416,6 +432,12 @@ class PrioritizedReplay:
         )
         rows["terminated"] = term
         rows["episode_end"] = term | trunc
+        if "log_q" in sp:
+            rows["log_q"] = (
+                np.full(n, np.nan, np.float32)
+                if log_q is None
+                else _as_rows("log_q", log_q, *sp["log_q"], n)
+            )
         return rows
 
     def _write(self, slots: np.ndarray, rows: dict[str, np.ndarray], demo: bool) -> None:
@@ -444,13 +466,13 @@ class PrioritizedReplay:
         self._write(np.arange(self.n_demos, self.n_demos + n), rows, demo=True)
         self.n_demos += n
 
-    def add_episode(self, x, p, a, r, x2, p2, terminated, truncated=None) -> None:
+    def add_episode(self, x, p, a, r, x2, p2, terminated, truncated=None, log_q=None) -> None:
         """Add the transitions of one episode at once (vectorized); the last one ends the episode.
 
         If the episode is longer than the agent region only its last ``agent_capacity`` steps are
-        kept.
+        kept. ``log_q``: the behaviour log-densities, for a replay that keeps them (else NaN).
         """
-        rows = self._rows(x, p, a, r, x2, p2, terminated, truncated)
+        rows = self._rows(x, p, a, r, x2, p2, terminated, truncated, log_q)
         if rows["x"].shape[0] == 0:
             return
         rows["episode_end"][-1] = True
@@ -670,7 +692,10 @@ def nstep_return_torch(
 
 
 class OutcomeBuffer:
-    """A plain ring buffer of (x, p, a, r, x2, p2) with uniform sampling (D_success / D_failure)."""
+    """A plain ring buffer of (x, p, a, r, x2, p2) with uniform sampling (D_success / D_failure).
+
+    ``extra`` names fields of ``EXTRA_SPECS`` it keeps as well (SA-GAN-GCL's buffers); then
+    ``add_episode`` needs exactly those."""
 
     FIELDS = STEP_FIELDS
 
@@ -683,6 +708,7 @@ class OutcomeBuffer:
         action_shape: tuple[int, ...],
         action_dtype: Any,
         rng: np.random.Generator,
+        extra: Sequence[str] = (),
     ):
         if capacity < 1:
             raise ValueError(f"OutcomeBuffer capacity must be >= 1, got {capacity}")
@@ -691,6 +717,9 @@ class OutcomeBuffer:
         self.capacity = int(capacity)
         self.rng = rng
         self._specs = _specs(x_shape, x_dtype, n_predicates, action_shape, action_dtype)
+        self.extra = tuple(extra)
+        self._specs.update({k: EXTRA_SPECS[k] for k in self.extra})
+        self.FIELDS = STEP_FIELDS + self.extra
         self._arrays = _allocate(self.capacity, self._specs)
         for k, v in self._arrays.items():
             setattr(self, k, v)
@@ -703,12 +732,16 @@ class OutcomeBuffer:
     def memory_bytes(self) -> int:
         return sum(a.nbytes for a in self._arrays.values())
 
-    def add_episode(self, x, p, a, r, x2, p2) -> None:
+    def add_episode(self, x, p, a, r, x2, p2, **extra) -> None:
         """Add the transitions of one episode (leading time axis); keeps the newest on overflow."""
+        if set(extra) != set(self.extra):
+            raise ValueError(
+                f"this OutcomeBuffer takes the extra fields {self.extra}, got {tuple(extra)}"
+            )
         xs = _as_rows("x", x, *self._specs["x"], None)
         n = xs.shape[0]
         rows = {"x": xs}
-        for name, value in (("p", p), ("a", a), ("r", r), ("x2", x2), ("p2", p2)):
+        for name, value in (("p", p), ("a", a), ("r", r), ("x2", x2), ("p2", p2), *extra.items()):
             rows[name] = _as_rows(name, value, *self._specs[name], n)
         if n == 0:
             return

@@ -16,6 +16,7 @@ nothing from ``tracking/`` or ``plots/``.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -28,9 +29,11 @@ from gymnasium import spaces
 
 from serlfd_cli.agents import AGENTS, AgentBatch
 from serlfd_cli.checkpoints import check_finite
-from serlfd_cli.demos import Trajectory, load_demos
+from serlfd_cli.demos import Trajectory, load_demos, replay_in
 from serlfd_cli.envs import DOMAINS, make_env, split_observation
+from serlfd_cli.envs.fidelity import authors_task_options
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.airl import StateActionDiscriminator
 from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
 from serlfd_cli.explain.state import agent_state
@@ -67,6 +70,7 @@ class Episode:
     frames: list = field(default_factory=list)
     utilities: list = field(default_factory=list)
     shaped: list = field(default_factory=list)
+    log_q: list = field(default_factory=list)  # the behaviour's log q of each action (SA-GAN-GCL)
 
     @property
     def score(self) -> float:
@@ -109,6 +113,8 @@ class Trainer:
             env_kwargs["max_episode_steps"] = tc.max_episode_steps
         if recipe.tracking.rerun_every:
             env_kwargs["render_mode"] = "rgb_array"
+        if tc.env_options:  # the authors' settings of these factors (results/env-fidelity/)
+            env_kwargs["task_options"] = authors_task_options(recipe.domain, tc.env_options)
         self.env = make_env(recipe.domain, **env_kwargs)
         self.predicate_names = tuple(self.env.unwrapped.predicate_names)
         n_pred = len(self.predicate_names)
@@ -141,14 +147,27 @@ class Trainer:
                 device=device,
             )
 
+        # SA-GAN-GCL's learned reward r^(s, a) and its discriminator (explain/airl.py)
+        self.discriminator = None
+        if variant.reward == "airl":
+            space = self.env.action_space
+            n_actions = int(space.n) if self.discrete else int(np.prod(space.shape))
+            self.discriminator = StateActionDiscriminator(
+                self.x_shape, n_pred, n_actions, self.discrete, recipe.senet, self.rng.torch, device
+            )
+
         # bf16 where it pays (serlfd_cli.precision): the convolutional nets and the SE-Net
         bf16_nets = [m for m in self.agent._nets.values() if has_conv(m)]
         if self.explainer is not None:
             bf16_nets.append(self.explainer.net)
+        if self.discriminator is not None:
+            bf16_nets.append(self.discriminator.net)
         apply_precision(tc.precision, bf16_nets, self.device)
 
         buf = (self.x_shape, self.x_dtype, n_pred, a_shape, a_dtype)
-        self.replay = PrioritizedReplay(recipe.replay, *buf, rng=self.rng.np)
+        self.replay = PrioritizedReplay(
+            recipe.replay, *buf, rng=self.rng.np, keep_log_q=self.discriminator is not None
+        )
         self.success_buf = OutcomeBuffer(recipe.senet.success_capacity, *buf, rng=self.rng.np)
         self.failure_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
         # The SE-Net's held-out slice: every k-th episode of each class (never sampled).
@@ -180,6 +199,11 @@ class Trainer:
         self.demos = load_demos(
             demos if demos is not None else recipe.domain, expected_domain=recipe.domain
         )
+        if tc.env_options:  # scored by the env they train in, in an env of their own
+            replay_env = make_env(recipe.domain, task_options=env_kwargs["task_options"])
+            setting = f"train.env_options {list(tc.env_options)}"
+            self.demos = replay_in(replay_env, self.demos, setting)
+            replay_env.close()
         n_demo = sum(len(d) for d in self.demos)
         if (
             n_demo >= recipe.replay.capacity
@@ -193,9 +217,19 @@ class Trainer:
         # the demonstrations from the agent's own samples.
         self.agent_buf = self.demo_buf = None
         self.se_classes = (self.success_buf, self.failure_buf)
-        if variant.se_mode == "imitation":
-            self.agent_buf = OutcomeBuffer(recipe.senet.failure_capacity, *buf, rng=self.rng.np)
-            self.demo_buf = OutcomeBuffer(sum(len(d.r) for d in self.demos), *buf, rng=self.rng.np)
+        if variant.se_mode == "imitation" or self.discriminator is not None:
+            # SA-GAN-GCL's absorbing state follows a terminal step; its q is the behaviour's
+            airl = self.discriminator is not None
+            n_demo_steps = sum(len(d.r) for d in self.demos)
+            self.agent_buf = OutcomeBuffer(
+                recipe.senet.failure_capacity,
+                *buf,
+                rng=self.rng.np,
+                extra=("terminated", "log_q") if airl else (),
+            )
+            self.demo_buf = OutcomeBuffer(
+                n_demo_steps, *buf, rng=self.rng.np, extra=("terminated",) if airl else ()
+            )
             self.se_classes = (self.demo_buf, self.agent_buf)
         self.scores: deque[float] = deque(maxlen=tc.score_window)
         self.successes: deque[float] = deque(maxlen=tc.score_window)
@@ -262,34 +296,48 @@ class Trainer:
         p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
         p_next[rows, nsteps - 1] = p_last
         r_step = r_win + self.recipe.train.step_cost if self.recipe.train.step_cost else r_win
-        h_s = h_next = log_q = None
+        h_s = h_next = log_q = rhat = None
         if reward.needs_h:
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
         if reward.needs_log_q:
             z_win = self.agent_state(p_win, u_win).reshape(B * n, -1)
-            log_q = self.agent.log_q(x_win.reshape(B * n, *self.x_shape), z_win, a_win).reshape(
-                B, n
-            )
-        r_step, shaping = reward(r_step, h_s, h_next, log_q)
+            x_rows = x_win.reshape(B * n, *self.x_shape)
+            if self.discriminator is None:
+                log_q = self.agent.log_q(x_rows, z_win, a_win).reshape(B, n)
+            else:  # the behaviour's, kept with each agent step (NaN for a demonstration)
+                log_q = t(self.replay.gather("log_q", rb.nidx)).reshape(B, n)
+                known = torch.isfinite(log_q) & (mask > 0)
+                log_q_mean = log_q[known].mean() if bool(known.any()) else log_q.new_zeros(())
+                log_q = torch.where(torch.isfinite(log_q), log_q, log_q_mean)
+        if reward.needs_rhat:
+            rhat = self.discriminator.rhat(x_rows, p_win.reshape(B * n, -1), a_win).reshape(B, n)
+        r_step, shaping = reward(r_step, h_s, h_next, log_q, rhat)
         self.last_shaping = None if shaping is None else float((shaping * mask).sum() / mask.sum())
 
         discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
         rn = (r_step * mask * discounts).sum(dim=1)
+        r1, done1 = r_step[:, 0], t(rb.terminated).float()
+        donen = t(self.replay.gather("terminated", rb.nlast)).float()
+        gamma_n = gamma ** nsteps.float()
+        if self.discriminator is not None:  # a terminal step leads to the absorbing state
+            v_absorbing = self.discriminator.absorbing_value(log_q_mean, gamma)
+            r1 = r1 + gamma * done1 * v_absorbing
+            rn = rn + gamma_n * donen * v_absorbing
         x1 = t(rb.x2)
         z1 = self.agent_state(t(rb.p2), None if u_next is None else u_next[:, 0])
         batch = AgentBatch(
             x=t(rb.x),  # the window's first state
             z=self.agent_state(p_win[:, 0], None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
-            r1=r_step[:, 0],
+            r1=r1,
             x1=x1,
             z1=z1,
-            done1=t(rb.terminated).float(),
+            done1=done1,
             rn=rn,
             xn=x_last,
             zn=self.agent_state(p_last, u_last),
-            donen=t(self.replay.gather("terminated", rb.nlast)).float(),
-            gamma_n=gamma ** nsteps.float(),
+            donen=donen,
+            gamma_n=gamma_n,
             weights=t(rb.weights).float(),
             is_demo=t(rb.is_demo),
         )
@@ -316,7 +364,8 @@ class Trainer:
         return metrics
 
     def update_explainer(self) -> dict[str, float]:
-        if self.explainer is None:
+        """The SE-Net's update on its two classes (or SA-GAN-GCL's discriminator's)."""
+        if self.explainer is None and self.discriminator is None:
             return {}
         positive, negative = self.se_classes
         metrics: dict[str, float] = {}
@@ -326,7 +375,10 @@ class Trainer:
                 return {"se_skipped": 1.0}
             pos = self._outcome_batch(positive.sample(cfg.batch_size))
             neg = self._outcome_batch(negative.sample(cfg.batch_size))
-            metrics = self.explainer.update(pos, neg, self._log_q)
+            if self.explainer is not None:
+                metrics = self.explainer.update(pos, neg, self._log_q)
+            else:
+                metrics = self.discriminator.update(pos, neg)
             self._utilities_stale()  # optimizer steps do not bump the weights' version counters
         return metrics
 
@@ -337,11 +389,39 @@ class Trainer:
             self.replay_utilities.forget()
 
     def _outcome_batch(self, sample) -> dict[str, torch.Tensor]:
-        return {k: self._tensor(getattr(sample, k)) for k in STEP_FIELDS}
+        return {
+            k: self._tensor(getattr(sample, k))
+            for k in (*STEP_FIELDS, "terminated", "log_q")
+            if getattr(sample, k) is not None
+        }
+
+    def _imitation_rows(
+        self, arrays: dict[str, np.ndarray], log_q: list | None = None
+    ) -> dict[str, np.ndarray]:
+        """What SA-GAN-GCL's demonstration (no log q) and agent buffers keep of an episode."""
+        rows = step_fields(arrays)
+        if self.discriminator is not None:
+            rows["terminated"] = arrays["terminated"]
+            if log_q is not None:
+                rows["log_q"] = np.asarray(log_q, np.float32)
+        return rows
 
     def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         u = self._utilities(x) if self.agent_state.needs_u else None
         return self.agent.log_q(x, self.agent_state(p, u), a)
+
+    def _behaviour_log_q(self, policy: str, x: np.ndarray, p: np.ndarray, action) -> float:
+        """log q of the action just chosen, under the policy that chose it (SA-GAN-GCL's q)."""
+        space = self.env.action_space
+        if policy == "greedy":  # no draw: an evaluation, never filed
+            return math.nan
+        if policy == "random":  # uniform over the actions, or over [-1, 1] per dimension
+            if self.discrete:
+                return -math.log(space.n)
+            return -math.log(2.0) * int(np.prod(space.shape))
+        z = self.agent_state(self._tensor(p[None]), None)
+        a = self._tensor(np.asarray(action)[None])
+        return float(self.agent.behaviour_log_density(self._tensor(x[None]), z, a)[0])
 
     # ---- rollouts -------------------------------------------------------------------------
     def rollout(
@@ -375,6 +455,8 @@ class Trainer:
                 u = None
             else:
                 action, u = self.act(x, p, explore=policy == "agent")
+            if self.discriminator is not None:
+                ep.log_q.append(self._behaviour_log_q(policy, x, p, action))
             if record:
                 ep.frames.append(self.env.render())
                 ep.utilities.append(u)
@@ -418,12 +500,13 @@ class Trainer:
 
     def file_episode(self, ep: Episode) -> None:
         arrays = ep.arrays()
-        self.replay.add_episode(**arrays)
+        log_q = ep.log_q if self.discriminator is not None else None
+        self.replay.add_episode(**arrays, log_q=log_q)
         self._utilities_stale()
         outcome = step_fields(arrays)
         self.file_outcome(ep.success, outcome)
         if self.agent_buf is not None:
-            self.agent_buf.add_episode(**outcome)
+            self.agent_buf.add_episode(**self._imitation_rows(arrays, log_q))
 
     def file_outcome(self, success: bool, outcome: dict[str, np.ndarray]) -> None:
         """Into D_success or D_failure, or every ``holdout_every``-th of each into its held-out slice."""
@@ -460,6 +543,9 @@ class Trainer:
             "rng": self.rng.state(),
             "agent": self.agent.state_dict(),
             "explainer": None if self.explainer is None else self.explainer.state_dict(),
+            "discriminator": None
+            if self.discriminator is None
+            else self.discriminator.state_dict(),
             "buffers": {
                 k: None if b is None else b.state_dict() for k, b in self.buffers().items()
             },
@@ -476,6 +562,8 @@ class Trainer:
         self.agent.load_state_dict(state["agent"])
         if self.explainer is not None:
             self.explainer.load_state_dict(state["explainer"])
+        if self.discriminator is not None:
+            self.discriminator.load_state_dict(state["discriminator"])
         for key, buf in self.buffers().items():
             if buf is not None and state["buffers"].get(key) is not None:
                 buf.load_state_dict(state["buffers"][key])
@@ -492,7 +580,7 @@ class Trainer:
             outcome = step_fields(arrays)
             self.file_outcome(True, outcome)
             if self.demo_buf is not None:
-                self.demo_buf.add_episode(**outcome)
+                self.demo_buf.add_episode(**self._imitation_rows(arrays))
 
         self.shaping_on = False
         for _ in range(tc.pretrain_steps):

@@ -1,4 +1,5 @@
-"""The variants of the ablation as data: the paper's five (Fig. 3) and the r-free SE-Net's three.
+"""The variants of the ablation as data: the paper's five (Fig. 3), the r-free SE-Net's three and
+the first SA-GAN-GCL of this project.
 
 | name         | label                          | agent state | agent reward               | SE-Net trained as      |
 |--------------|--------------------------------|-------------|----------------------------|------------------------|
@@ -9,7 +10,8 @@
 | se-rfree     | {agent}fD+SE (r-free logit)    | <s,p,u>     | shaped r^                  | success vs failure, r out of the logit |
 | se-nu-rfree  | {agent}fD+SE+nu (r-free logit) | <s,p>       | shaped r^                  | as se-rfree            |
 | se-nrs-rfree | {agent}fD+SE+nrs (r-free logit)| <s,p,u>     | env r                      | as se-rfree            |
-| gan-gcl      | SA-GAN-GCL+{agent}             | <s,p>       | discriminator f - log q (no env r) | demos vs agent samples |
+| gan-gcl      | SA-GAN-GCL+{agent}             | <s,p>       | r^(s,a) - log q (Eq. 2, no env r) | demos vs agent samples (no SE-Net) |
+| gan-gcl-potential | SA-GAN-GCL+{agent} (potential f) | <s,p>  | f - log q, f = h(s') - h(s) | demos vs agent samples |
 
 **The two logits.** The discriminator of Eq. 3 is ``D = sigmoid(logit)``. The paper's Eq. 5 puts
 the shaped reward inside it, so ``logit = r + h(s',u') - h(s,u) - log q(a|s)`` (the *paper
@@ -22,6 +24,12 @@ search picked. A variant fixes its logit: ``se`` and its ablations run the paper
 and its ablations set the r-free one. A recipe (or ``--set``) that gives a paper-logit variant
 another weight must also give the runs a label of their own, so that no legend calls two
 configurations by one name.
+
+**The two SA-GAN-GCLs.** ``gan-gcl`` is the paper's Eq. 2: a learned reward of the state and
+action minus the log-density of the policy the agent samples from, with absorbing states
+(``explain/airl.py``). ``gan-gcl-potential`` is this project's first form, kept runnable: the
+SE-Net's potential difference in place of the learned reward, TD3's constant q, no absorbing
+state, so that a constant offset in its reward pays the agent for every step it survives.
 
 Every +SE variant trains its SE-Net the same way (the outcome discriminator); ``se-nrs`` still trains
 it, for the ``u`` in its state, but does not shape. Labels follow the paper's figure; colours were read
@@ -39,7 +47,7 @@ Logit = Literal["paper", "r-free"]
 # The weight of r inside the discriminator's logit that each named logit stands for
 # (``senet.reward_weight``; the recipe field accepts the names too).
 LOGIT_REWARD_WEIGHT: dict[str, float] = {"paper": 1.0, "r-free": 0.0}
-Reward = Literal["env", "shaped", "discriminator"]
+Reward = Literal["env", "shaped", "discriminator", "airl"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +65,8 @@ class Variant:
         utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``
             (``serlfd_cli.explain.state``).
         reward: what the agent maximises: ``"env"`` (r), ``"shaped"`` (r plus the bounded shaping
-            term) or ``"discriminator"`` (the AIRL reward f - log q, no environment reward).
+            term), ``"discriminator"`` (f - log q with the SE-Net's f, no environment reward) or
+            ``"airl"`` (the learned r^(s,a) - log q of Eq. 2, no environment reward).
     """
 
     name: str
@@ -99,10 +108,18 @@ VARIANTS: dict[str, Variant] = {
         _se("se", "{agent}fD+SE (paper logit)", "#DA4D4D", True, "shaped", "paper"),
         _se("se-nu", "{agent}fD+SE+nu (paper logit)", "#C566C7", False, "shaped", "paper"),
         _se("se-nrs", "{agent}fD+SE+nrs (paper logit)", "#88CEBF", True, "env", "paper"),
-        Variant("gan-gcl", "SA-GAN-GCL+{agent}", "#EDB732", True, False, "discriminator"),
+        Variant("gan-gcl", "SA-GAN-GCL+{agent}", "#EDB732", False, False, "airl"),
         _se("se-rfree", "{agent}fD+SE (r-free logit)", "#8E1B1B", True, "shaped", "r-free"),
         _se("se-nu-rfree", "{agent}fD+SE+nu (r-free logit)", "#7A2A7C", False, "shaped", "r-free"),
         _se("se-nrs-rfree", "{agent}fD+SE+nrs (r-free logit)", "#3C8C7C", True, "env", "r-free"),
+        Variant(
+            "gan-gcl-potential",
+            "SA-GAN-GCL+{agent} (potential f)",
+            "#A67C12",
+            True,
+            False,
+            "discriminator",
+        ),
     )
 }
 # The paper's own five, in its legend order (``--variants paper``).

@@ -2,6 +2,11 @@
 # Written 2026-12-18 before any run of seeds 164, 41 and 786, and before the faithful SA-GAN-GCL
 # ran at all. Seeds 777, 92 and 450 of rlfd, se and se-rfree were seen by claim 1 (its
 # 2026-12-15 numbers); the three new seeds are reported alone as well, as the unseen check.
+# 2026-12-22, before any gan-gcl run: gan-gcl is serlfd_cli/explain/airl.py (Eq. 2 with a learned
+# r^(s,a); q of each agent step is the density of the policy that sampled it, kept with the step;
+# a demonstration's q and the absorbing state's are the mean log q of the agent's steps in the
+# batch; absorbing states after terminal steps). Its discriminator shares the SE-Net's optimiser
+# settings. Nothing in this file's plan or rule changed.
 name: push-simple-td3
 claim: 1
 question: >-

@@ -163,3 +163,54 @@ def test_waypoint_pusher_on_a_point_world():
     ef.waypoint_push(world)
     for name in ("ring", "block"):
         assert np.all(np.abs(world.obj[name] - world.goal[name]) < 0.03), name
+
+
+# --- train.env_options: the recipe field that trains on them ----------------------------------------
+
+
+def test_env_options_field_is_checked_and_leaves_the_digest_alone():
+    from serlfd_cli.errors import SerlfdError
+    from serlfd_cli.recipes import load_recipe, recipe_path
+
+    path = recipe_path("robot-push-simple", "td3")
+    plain = load_recipe(path, profile="quick")
+    assert load_recipe(path, profile="quick", overrides=["train.env_options=[]"]).digest() == (
+        plain.digest()
+    )
+    chosen = load_recipe(path, profile="quick", overrides=["train.env_options=[reward]"])
+    assert chosen.train.env_options == ("reward",) and chosen.digest() != plain.digest()
+    with pytest.raises(SerlfdError, match="unknown env option 'rewards'"):
+        load_recipe(path, overrides=["train.env_options=[rewards]"])
+    with pytest.raises(SerlfdError, match="robot-push-simple and robot-push"):
+        load_recipe(
+            recipe_path("robot-remove-and-push", "td3"), overrides=["train.env_options=[reward]"]
+        )
+
+
+def test_training_on_the_authors_reward_relabels_the_demonstrations(tmp_path):
+    """With the reward alone the demonstrations replay step for step and are paid the authors'
+    reward (50 on success, not 127 in all); with the control factor they no longer succeed and the
+    run is refused before it trains, naming the field."""
+    from serlfd_cli.errors import SerlfdError
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.trainer import Trainer
+    from serlfd_cli.variants import get_variant
+
+    path, rlfd = recipe_path("robot-push-simple", "td3"), get_variant("rlfd")
+    sets = ["tracking.rerun_every=0"]
+    ours = Trainer(load_recipe(path, profile="smoke", overrides=sets), rlfd, 1, tmp_path / "a")
+    recipe = load_recipe(path, profile="smoke", overrides=[*sets, "train.env_options=[reward]"])
+    theirs = Trainer(recipe, rlfd, 1, tmp_path / "b")
+    assert len(theirs.demos) == len(ours.demos)
+    for mine, relabelled in zip(ours.demos, theirs.demos, strict=True):
+        np.testing.assert_array_equal(relabelled.x, mine.x)
+        np.testing.assert_array_equal(relabelled.a, mine.a)
+        assert relabelled.r[-1] == 50.0 and mine.r.sum() > 120 > relabelled.r.sum() > 90
+    assert theirs.env.unwrapped.task.REWARD_MODE == "authors"  # the training env has it too
+    assert ours.env.unwrapped.task.REWARD_MODE == "signed"
+    with pytest.raises(SerlfdError) as err:
+        control = load_recipe(
+            path, profile="smoke", overrides=[*sets, "train.env_options=[control]"]
+        )
+        Trainer(control, rlfd, 1, tmp_path / "c")
+    assert err.value.field == "train.env_options" and "does not succeed" in err.value.message

@@ -365,7 +365,10 @@ def test_variants_table():
         "se": ("<s,p,u>", "shaped", True, "outcome", "TD3fD+SE (paper logit)", "#DA4D4D"),
         "se-nu": ("<s,p>", "shaped", True, "outcome", "TD3fD+SE+nu (paper logit)", "#C566C7"),
         "se-nrs": ("<s,p,u>", "env", True, "outcome", "TD3fD+SE+nrs (paper logit)", "#88CEBF"),
-        "gan-gcl": ("<s,p>", "discriminator", True, "imitation", "SA-GAN-GCL+TD3", "#EDB732"),
+        "gan-gcl": ("<s,p>", "airl", False, None, "SA-GAN-GCL+TD3", "#EDB732"),
+        "gan-gcl-potential": (
+            "<s,p>", "discriminator", True, "imitation", "SA-GAN-GCL+TD3 (potential f)", "#A67C12"
+        ),
         "se-rfree": ("<s,p,u>", "shaped", True, "outcome", "TD3fD+SE (r-free logit)", "#8E1B1B"),
         "se-nu-rfree": ("<s,p>", "shaped", True, "outcome", "TD3fD+SE+nu (r-free logit)", "#7A2A7C"),
         "se-nrs-rfree": ("<s,p,u>", "env", True, "outcome", "TD3fD+SE+nrs (r-free logit)", "#3C8C7C"),
@@ -373,6 +376,7 @@ def test_variants_table():
     assert {n: v.logit for n, v in VARIANTS.items()} == {
         "rlfd": None, "se": "paper", "se-nu": "paper", "se-nrs": "paper", "gan-gcl": None,
         "se-rfree": "r-free", "se-nu-rfree": "r-free", "se-nrs-rfree": "r-free",
+        "gan-gcl-potential": None,
     }  # fmt: skip
     assert get_variant("se-nu").label_for("sac") == "SACfD+SE+nu (paper logit)"
     assert get_variant("se") is VARIANTS["se"]

@@ -256,7 +256,7 @@ PINNED_HISTORIES = {
         "se_loss": (2.429429769515991, 2.4739396572113037, 2.444060802459717),
         "env_steps": (30.0, 40.0, 50.0),
     },
-    ("robot-push-simple", "td3", "gan-gcl"): {
+    ("robot-push-simple", "td3", "gan-gcl-potential"): {
         "score": (-6.284643646603527e-05, 0.00015835684067377898, -0.0001258890880984076),
         "critic_loss": (164.51311187744142, 137.72412109375, 98.47634887695312),
         "se_loss": (2.4873757362365723, 2.4988605976104736, 2.454246759414673),
@@ -274,6 +274,49 @@ PINNED_HISTORIES = {
 }
 
 
+# The same seeds where torch's CPU kernels are AVX2 (an AMD EPYC without AVX-512), recorded on
+# 2026-12-22 from commit 2a76e24, before that day's changes. Its float rounding differs from the
+# recording machine's in the last bits, and the robot's contacts amplify that by episode 3 (the
+# Push-Simple +SE score: 1.3627 here, 1.3589 there), beyond what the tolerance admits.
+PINNED_BY_CPU = {
+    "AVX2": {
+        ("robot-push-simple", "td3", "se"): {
+            "score": (3.2131710611671416e-05, 0.4701311514641926, 1.3626858233786372),
+            "critic_loss": (3020.7059692382813, 2623.8036865234376, 2195.5772048950193),
+            "se_loss": (2.429429769515991, 2.4739396572113037, 2.444060802459717),
+            "env_steps": (30.0, 40.0, 50.0),
+        },
+        ("robot-push-simple", "td3", "gan-gcl-potential"): {
+            "score": (-6.284643646603527e-05, 0.00015835684067377898, -0.0001258890880984076),
+            "critic_loss": (164.51311187744142, 137.72412109375, 98.47634048461914),
+            "se_loss": (2.4873757362365723, 2.4988605976104736, 2.454246759414673),
+        },
+        ("robot-push-simple", "sac", "se-nrs"): {
+            "score": (0.34859348672298673, 0.00017983202889038097, -9.096684035203584e-05),
+            "critic_loss": (2941.5226348876954, 4155.367041015625, 3971.5942626953124),
+            "se_loss": (3.088043689727783, 2.8855271339416504, 2.7764127254486084),
+        },
+        ("pacman", "sql", "se"): {
+            "critic_loss": (0.09314494847009579, 0.04384574640231828, 0.026590054171780744),
+            "se_loss": (1.922039270401001, 1.9365335702896118, 2.291553258895874),
+            "env_steps": (43.0, 58.0, 73.0),
+        },
+    }
+}
+
+
+def pinned_histories() -> dict:
+    """The pinned histories of this CPU's kind of torch kernels (the recording machine's else)."""
+    return PINNED_BY_CPU.get(torch.backends.cpu.get_cpu_capability(), PINNED_HISTORIES)
+
+
+def test_every_cpu_kind_pins_the_same_runs():
+    for table in PINNED_BY_CPU.values():
+        assert {k: set(v) for k, v in table.items()} == {
+            k: set(v) for k, v in PINNED_HISTORIES.items()
+        }
+
+
 @pytest.mark.parametrize("domain, agent, variant", sorted(PINNED_HISTORIES))
 def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
     tmp_path, domain, agent, variant
@@ -287,7 +330,7 @@ def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
     )
     rows = []
     train(recipe, get_variant(variant), 5, tmp_path, progress=lambda ep, m: rows.append(m))
-    for key, pinned in PINNED_HISTORIES[(domain, agent, variant)].items():
+    for key, pinned in pinned_histories()[(domain, agent, variant)].items():
         got = tuple(row[key] for row in rows)
         assert got == pytest.approx(pinned, rel=1e-4, abs=1e-9), key
 
@@ -340,7 +383,7 @@ def test_remembered_utilities_of_two_fields_in_one_call_are_the_net_on_each_row(
     "domain, agent, variant, profile",
     [
         ("robot-push-simple", "td3", "se", "paper"),
-        ("robot-push-simple", "td3", "gan-gcl", "paper"),
+        ("robot-push-simple", "td3", "gan-gcl-potential", "paper"),
         ("robot-push", "sac", "se-nrs", "paper"),
         ("pacman", "sql", "se", "smoke"),
     ],

@@ -89,6 +89,14 @@ class Agent(Protocol):
         """log q(a|s) of the stored action a, (B,), without gradient."""
         ...
 
+    def behaviour_log_density(
+        self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor
+    ) -> torch.Tensor:
+        """log of the density (or probability) of an action the agent's ``act(explore=True)`` has
+        just returned, under the policy it drew it from, (B,), without gradient: SA-GAN-GCL's
+        q(a|s) (paper Eq. 2). Called before any update changes that policy."""
+        ...
+
     def end_episode(self) -> None:
         """Per-episode schedules (SQLfD's alpha and margin weight); a no-op for TD3fD / SACfD."""
         ...
@@ -307,6 +315,12 @@ class AgentBase:
         out = {k: float(v) for k, v in metrics.items() if not isinstance(v, torch.Tensor)}
         out.update({k: float(v) for k, v in zip(names, flat[n:], strict=True)})
         return {k: out[k] for k in metrics}, flat[:n].copy()
+
+    def behaviour_log_density(
+        self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor
+    ) -> torch.Tensor:
+        """SAC's and SQL's log q is the density of the policy they sample from (no update since)."""
+        return self.log_q(x, z, a)
 
     def end_episode(self) -> None:
         return None

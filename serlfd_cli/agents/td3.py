@@ -153,6 +153,7 @@ class TD3fD(AgentBase):
         self._scale_np, self._bias_np = (high - low) / 2, (high + low) / 2
         self.n_updates = 0
         self.n_explore = 0
+        self.last_sigma = c.expl_noise  # the exploration std of the last act(explore=True)
         self._setup_rng(device, generator)
         self.to(self.device)
 
@@ -177,7 +178,7 @@ class TD3fD(AgentBase):
     def act(self, x: np.ndarray, z: np.ndarray, explore: bool) -> np.ndarray:
         a = self._policy(self.actor, self._tensor(x), self._tensor(z))[0]
         if explore:
-            sigma = self.exploration_sigma
+            sigma = self.last_sigma = self.exploration_sigma
             self.n_explore += 1
             noise = torch.randn(a.shape, generator=self.gen, device=self.device) * (
                 sigma * self.scale
@@ -205,6 +206,25 @@ class TD3fD(AgentBase):
             -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
         )
         return log_density.sum(-1)
+
+    @torch.no_grad()
+    def behaviour_log_density(
+        self, x: torch.Tensor, z: torch.Tensor, a: torch.Tensor
+    ) -> torch.Tensor:
+        """log q(a|s) of the policy the last ``act(explore=True)`` drew from: ``clip(pi(s) + eps)``,
+        ``eps ~ N(0, sigma^2)`` per dimension with that call's sigma (the noise decays per call).
+        The clip puts a point mass on each bound, so an action on a bound scores the log of the
+        Gaussian's tail beyond it (``log_ndtr``), any other the log-density."""
+        mean = self._policy(self.actor, x, z)
+        sigma = max(self.last_sigma, 1e-3) * self.scale
+        a = a.reshape(mean.shape).to(mean.dtype)
+        inside = -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+        eps = 1e-6 * self.scale
+        at_high = torch.special.log_ndtr((mean - self.high) / sigma)
+        at_low = torch.special.log_ndtr((self.low - mean) / sigma)
+        log_q = torch.where(a >= self.high - eps, at_high, inside)
+        log_q = torch.where(a <= self.low + eps, at_low, log_q)
+        return log_q.sum(-1)
 
     @torch.no_grad()
     def _target(

@@ -5,10 +5,12 @@ The trainer calls the kind on each step of an n-step window of stored transition
 
     env            r                                                   rlfd, se-nrs
     shaped         r + F,  F = min(scale * clip(h(s') - h(s), -c, c), 0)   se, se-nu (Eq. 5, bounded)
-    discriminator  f - log q(a|s),  f = h(s') - h(s)                   gan-gcl (AIRL; no env reward)
+    discriminator  f - log q(a|s),  f = h(s') - h(s)                   gan-gcl-potential (no env r)
+    airl           r^(s,a) - log q(a|s)                              gan-gcl (Eq. 2; no env reward)
 
-``h`` is the SE-Net's potential of a state and ``log q`` the agent's log-probability of the stored
-action; the trainer computes them only for a kind that ``needs_h`` / ``needs_log_q``. While the
+``h`` is the SE-Net's potential of a state, ``r^`` SA-GAN-GCL's learned reward
+(``explain/airl.py``) and ``log q`` the agent's log-probability of the stored action; the
+trainer computes them only for a kind that ``needs_h`` / ``needs_rhat`` / ``needs_log_q``. While the
 agent pretrains on the demonstrations alone the SE-Net has seen no rollout: the trainer then uses
 the kind's ``before_shaping`` reward.
 """
@@ -24,14 +26,14 @@ from serlfd_cli.explain.shaping import ShapingConfig, shaping_term
 class EnvReward:
     """The environment's reward, unchanged."""
 
-    needs_h = needs_log_q = False
+    needs_h = needs_log_q = needs_rhat = False
     shaping: ShapingConfig | None = None
 
     @property
     def before_shaping(self) -> EnvReward:
         return self
 
-    def __call__(self, r: torch.Tensor, h_s=None, h_next=None, log_q=None):
+    def __call__(self, r: torch.Tensor, h_s=None, h_next=None, log_q=None, rhat=None):
         return r, None
 
 
@@ -47,22 +49,32 @@ class ShapedReward(EnvReward):
     def before_shaping(self) -> EnvReward:
         return EnvReward()
 
-    def __call__(self, r: torch.Tensor, h_s, h_next, log_q=None):
+    def __call__(self, r: torch.Tensor, h_s, h_next, log_q=None, rhat=None):
         term = shaping_term(h_s, h_next, self.shaping)
         return r + term, term
 
 
 class DiscriminatorReward(EnvReward):
-    """SA-GAN-GCL's reward: the discriminator's logit, no environment reward."""
+    """gan-gcl-potential's reward: the SE-Net discriminator's logit, no environment reward."""
 
     needs_h = needs_log_q = True
 
-    def __call__(self, r: torch.Tensor, h_s, h_next, log_q):
+    def __call__(self, r: torch.Tensor, h_s, h_next, log_q, rhat=None):
         return airl_reward(h_next - h_s, log_q), None
 
 
+class LearnedReward(EnvReward):
+    """SA-GAN-GCL's reward (Eq. 2): the learned r^(s, a) minus log q(a|s), no environment reward."""
+
+    needs_log_q = needs_rhat = True
+
+    def __call__(self, r: torch.Tensor, h_s, h_next, log_q, rhat):
+        return rhat - log_q, None
+
+
 def agent_reward(kind: str, shaping: ShapingConfig) -> EnvReward:
-    """The reward object of a variant's ``reward`` (``"env"``, ``"shaped"``, ``"discriminator"``)."""
+    """The reward object of a variant's ``reward`` (``"env"``, ``"shaped"``, ``"discriminator"``,
+    ``"airl"``)."""
     if kind == "shaped":
         return ShapedReward(shaping)
-    return {"env": EnvReward, "discriminator": DiscriminatorReward}[kind]()
+    return {"env": EnvReward, "discriminator": DiscriminatorReward, "airl": LearnedReward}[kind]()
