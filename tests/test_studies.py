@@ -390,3 +390,37 @@ def test_one_label_is_one_configuration_across_every_study():
             config = (arm.variant, tuple(sorted(arm.set)))
             first = seen.setdefault(arm.label, (*config, study.name))
             assert first[:2] == config, f"{arm.label}: {study.name} and {first[2]} differ"
+
+
+def test_a_success_rule_compares_success_rates_not_scores(tmp_path):
+    """final_success: each seed's success rate over its last 100 episodes, for arms whose rewards
+    pay on different scales (issue 29's authors' reward)."""
+    from serlfd_cli.studies.report import comparison_table
+
+    text = STUDY.replace(
+        "rule: {min_seeds: 2}", "rule: {min_seeds: 2, statistic: final_success, min_effect: 0.1}"
+    )
+    study = load_study(write_study(tmp_path, text))
+    rows = []
+    for label, score, rate in (
+        ("se-rfree", 10.0, [0.5, 0.6, 0.55]),
+        ("rlfd", 90.0, [0.1, 0.12, 0.08]),
+    ):
+        for seed, r in zip((1, 2, 3), rate, strict=True):
+            rows.append(
+                dict(
+                    domain="robot-push-simple",
+                    agent="td3",
+                    variant=label,
+                    seed=seed,
+                    episode=5,
+                    score_100=score + seed,
+                    success_rate_100=r,
+                )
+            )
+    table = comparison_table(study.model_copy(update={"seeds": [1, 2, 3]}), pd.DataFrame(rows))
+    (row,) = table[table.seed_set == "planned"].itertuples()
+    assert row.metric == "final_success" and row.mean_a == pytest.approx(0.55)
+    assert (
+        row.diff == pytest.approx(0.55 - 0.1) and row.verdict == "holds"
+    )  # scores say the opposite

@@ -52,12 +52,15 @@ CLAIM_COLUMNS = [
 ]
 
 
-def final_scores(runs: pd.DataFrame) -> tuple[int, dict[int, float]]:
-    """(the last episode every run reached, seed -> score_100 there)."""
+STATISTIC_COLUMNS = {"final_score": "score_100", "final_success": "success_rate_100"}
+
+
+def final_scores(runs: pd.DataFrame, column: str = "score_100") -> tuple[int, dict[int, float]]:
+    """(the last episode every run reached, seed -> ``column`` there)."""
     if runs.empty:
         return -1, {}
     last = int(runs.groupby("seed").episode.max().min())
-    at = runs[runs.episode == last].groupby("seed").score_100.last()
+    at = runs[runs.episode == last].groupby("seed")[column].last()
     return last, {int(k): float(v) for k, v in at.items()}
 
 
@@ -127,7 +130,7 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
         seed_sets = [("planned", comparison.seeds)]
         if study.unseen_seeds and comparison.seeds is None:
             seed_sets.append(("unseen", study.unseen_seeds))
-        checks = [("final_score", comparison.margin), *comparison.metrics.items()]
+        checks = [(rule.statistic, comparison.margin), *comparison.metrics.items()]
         for panel in study.comparison_panels(comparison):
             domain, _, agent = panel.partition("/")
             here = df[(df.domain == domain) & (df.agent == agent)]
@@ -139,8 +142,8 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
                     sides = []
                     for label in (comparison.a, comparison.b):
                         runs = here[(here.variant == label) & here.seed.isin(only)]
-                        episode, scores = final_scores(runs)
-                        if metric != "final_score":
+                        episode, scores = final_scores(runs, STATISTIC_COLUMNS[rule.statistic])
+                        if metric != rule.statistic:
                             scores = last_means(runs, metric)
                         sides.append((episode, scores))
                     (ep_a, a), (ep_b, b) = sides

@@ -55,10 +55,11 @@ class Rule(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    statistic: Literal["final_score"] = Field(
+    statistic: Literal["final_score", "final_success"] = Field(
         "final_score",
-        description="Per seed: the mean score of the last 100 training episodes at the last "
-        "episode every seed of the arm reached (the paper's curves' y value).",
+        description="Per seed, at the last episode every seed of the arm reached: final_score, "
+        "the mean score of the last 100 training episodes (the paper's curves' y value); "
+        "final_success, their success rate (0 to 1), for arms whose rewards differ in scale.",
     )
     test: Literal["welch", "permutation"] = Field(
         "welch",
@@ -68,7 +69,8 @@ class Rule(BaseModel):
     level: float = Field(0.05, gt=0, lt=1, description="Two-sided level of the test.")
     min_seeds: int = Field(3, ge=2, description="Fewer seeds in either arm: undecided.")
     min_effect: float = Field(
-        10.0, ge=0, description="The smallest gain in score points that counts as a gain."
+        10.0, ge=0, description="The smallest gain that counts as a gain, in the statistic's "
+        "units (score points, or a success rate)."
     )
 
 
