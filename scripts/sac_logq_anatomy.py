@@ -20,15 +20,14 @@ from __future__ import annotations
 
 import json
 import math
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 import torch
 
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.checkpoints import RUN_INFO, load_checkpoint
 from serlfd_cli.recipes import Recipe
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 RUNS = Path("results/runs")
@@ -82,28 +81,27 @@ def main() -> None:
         recipe = Recipe.model_validate(info["recipe"])
         if state["episode"] < recipe.train.episodes:
             continue  # still training (or stopped): finished runs only
-        with tempfile.TemporaryDirectory() as tmp:
-            trainer = Trainer(recipe, get_variant(info["variant"]), info["seed"], Path(tmp))
-            trainer.load_state_dict(state)
-            for name, buffer in (
-                ("success", trainer.success_buf),
-                ("failure", trainer.failure_buf),
-            ):
-                if buffer is None or len(buffer) == 0:
-                    continue
-                rows.append(
-                    {
-                        "domain": recipe.domain,
-                        "label": info.get("label") or info["variant"],
-                        "seed": info["seed"],
-                        "episode": state["episode"],
-                        "log_q_epsilon": trainer.agent.config.log_q_epsilon,
-                        "log_q_min_floor": trainer.agent.config.log_q_min,
-                        "class": name,
-                        **anatomy(trainer, buffer),
-                    }
-                )
-            trainer.env.close()
+        trainer = Trainer(recipe, get_variant(info["variant"]), info["seed"])
+        trainer.load_state_dict(state)
+        for name, buffer in (
+            ("success", trainer.buffers.success),
+            ("failure", trainer.buffers.failure),
+        ):
+            if buffer is None or len(buffer) == 0:
+                continue
+            rows.append(
+                {
+                    "domain": recipe.domain,
+                    "label": info.get("label") or info["variant"],
+                    "seed": info["seed"],
+                    "episode": state["episode"],
+                    "log_q_epsilon": trainer.agent.config.log_q_epsilon,
+                    "log_q_min_floor": trainer.agent.config.log_q_min,
+                    "class": name,
+                    **anatomy(trainer, buffer),
+                }
+            )
+        trainer.env.close()
     df = pd.DataFrame(rows)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     df.to_csv(OUT, index=False, float_format="%.4g")

@@ -136,21 +136,21 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
     raise SerlfdError(f"no usable checkpoint to resume from ({'; '.join(problems)})", path=run_dir)
 
 
-def check_finite(
-    metrics: dict[str, float], episode: int, run_dir: Path, when: str | None = None
-) -> None:
-    """A NaN or inf loss stops the run, naming the loss and the episode (or ``when``)."""
+def stopped_error(key: str, value: float, when: str, run_dir: Path) -> SerlfdError:
+    """The one line that stops a run whose ``key`` became ``value`` (NaN or inf) at ``when``."""
+    kept = (
+        f"last good checkpoint kept in {run_dir}"
+        if (Path(run_dir) / CHECKPOINT).exists()
+        else f"no checkpoint was written yet in {run_dir}"
+    )
+    return SerlfdError(f"{key} became {value} at {when}; stopped, {kept}", field=key)
+
+
+def check_finite(metrics: dict[str, float], episode: int, run_dir: Path) -> None:
+    """A NaN or inf in an episode's metrics stops the run, naming the metric and the episode."""
     for key, value in metrics.items():
         if not np.isfinite(value):
-            kept = (
-                f"last good checkpoint kept in {run_dir}"
-                if (Path(run_dir) / CHECKPOINT).exists()
-                else f"no checkpoint was written yet in {run_dir}"
-            )
-            raise SerlfdError(
-                f"{key} became {value} at {when or f'episode {episode}'}; stopped, {kept}",
-                field=key,
-            )
+            raise stopped_error(key, value, f"episode {episode}", run_dir)
 
 
 def check_writable(folder: Path) -> None:

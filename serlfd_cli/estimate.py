@@ -14,16 +14,15 @@ successes end sooner); Pacman at the mean length of the calibration episodes, si
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.transitions import TRANSITION_FIELDS
 from serlfd_cli.variants import get_variant
 
@@ -107,16 +106,15 @@ def calibrate(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            trainer = Trainer(recipe, get_variant(variant), seed=0, run_dir=tmp)
-            trainer.setup()
-            grow_replay(trainer.replay, midway)
-            lengths = []
-            t0, steps0 = time.perf_counter(), trainer.env_steps
-            for _ in range(episodes):
-                _, ep = trainer.train_episode()
-                lengths.append(len(ep.r))
-            per_step = (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
+        trainer = Trainer(recipe, get_variant(variant), seed=0)
+        trainer.setup()
+        grow_replay(trainer.replay, midway)
+        lengths = []
+        t0, steps0 = time.perf_counter(), trainer.env_steps
+        for _ in range(episodes):
+            _, ep = trainer.train_episode()
+            lengths.append(len(ep.r))
+        per_step = (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
     finally:
         torch.set_num_threads(threads)
     return per_step, sum(lengths) / len(lengths)

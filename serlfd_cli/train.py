@@ -1,6 +1,6 @@
 """One seed of Algorithm 1 run to its end: checkpointed, and watched by its observers.
 
-``Trainer`` (``serlfd_cli.trainer``) is the algorithm. ``train`` starts it (or resumes it from its
+``Trainer`` (``serlfd_cli.algorithm``) is the algorithm. ``train`` starts it (or resumes it from its
 checkpoint, ``serlfd_cli.checkpoints``), runs it episode by episode, checkpoints it every
 ``tracking.checkpoint_every`` episodes, and shows every new episode to the run's observers
 (``serlfd_cli.tracking.observers``: the MLflow run, the Rerun recording, the explanation
@@ -17,15 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from serlfd_cli import grid_signals
+from serlfd_cli.algorithm import NonFinite, Trainer
 from serlfd_cli.checkpoints import (
     RUN_INFO,
     check_finite,
     check_writable,
     load_checkpoint,
     save_checkpoint,
+    stopped_error,
 )
 from serlfd_cli.recipes import Recipe
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import Variant
 
 
@@ -74,7 +75,10 @@ def train(
             episode = trainer.episode + 1
             fresh = episode > logged_upto
             record = bool(tracking.rerun_every and fresh and episode % tracking.rerun_every == 0)
-            metrics, ep = trainer.train_episode(record=record)
+            try:
+                metrics, ep = trainer.train_episode(record=record)
+            except NonFinite as bad:  # the algorithm stops; the message says what was kept
+                raise stopped_error(bad.key, bad.value, bad.when, run_dir) from None
             check_finite(metrics, episode, run_dir)
             alarm = trainer.explosion_watch.check(episode, metrics)
             if alarm is not None:
@@ -121,7 +125,7 @@ def _checkpoint(trainer: Trainer, run_dir: Path, observers) -> None:
 def _resume(recipe, variant, seed, run_dir, device, tracker) -> tuple[Trainer, int]:
     """The trainer as its checkpoint left it, and the last episode its tracked run holds."""
     info = json.loads((run_dir / RUN_INFO).read_text())
-    trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=info.get("demos"))
+    trainer = Trainer(recipe, variant, seed, device=device, demos=info.get("demos"))
     state, _ = load_checkpoint(run_dir)
     trainer.load_state_dict(state)
     return trainer, 0 if tracker is None else tracker.resume(info["run_id"], spool_dir=run_dir)
@@ -133,7 +137,7 @@ def _start(
     """A new run: its tracked run and ``run.json``, steps 2 and 3 of Algorithm 1, a checkpoint."""
     from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
 
-    trainer = Trainer(recipe, variant, seed, run_dir, device=device, demos=demos)
+    trainer = Trainer(recipe, variant, seed, device=device, demos=demos)
     run_id = None
     if tracker is not None:
         run_id = tracker.start(
@@ -157,7 +161,10 @@ def _start(
     }
     (run_dir / RUN_INFO).write_text(json.dumps(info, indent=2))
     try:
-        trainer.setup()
+        try:
+            trainer.setup()
+        except NonFinite as bad:
+            raise stopped_error(bad.key, bad.value, bad.when, run_dir) from None
         save_checkpoint(trainer, run_dir)
     except BaseException as exc:  # a run that fails before its first episode still ends
         if tracker is not None and tracker.run_id is not None:

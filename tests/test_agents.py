@@ -602,12 +602,12 @@ def test_sac_log_q_of_a_keyboard_action_is_moderate():
     """A +-1 demonstration action no longer scores far below an interior one (the blow-up)."""
     import torch
 
+    from serlfd_cli.algorithm import Trainer
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     recipe = load_recipe(recipe_path("robot-push-simple", "sac"), profile="smoke")
-    agent = Trainer(recipe, get_variant("se"), 0, run_dir="/tmp").agent
+    agent = Trainer(recipe, get_variant("se"), 0).agent
     x = torch.zeros(2, agent.x_shape[0])
     z = torch.zeros(2, agent.z_dim)
     edge = torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
@@ -622,15 +622,15 @@ def test_sac_log_q_min_bounds_the_discriminators_log_q_only_below(tmp_path):
     default, log q is unchanged."""
     import torch
 
+    from serlfd_cli.algorithm import Trainer
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     def agent(*overrides):
         recipe = load_recipe(
             recipe_path("robot-push-simple", "sac"), profile="smoke", overrides=list(overrides)
         )
-        return Trainer(recipe, get_variant("se"), 0, run_dir=tmp_path).agent
+        return Trainer(recipe, get_variant("se"), 0).agent
 
     plain = agent()
     x = torch.zeros(3, plain.x_shape[0])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
@@ -13,7 +14,6 @@ from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
 from serlfd_cli.replay import OutcomeBuffer
 from serlfd_cli.train import train
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 # --- the formulas ----------------------------------------------------------------------------
@@ -118,7 +118,7 @@ def test_outcome_buffer_newest_wraps_and_draws_nothing():
 
 def test_td3_gaussian_log_q_is_the_exploration_density(smoke_recipe):
     recipe = smoke_recipe("robot-push-simple", "td3", "td3.log_q=gaussian")
-    trainer = Trainer(recipe, get_variant("se"), 0, run_dir="/tmp")
+    trainer = Trainer(recipe, get_variant("se"), 0)
     agent = trainer.agent
     x = torch.randn(3, *trainer.x_shape)
     z = torch.randn(3, agent.z_dim)
@@ -131,11 +131,11 @@ def test_td3_gaussian_log_q_is_the_exploration_density(smoke_recipe):
 
 def test_target_noise_follows_the_exploration_schedule_when_asked(smoke_recipe):
     recipe = smoke_recipe("robot-push-simple", "td3", "td3.target_noise_schedule=exploration")
-    agent = Trainer(recipe, get_variant("rlfd"), 0, run_dir="/tmp").agent
+    agent = Trainer(recipe, get_variant("rlfd"), 0).agent
     assert agent.target_sigma == agent.exploration_sigma == recipe.td3.expl_noise
     agent.n_explore = recipe.td3.expl_noise_decay_steps
     assert agent.target_sigma == pytest.approx(recipe.td3.expl_noise_final)
-    assert Trainer(smoke_recipe(), get_variant("rlfd"), 0, run_dir="/tmp").agent.target_sigma == 0.2
+    assert Trainer(smoke_recipe(), get_variant("rlfd"), 0).agent.target_sigma == 0.2
 
 
 def test_step_cost_reaches_the_agent_reward_not_the_score(tmp_path, smoke_recipe):
@@ -143,7 +143,6 @@ def test_step_cost_reaches_the_agent_reward_not_the_score(tmp_path, smoke_recipe
         smoke_recipe("robot-push-simple", "td3", "train.step_cost=-0.5"),
         get_variant("rlfd"),
         5,
-        run_dir=tmp_path,
     )
     trainer.setup()
     state = trainer.rng.state()
@@ -175,22 +174,20 @@ def test_holdout_slice_takes_every_kth_episode_of_each_class(tmp_path, smoke_rec
         smoke_recipe("robot-push-simple", "td3", "senet.holdout_every=2"),
         get_variant("se"),
         1,
-        run_dir=tmp_path,
     )
     trainer.setup()  # the 8 demos are successes: 4 held out, 4 trained on
     n_demo = sum(len(d.r) for d in trainer.demos)
-    assert len(trainer.heldout["success"]) + len(trainer.success_buf) == n_demo
-    assert trainer.filed["success"] == len(trainer.demos)
+    assert len(trainer.buffers.heldout["success"]) + len(trainer.buffers.success) == n_demo
+    assert trainer.buffers.filed["success"] == len(trainer.demos)
     held = sum(len(d.r) for i, d in enumerate(trainer.demos) if i % 2 == 1)
-    assert len(trainer.heldout["success"]) == held
+    assert len(trainer.buffers.heldout["success"]) == held
     off = Trainer(
         smoke_recipe("robot-push-simple", "td3", "senet.holdout_every=0"),
         get_variant("se"),
         1,
-        run_dir=tmp_path,
     )
     off.setup()
-    assert len(off.success_buf) == n_demo and off.heldout["success"] is None
+    assert len(off.buffers.success) == n_demo and off.buffers.heldout["success"] is None
 
 
 @pytest.mark.parametrize("encoding", ["signed", "onehot"])
@@ -228,7 +225,7 @@ def test_frozen_senet_keeps_its_initial_weights(tmp_path, smoke_recipe):
     recipe = smoke_recipe(
         "robot-push-simple", "td3", "senet.updates_per_episode=0", "train.episodes=2"
     )
-    trainer = Trainer(recipe, get_variant("se"), 4, run_dir=tmp_path)
+    trainer = Trainer(recipe, get_variant("se"), 4)
     before = [t.clone() for t in trainer.explainer.net.parameters()]
     trainer.setup()
     for _ in range(2):
@@ -243,7 +240,6 @@ def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path, smok
         smoke_recipe("robot-push-simple", "td3", "tracking.rerun_every=2"),
         get_variant("se"),
         6,
-        run_dir=tmp_path,
     )
     trainer.setup()
     sigma_calls = trainer.agent.n_explore
@@ -251,14 +247,8 @@ def test_swapped_layout_episode_is_greedy_and_in_the_other_layout(tmp_path, smok
     assert trainer.env.unwrapped.colour_layout == "yellow_on_L1"
     assert trainer.agent.n_explore == sigma_calls  # no exploration noise drawn
     assert len(ep.frames) == len(ep.r) + 1 and len(ep.utilities) == len(ep.frames)
-    assert (
-        Trainer(smoke_recipe(), get_variant("se"), 6, run_dir=tmp_path).swapped_layout_episode()
-        is None
-    )
-    assert (
-        Trainer(smoke_recipe(), get_variant("rlfd"), 6, run_dir=tmp_path).swapped_layout_episode()
-        is None
-    )
+    assert Trainer(smoke_recipe(), get_variant("se"), 6).swapped_layout_episode() is None
+    assert Trainer(smoke_recipe(), get_variant("rlfd"), 6).swapped_layout_episode() is None
 
 
 def test_explosion_watch_warns_once_after_patience():

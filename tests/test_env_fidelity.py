@@ -191,16 +191,16 @@ def test_training_on_the_authors_reward_relabels_the_demonstrations(tmp_path):
     """With the reward alone the demonstrations replay step for step and are paid the authors'
     reward (50 on success, not 127 in all); with the control factor they no longer succeed and the
     run is refused before it trains, naming the field."""
+    from serlfd_cli.algorithm import Trainer
     from serlfd_cli.errors import SerlfdError
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     path, rlfd = recipe_path("robot-push-simple", "td3"), get_variant("rlfd")
     sets = ["tracking.rerun_every=0"]
-    ours = Trainer(load_recipe(path, profile="smoke", overrides=sets), rlfd, 1, tmp_path / "a")
+    ours = Trainer(load_recipe(path, profile="smoke", overrides=sets), rlfd, 1)
     recipe = load_recipe(path, profile="smoke", overrides=[*sets, "train.env_options=[reward]"])
-    theirs = Trainer(recipe, rlfd, 1, tmp_path / "b")
+    theirs = Trainer(recipe, rlfd, 1)
     assert len(theirs.demos) == len(ours.demos)
     for mine, relabelled in zip(ours.demos, theirs.demos, strict=True):
         np.testing.assert_array_equal(relabelled.x, mine.x)
@@ -212,5 +212,5 @@ def test_training_on_the_authors_reward_relabels_the_demonstrations(tmp_path):
         control = load_recipe(
             path, profile="smoke", overrides=[*sets, "train.env_options=[control]"]
         )
-        Trainer(control, rlfd, 1, tmp_path / "c")
+        Trainer(control, rlfd, 1)
     assert err.value.field == "train.env_options" and "does not succeed" in err.value.message

@@ -12,9 +12,9 @@ from gymnasium import spaces
 from scipy.stats import norm
 
 from serlfd_cli.agents.td3 import TD3Config, TD3fD
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.replay import OutcomeBuffer
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 SMOKE = ["tracking.rerun_every=0", "train.episodes=3"]
@@ -22,7 +22,7 @@ SMOKE = ["tracking.rerun_every=0", "train.episodes=3"]
 
 def _trainer(tmp_path, seed=5, name="run"):
     recipe = load_recipe(recipe_path("robot-push-simple", "td3"), profile="smoke", overrides=SMOKE)
-    return Trainer(recipe, get_variant("gan-gcl"), seed, tmp_path / name)
+    return Trainer(recipe, get_variant("gan-gcl"), seed)
 
 
 def test_td3_q_is_the_density_of_its_clipped_exploration_noise():

@@ -13,10 +13,10 @@ import torch
 from torch import nn
 
 from serlfd_cli import precision
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.train import train
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 HAS_BF16 = bool(set(precision.BF16_CPU_FLAGS) & precision.cpu_flags())
@@ -35,14 +35,14 @@ def test_fp32_is_the_default_and_leaves_the_digest_alone():
 
 def test_fp32_installs_no_hook(tmp_path):
     recipe = load_recipe(recipe_path("pacman", "sql"), "smoke")
-    trainer = Trainer(recipe, get_variant("se"), seed=1, run_dir=tmp_path)
+    trainer = Trainer(recipe, get_variant("se"), seed=1)
     for net in [*trainer.agent._nets.values(), trainer.explainer.net]:
         assert not net._forward_hooks and not net._forward_pre_hooks
 
 
 def test_bf16_runs_the_cnns_and_the_senet_and_hands_back_fp32(tmp_path):
     recipe = load_recipe(recipe_path("pacman", "sql"), "smoke", ["train.precision=bf16"])
-    trainer = Trainer(recipe, get_variant("se"), seed=1, run_dir=tmp_path)
+    trainer = Trainer(recipe, get_variant("se"), seed=1)
     assert trainer.agent.q._forward_hooks and trainer.agent.q_target._forward_hooks
     assert trainer.explainer.net._forward_hooks
     frames = torch.zeros((4, *trainer.x_shape), dtype=torch.uint8)
@@ -53,7 +53,7 @@ def test_bf16_runs_the_cnns_and_the_senet_and_hands_back_fp32(tmp_path):
     for p in trainer.agent.q.parameters():  # master weights stay fp32
         assert p.dtype == torch.float32
     robot = load_recipe(recipe_path("robot-push-simple", "td3"), "smoke", ["train.precision=bf16"])
-    robot_trainer = Trainer(robot, get_variant("se-rfree"), seed=1, run_dir=tmp_path / "r")
+    robot_trainer = Trainer(robot, get_variant("se-rfree"), seed=1)
     for net in robot_trainer.agent._nets.values():  # 64-row MLP updates: slower in bf16, left
         assert not net._forward_hooks
     assert robot_trainer.explainer.net._forward_hooks

@@ -391,8 +391,8 @@ def test_remembered_utilities_of_two_fields_in_one_call_are_the_net_on_each_row(
 def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
     tmp_path, domain, agent, variant, profile
 ):
+    from serlfd_cli.algorithm import Trainer
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     overrides = ["tracking.rerun_every=0"]
@@ -401,9 +401,9 @@ def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
     histories = []
     for remember in (True, False):
         recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)
-        trainer = Trainer(recipe, get_variant(variant), 3, tmp_path / str(remember))
+        trainer = Trainer(recipe, get_variant(variant), 3)
         if not remember:
-            trainer.replay_utilities = None
+            trainer.batches.utilities = None
         trainer.setup()
         rows = [trainer.train_episode()[0] for _ in range(3)]
         for row in rows:

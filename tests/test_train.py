@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.recipes import recipe_path
 from serlfd_cli.train import train
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import VARIANTS, get_variant
 
 PANELS = [
@@ -80,7 +80,7 @@ def test_same_seed_same_numbers(tmp_path, smoke_recipe):
 def test_shaped_reward_uses_current_senet(tmp_path, smoke_recipe):
     """Shaping is recomputed at sampling time: changing the SE-Net changes the batch's rewards."""
     recipe = smoke_recipe("robot-push-simple", "td3", "shaping.nonpositive=false")
-    trainer = Trainer(recipe, get_variant("se"), seed=5, run_dir=tmp_path)
+    trainer = Trainer(recipe, get_variant("se"), seed=5)
     trainer.setup()
     state = trainer.rng.np.bit_generator.state
     batch1, _ = trainer.agent_batch(16)
@@ -95,7 +95,7 @@ def test_shaped_reward_uses_current_senet(tmp_path, smoke_recipe):
 
 
 def test_rlfd_state_and_reward_have_no_utilities(tmp_path, smoke_recipe):
-    trainer = Trainer(smoke_recipe(), get_variant("rlfd"), seed=5, run_dir=tmp_path)
+    trainer = Trainer(smoke_recipe(), get_variant("rlfd"), seed=5)
     trainer.setup()
     batch, idx = trainer.agent_batch(8)
     assert batch.z.shape[1] == len(trainer.predicate_names)
@@ -127,7 +127,7 @@ def test_cli_train_smoke_and_bad_recipe(tmp_path, serlfd, smoke_train):
 
 def test_the_algorithm_imports_no_tracking_and_no_plotting():
     code = (
-        "import sys, serlfd_cli.trainer, serlfd_cli.checkpoints\n"
+        "import sys, serlfd_cli.algorithm, serlfd_cli.checkpoints\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'rerun', 'matplotlib')"
         " or m.startswith(('serlfd_cli.tracking', 'serlfd_cli.plots'))))\n"
     )

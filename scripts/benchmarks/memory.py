@@ -29,9 +29,9 @@ BENCH = Path(__file__).resolve().parents[1] / "bench.py"  # the entry point, wit
 def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
     """Fresh process: a paper-setting TD3fD+SE trainer with full buffers, updates, a checkpoint."""
     configure_torch()
+    from serlfd_cli.algorithm import Trainer
     from serlfd_cli.checkpoints import save_checkpoint
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.trainer import Trainer
     from serlfd_cli.variants import get_variant
 
     def rss() -> float:
@@ -60,7 +60,7 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         overrides.append("train.pretrain_steps=5")
     recipe = load_recipe(recipe_path(DOMAIN, "td3"), profile="paper", overrides=overrides)
     with tempfile.TemporaryDirectory() as run_dir:
-        tr = Trainer(recipe, get_variant("se"), SEED, Path(run_dir), demos=demos)
+        tr = Trainer(recipe, get_variant("se"), SEED, demos=demos)
         tr.setup()
         out["rss_after_setup_gib"] = rss()
         # realistic rows: 500 real random-policy steps, tiled with a little noise, 50-step episodes
@@ -85,8 +85,8 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         t0 = time.perf_counter()
         for buf, protected in (
             (tr.replay, tr.replay.n_demos),
-            (tr.success_buf, len(tr.success_buf)),
-            (tr.failure_buf, 0),
+            (tr.buffers.success, len(tr.buffers.success)),
+            (tr.buffers.failure, 0),
         ):
             for k in range(math.ceil((capacity - protected) / T)):
                 i = (k * T) % (len(r) - T)
@@ -109,13 +109,13 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
         out["fill_seconds"] = time.perf_counter() - t0
         out["buffer_rows"] = {
             "replay": len(tr.replay),
-            "success": len(tr.success_buf),
-            "failure": len(tr.failure_buf),
+            "success": len(tr.buffers.success),
+            "failure": len(tr.buffers.failure),
         }
         out["buffer_bytes"] = {
             "replay": tr.replay.memory_bytes(),
-            "success": tr.success_buf.memory_bytes(),
-            "failure": tr.failure_buf.memory_bytes(),
+            "success": tr.buffers.success.memory_bytes(),
+            "failure": tr.buffers.failure.memory_bytes(),
         }
         out["rss_after_fill_gib"] = rss()
         for _ in range(1 if tiny else 3):

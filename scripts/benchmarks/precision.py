@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import torch
 
+from serlfd_cli.algorithm import Trainer
 from serlfd_cli.estimate import grow_replay
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.trainer import Trainer
 from serlfd_cli.variants import get_variant
 
 
@@ -60,7 +60,7 @@ def trainer_for(case: Case, precision: str, tmp: str, tiny: bool = False) -> Tra
     elif case.domain == "pacman":
         overrides.append(f"train.max_episode_steps={EPISODE_STEPS}")
     recipe = load_recipe(recipe_path(case.domain, case.agent), "quick", overrides)
-    trainer = Trainer(recipe, get_variant(case.variant), seed=0, run_dir=f"{tmp}/{precision}")
+    trainer = Trainer(recipe, get_variant(case.variant), seed=0)
     trainer.setup()
     grow_replay(trainer.replay, 300 if tiny else case.rows)
     return trainer

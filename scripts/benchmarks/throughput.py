@@ -67,13 +67,11 @@ class OursArm(Arm):
         self.se_per_step = {k: v / self.se_steps for k, v in calls.items()}
 
     def _prepare(self) -> None:
-        from serlfd_cli.trainer import Trainer
+        from serlfd_cli.algorithm import Trainer
         from serlfd_cli.variants import get_variant
 
         recipe = load(self.agent, self.s)
-        self.trainer = Trainer(
-            recipe, get_variant(self.variant), SEED, self.run_dir, demos=self.s.demos
-        )
+        self.trainer = Trainer(recipe, get_variant(self.variant), SEED, demos=self.s.demos)
         self.trainer.setup()
         if self.replay_rows:
             from serlfd_cli.estimate import grow_replay

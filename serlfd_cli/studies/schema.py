@@ -69,8 +69,10 @@ class Rule(BaseModel):
     level: float = Field(0.05, gt=0, lt=1, description="Two-sided level of the test.")
     min_seeds: int = Field(3, ge=2, description="Fewer seeds in either arm: undecided.")
     min_effect: float = Field(
-        10.0, ge=0, description="The smallest gain that counts as a gain, in the statistic's "
-        "units (score points, or a success rate)."
+        10.0,
+        ge=0,
+        description="The smallest gain that counts as a gain, in the statistic's "
+        "units (score points, or a success rate).",
     )
 
 

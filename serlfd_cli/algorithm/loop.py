@@ -1,0 +1,356 @@
+"""Algorithm 1 of the paper (SERLfD), top to bottom: the ``Trainer`` of one seed.
+
+1. Initialise the agent, the SE-Net and the buffers D_success, D_failure (SE-Net) and D_RL (agent).
+2. Put the demonstrations into D_success and D_RL; pretrain the agent on D_RL (shaping off).
+3. Roll out random-policy episodes into D_RL and into D_success / D_failure by outcome.
+4. Every episode: update the SE-Net on success vs failure samples; roll out one episode with the
+   agent's state augmentation, updating the agent ``updates_per_step`` times per environment step
+   on its variant's reward, recomputed with the *current* SE-Net; file the episode into D_RL and
+   into D_success or D_failure by its outcome.
+
+The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
+reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: one
+episode in the env (``rollout.py``), the agent's batch (``batch.py``), the buffers
+(``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``: the
+algorithm never sees a run folder, and a NaN in an update surfaces as ``NonFinite``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from serlfd_cli.agents import AGENTS, AgentBatch
+from serlfd_cli.algorithm.batch import BatchBuilder
+from serlfd_cli.algorithm.buffers import Buffers
+from serlfd_cli.algorithm.diagnostics import Diagnostics
+from serlfd_cli.algorithm.rollout import Episode, roll_out
+from serlfd_cli.algorithm.state import TrainerState
+from serlfd_cli.demos import load_demos, replay_in
+from serlfd_cli.envs import DOMAINS, make_env, split_observation
+from serlfd_cli.envs.fidelity import authors_task_options
+from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.airl import StateActionDiscriminator
+from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
+from serlfd_cli.explain.rewards import agent_reward
+from serlfd_cli.explain.state import agent_state
+from serlfd_cli.precision import apply_precision, has_conv
+from serlfd_cli.recipes import Recipe
+from serlfd_cli.seeding import RunRNG
+from serlfd_cli.transitions import STEP_FIELDS, TRANSITION_FIELDS
+from serlfd_cli.variants import Variant
+
+
+class NonFinite(Exception):
+    """An update produced a NaN or inf: ``key`` became ``value`` at ``when``."""
+
+    def __init__(self, key: str, value: float, when: str):
+        super().__init__(f"{key} became {value} at {when}")
+        self.key, self.value, self.when = key, value, when
+
+
+class Trainer(TrainerState, Diagnostics):
+    """Holds everything one seed's run owns (step 1); ``setup`` is steps 2 and 3,
+    ``train_episode`` step 4."""
+
+    def __init__(
+        self,
+        recipe: Recipe,
+        variant: Variant,
+        seed: int,
+        device: str = "cpu",
+        demos: str | Path | None = None,
+    ):
+        self.recipe, self.variant, self.seed = recipe, variant, seed
+        self.device = torch.device(device)
+        self.rng = RunRNG(seed)
+        tc = recipe.train
+        self.env, task_options = self._make_env()
+        self.predicate_names = tuple(self.env.unwrapped.predicate_names)
+        n_pred = len(self.predicate_names)
+        probe_obs, _ = self.env.reset(seed=self.rng.env_seed())
+        x0, _ = split_observation(probe_obs, n_pred)
+        self.x_shape, x_dtype = tuple(x0.shape), x0.dtype
+        space = self.env.action_space
+        self.discrete = isinstance(space, spaces.Discrete)
+
+        self.agent_state = agent_state(variant.state, recipe.senet)
+        self.agent = AGENTS[recipe.agent].load("agent")(
+            recipe.agent_config,
+            self.x_shape,
+            self.agent_state.z_dim(n_pred),
+            space,
+            device,
+            self.rng.torch,
+        )
+        self.reward = agent_reward(variant.reward, recipe.shaping)
+        self.explainer = self.discriminator = None
+        if variant.uses_se:
+            self.explainer = SelfExplainer(
+                self.x_shape,
+                n_pred,
+                recipe.senet,
+                self.rng.torch,
+                mode=variant.se_mode,
+                predicate_names=self.predicate_names,
+                device=device,
+            )
+        if variant.reward == "airl":  # SA-GAN-GCL's learned reward r^(s, a) (explain/airl.py)
+            n_actions = int(space.n) if self.discrete else int(np.prod(space.shape))
+            self.discriminator = StateActionDiscriminator(
+                self.x_shape, n_pred, n_actions, self.discrete, recipe.senet, self.rng.torch, device
+            )
+        learners = [m.net for m in (self.explainer, self.discriminator) if m is not None]
+        # bf16 where it pays (serlfd_cli.precision): the convolutional nets and the SE-Net
+        bf16_nets = [m for m in self.agent._nets.values() if has_conv(m)] + learners
+        apply_precision(tc.precision, bf16_nets, self.device)
+
+        self.demos = load_demos(
+            demos if demos is not None else recipe.domain, expected_domain=recipe.domain
+        )
+        if tc.env_options:  # scored by the env they train in, in an env of their own
+            replay_env = make_env(recipe.domain, task_options=task_options)
+            self.demos = replay_in(
+                replay_env, self.demos, f"train.env_options {list(tc.env_options)}"
+            )
+            replay_env.close()
+        n_demo = sum(len(d) for d in self.demos)
+        if n_demo >= recipe.replay.capacity:  # the demos are kept for good: the agent needs room
+            raise SerlfdError(
+                f"{recipe.replay.capacity} leaves no room beside the {n_demo} demonstration "
+                "transitions",
+                field="replay.capacity",
+            )
+        a_shape = () if self.discrete else tuple(space.shape)
+        spec = (self.x_shape, x_dtype, n_pred, a_shape, np.int64 if self.discrete else np.float32)
+        self.buffers = Buffers(
+            recipe,
+            spec,
+            self.rng.np,
+            holdout=self.explainer is not None,
+            imitation=variant.se_mode == "imitation" or self.discriminator is not None,
+            airl=self.discriminator is not None,
+            n_demo_steps=sum(len(d.r) for d in self.demos),
+        )
+        self.replay = self.buffers.replay
+        self.batches = BatchBuilder(
+            self.replay,
+            self.agent,
+            self.agent_state,
+            self.reward,
+            recipe,
+            self.x_shape,
+            self.device,
+            self.explainer,
+            self.discriminator,
+        )
+        self._explanation_probes(DOMAINS[recipe.domain])
+        self.scores: deque[float] = deque(maxlen=tc.score_window)
+        self.successes: deque[float] = deque(maxlen=tc.score_window)
+        self.one_objects: deque[float] = deque(maxlen=tc.score_window)
+        self.explosion_watch = ExplosionWatch()
+        self.episode = self.env_steps = 0
+        self.shaping_on = False
+
+    def _make_env(self):
+        tc, kwargs = self.recipe.train, {}
+        if tc.max_episode_steps:
+            kwargs["max_episode_steps"] = tc.max_episode_steps
+        if self.recipe.tracking.rerun_every:
+            kwargs["render_mode"] = "rgb_array"
+        if tc.env_options:  # the authors' settings of these factors (results/env-fidelity/)
+            kwargs["task_options"] = authors_task_options(self.recipe.domain, tc.env_options)
+        return make_env(self.recipe.domain, **kwargs), kwargs.get("task_options")
+
+    def _explanation_probes(self, domain) -> None:
+        """The task's true predicates and their distractors (None where the domain names none)."""
+        keys = domain.explanation_keys
+        index = {name: i for i, name in enumerate(self.predicate_names)}
+        self.goal_predicates = None if keys is None else [index[t] for t, _ in keys]
+        self.explanation_pairs = (
+            None if keys is None else [(index[t], index[d]) for t, ds in keys for d in ds]
+        )
+        self.probe_x = None
+        if self.explainer is not None and keys is not None:
+            probe = domain.load("probe_states")(self.recipe.domain)[0]
+            self.probe_x = torch.as_tensor(probe, device=self.device)
+
+    # ---- acting -----------------------------------------------------------------------------
+    def act(self, x: np.ndarray, p: np.ndarray, explore: bool) -> tuple[Any, np.ndarray | None]:
+        """The agent's action on ``<s,p>`` or ``<s,p,u>``, and the SE-Net's u of the state."""
+        u = None
+        if self.explainer is not None:
+            u = self.explainer.utilities(torch.as_tensor(x[None], device=self.device))[0]
+        z = self.agent_state(
+            torch.as_tensor(p[None], device=self.device), None if u is None else u[None]
+        )[0]
+        action = self.agent.act(x, z.cpu().numpy(), explore)
+        return action, None if u is None else u.cpu().numpy()
+
+    def _policy(self, policy: str):
+        """``policy(x, p) -> (action, u, log q)`` for "random", "agent" (exploring) or "greedy"."""
+        space = self.env.action_space
+
+        def choose(x, p):
+            if policy == "random":
+                if self.discrete:
+                    action, log_q = int(self.rng.np.integers(space.n)), -math.log(space.n)
+                else:
+                    action = self.rng.np.uniform(-1.0, 1.0, space.shape).astype(np.float32)
+                    log_q = -math.log(2.0) * int(np.prod(space.shape))  # uniform on [-1, 1]
+                return action, None, log_q if self.discriminator is not None else None
+            action, u = self.act(x, p, explore=policy == "agent")
+            log_q = None
+            if self.discriminator is not None:  # the behaviour's q, for SA-GAN-GCL
+                log_q = math.nan if policy == "greedy" else self._behaviour_log_q(x, p, action)
+            return action, u, log_q
+
+        return choose
+
+    def _behaviour_log_q(self, x: np.ndarray, p: np.ndarray, action) -> float:
+        z = self.agent_state(torch.as_tensor(p[None], device=self.device), None)
+        x, a = (torch.as_tensor(np.asarray(v)[None], device=self.device) for v in (x, action))
+        return float(self.agent.behaviour_log_density(x, z, a)[0])
+
+    def rollout(
+        self, policy: str, record: bool = False, update: bool | None = None, options=None
+    ) -> tuple[Episode, dict[str, float]]:
+        """One episode with ``policy``; ``update`` interleaves agent updates (default: for
+        "agent"). Returns it and the mean of the updates' metrics."""
+        update = policy == "agent" if update is None else update
+        sums: dict[str, float] = {}
+        n_updates = 0
+
+        def after_step() -> None:
+            nonlocal n_updates
+            self.env_steps += 1
+            for _ in range(self.recipe.train.updates_per_step if update else 0):
+                for key, value in self.update_agent().items():
+                    sums[key] = sums.get(key, 0.0) + value
+                n_updates += 1
+
+        last_u = None
+        if record:
+            last_u = lambda x, p: None if self.explainer is None else self.act(x, p, False)[1]  # noqa: E731
+        ep = roll_out(
+            self.env,
+            len(self.predicate_names),
+            self._policy(policy),
+            seed=self.rng.env_seed(),
+            options=options,
+            after_step=after_step,
+            record=last_u if record else None,
+        )
+        return ep, {k: v / n_updates for k, v in sums.items()} if n_updates else {}
+
+    # ---- updating -----------------------------------------------------------------------------
+    def agent_batch(self, batch_size: int) -> tuple[AgentBatch, np.ndarray]:
+        batch, idx, self.last_shaping = self.batches(batch_size, self.shaping_on)
+        return batch, idx
+
+    def update_agent(self) -> dict[str, float]:
+        batch, idx = self.agent_batch(self.recipe.train.batch_size)
+        metrics, priorities = self.agent.update(batch)
+        if self.last_shaping is not None:
+            metrics["shaping_batch"] = self.last_shaping
+        when = (
+            f"episode {self.episode + 1}" if self.shaping_on else "pretraining (before episode 1)"
+        )
+        bad = [(k, v) for k, v in metrics.items() if not np.isfinite(v)]
+        if not np.isfinite(priorities).all():
+            bad.append(("td_priority", float(priorities[~np.isfinite(priorities)][0])))
+        if bad:  # stop here, before the NaN reaches the replay
+            raise NonFinite(*bad[0], when)
+        self.replay.update_priorities(idx, priorities)
+        return metrics
+
+    def update_explainer(self) -> dict[str, float]:
+        """The SE-Net's update on its two classes (or SA-GAN-GCL's discriminator's)."""
+        if self.explainer is None and self.discriminator is None:
+            return {}
+        positive, negative = self.buffers.classes
+        metrics: dict[str, float] = {}
+        cfg = self.recipe.senet
+        for _ in range(cfg.updates_per_episode):
+            if len(positive) == 0 or len(negative) == 0:
+                return {"se_skipped": 1.0}
+            pos = self._batch(positive.sample(cfg.batch_size))
+            neg = self._batch(negative.sample(cfg.batch_size))
+            if self.explainer is not None:
+                metrics = self.explainer.update(pos, neg, self._log_q)
+            else:
+                metrics = self.discriminator.update(pos, neg)
+            self.batches.forget()  # optimizer steps do not bump the weights' version counters
+        return metrics
+
+    def _batch(self, sample) -> dict[str, torch.Tensor]:
+        fields = (*STEP_FIELDS, "terminated", "log_q")
+        return {
+            k: torch.as_tensor(getattr(sample, k), device=self.device)
+            for k in fields
+            if getattr(sample, k) is not None
+        }
+
+    def _log_q(self, x: torch.Tensor, p: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        u = self.explainer.utilities(x) if self.agent_state.needs_u else None
+        return self.agent.log_q(x, self.agent_state(p, u), a)
+
+    # ---- Algorithm 1 ----------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Steps 2 and 3: demonstrations in, pretraining, random rollouts."""
+        tc = self.recipe.train
+        for demo in self.demos:
+            self.buffers.add_demo({k: getattr(demo, k) for k in TRANSITION_FIELDS})
+            self.batches.forget()
+        self.shaping_on = False
+        for _ in range(tc.pretrain_steps):
+            self.update_agent()
+        self.shaping_on = True
+        steps = 0
+        while steps < tc.initial_random_steps:
+            ep, _ = self.rollout("random", update=tc.updates_during_random)
+            self.file_episode(ep)
+            steps += len(ep.r)
+
+    def file_episode(self, ep: Episode) -> None:
+        self.buffers.add_episode(ep.arrays(), ep.success, ep.log_q or None)
+        self.batches.forget()
+
+    def train_episode(self, record: bool = False) -> tuple[dict[str, float], Episode]:
+        """Step 4 for one episode; returns its metrics and the episode."""
+        t0, steps0 = time.perf_counter(), self.env_steps
+        se_metrics = self.update_explainer()
+        ep, agent_metrics = self.rollout("agent", record=record)
+        if self.batches.utilities is not None:
+            agent_metrics["se_cache_reuse"] = self.batches.utilities.reuse
+        self.file_episode(ep)
+        self.agent.end_episode()
+        self.episode += 1
+        self.scores.append(ep.score)
+        self.successes.append(float(ep.success))
+        outcome: dict[str, float] = {}
+        if self.goal_predicates is not None:
+            one = float(np.any(np.asarray(ep.p2[-1])[self.goal_predicates] > 0))
+            self.one_objects.append(one)
+            outcome = {"one_object": one, "one_object_rate_100": float(np.mean(self.one_objects))}
+        dt = time.perf_counter() - t0
+        return {
+            "score": ep.score,
+            "score_100": float(np.mean(self.scores)),
+            "success": float(ep.success),
+            "success_rate_100": float(np.mean(self.successes)),
+            **outcome,
+            "length": float(len(ep.r)),
+            "env_steps": float(self.env_steps),
+            "steps_per_second": (self.env_steps - steps0) / dt if dt > 0 else 0.0,
+            **agent_metrics,
+            **se_metrics,
+            **self.diagnostics(),
+        }, ep
