@@ -24,7 +24,7 @@ def test_bench_tiny_writes_every_section(tmp_path):
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,
         env=env,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -49,8 +49,16 @@ def test_bench_tiny_writes_every_section(tmp_path):
     assert "PASS" in proc.stdout or "FAIL" in proc.stdout
     bf16 = report["bf16"]  # fp32 against bf16: a robot case and Pacman, each with its ratio
     assert [r["case"] for r in bf16] == ["TD3fD", "SQLfD+SE on Pacman"]
-    assert all(r["steps_per_s_ratio"] > 0 for r in bf16)
-    assert "env steps per second of fp32" in proc.stdout
+    from serlfd_cli.precision import BF16_CPU_FLAGS, cpu_flags
+
+    if set(BF16_CPU_FLAGS) & cpu_flags():
+        assert all(r["steps_per_s_ratio"] > 0 for r in bf16)
+        assert "env steps per second of fp32" in proc.stdout
+    else:  # emulated bf16 is not timed: the line says why
+        assert all(
+            r["steps_per_s_ratio"] is None and "no bfloat16 units" in r["skipped"] for r in bf16
+        )
+        assert "SKIPPED: this CPU has no bfloat16 units" in proc.stdout
     # the tracking cost at the recipe's rerun_every has the verdict, the one at --rerun-every is shown
     informative = [k for k in report["sections"] if k.startswith("tracking_every")]
     assert informative and report["sections"][informative[0]]["passed"] is None

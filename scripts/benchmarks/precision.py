@@ -24,6 +24,7 @@ import torch
 
 from serlfd_cli.algorithm import Trainer
 from serlfd_cli.estimate import grow_replay
+from serlfd_cli.precision import BF16_CPU_FLAGS, cpu_flags
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.variants import get_variant
 
@@ -72,7 +73,19 @@ def time_episode(trainer: Trainer) -> float:
     return (time.perf_counter() - t0) / max(1, trainer.env_steps - steps0)
 
 
+def no_bf16_units() -> str | None:
+    """Why bf16 is not timed here: on a CPU without bf16 units it is emulated, and slower by
+    design (the run itself refuses it, ``check_bf16``); None where the units are there."""
+    if set(BF16_CPU_FLAGS) & cpu_flags():
+        return None
+    return "this CPU has no bfloat16 units (neither avx512_bf16 nor amx_bf16): bf16 is emulated"
+
+
 def measure(case: Case, rounds: int, tiny: bool = False) -> dict:
+    reason = no_bf16_units()
+    if reason is not None:
+        return {"case": case.name, "rows": 0, "steps_per_s_ratio": None, "target": case.target,
+                "verdict": None, "skipped": reason}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {p: trainer_for(case, p, tmp, tiny) for p in ("fp32", "bf16")}
         rows = len(trainers["fp32"].replay)
@@ -94,10 +107,13 @@ def measure(case: Case, rounds: int, tiny: bool = False) -> dict:
         "steps_per_s_ratio": ratio,
         "target": case.target,
         "verdict": None if case.target is None else ("ok" if ratio >= case.target else "FAIL"),
+        "skipped": None,
     }
 
 
 def line(row: dict) -> str:
+    if row.get("skipped"):
+        return f"{row['case']:24s} SKIPPED: {row['skipped']}"
     aim = "" if row["target"] is None else f" (target >= {row['target']:.2f}x: {row['verdict']})"
     return (
         f"{row['case']:24s} {row['rows']:>7,} rows: fp32 {row['fp32_ms_per_step']:6.1f} ms/step, "
