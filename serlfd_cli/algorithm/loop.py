@@ -9,9 +9,9 @@
    into D_success or D_failure by its outcome.
 
 The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
-reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: one
-episode in the env (``rollout.py``), the agent's batch (``batch.py``), the buffers
-(``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``: the
+reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
+1 builds (``parts.py``), one episode in the env (``rollout.py``), the agent's batch
+(``batch.py``), the buffers (``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``: the
 algorithm never sees a run folder, and a NaN in an update surfaces as ``NonFinite``.
 """
 
@@ -27,21 +27,15 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from serlfd_cli.agents import AGENTS, AgentBatch
+from serlfd_cli.agents import AgentBatch
 from serlfd_cli.algorithm.batch import BatchBuilder
 from serlfd_cli.algorithm.buffers import Buffers
 from serlfd_cli.algorithm.diagnostics import Diagnostics
+from serlfd_cli.algorithm.parts import explanation_probes, learners, run_demos, run_env
 from serlfd_cli.algorithm.rollout import Episode, roll_out
 from serlfd_cli.algorithm.state import TrainerState
-from serlfd_cli.demos import load_demos, replay_in
-from serlfd_cli.envs import DOMAINS, make_env, split_observation
-from serlfd_cli.envs.fidelity import authors_task_options
-from serlfd_cli.errors import SerlfdError
-from serlfd_cli.explain.airl import StateActionDiscriminator
-from serlfd_cli.explain.discriminator import ExplosionWatch, SelfExplainer
-from serlfd_cli.explain.rewards import agent_reward
-from serlfd_cli.explain.state import agent_state
-from serlfd_cli.precision import apply_precision, has_conv
+from serlfd_cli.envs import split_observation
+from serlfd_cli.explain.discriminator import ExplosionWatch
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import RunRNG
 from serlfd_cli.transitions import STEP_FIELDS, TRANSITION_FIELDS
@@ -72,67 +66,20 @@ class Trainer(TrainerState, Diagnostics):
         self.device = torch.device(device)
         self.rng = RunRNG(seed)
         tc = recipe.train
-        self.env, task_options = self._make_env()
+        self.env, task_options = run_env(recipe)
         self.predicate_names = tuple(self.env.unwrapped.predicate_names)
-        n_pred = len(self.predicate_names)
         probe_obs, _ = self.env.reset(seed=self.rng.env_seed())
-        x0, _ = split_observation(probe_obs, n_pred)
-        self.x_shape, x_dtype = tuple(x0.shape), x0.dtype
-        space = self.env.action_space
+        x0, _ = split_observation(probe_obs, len(self.predicate_names))
+        self.x_shape, space = tuple(x0.shape), self.env.action_space
         self.discrete = isinstance(space, spaces.Discrete)
-
-        self.agent_state = agent_state(variant.state, recipe.senet)
-        self.agent = AGENTS[recipe.agent].load("agent")(
-            recipe.agent_config,
-            self.x_shape,
-            self.agent_state.z_dim(n_pred),
-            space,
-            device,
-            self.rng.torch,
+        self.agent_state, self.agent, self.reward, self.explainer, self.discriminator = learners(
+            recipe, variant, self.x_shape, self.predicate_names, space, self.rng, device
         )
-        self.reward = agent_reward(variant.reward, recipe.shaping)
-        self.explainer = self.discriminator = None
-        if variant.uses_se:
-            self.explainer = SelfExplainer(
-                self.x_shape,
-                n_pred,
-                recipe.senet,
-                self.rng.torch,
-                mode=variant.se_mode,
-                predicate_names=self.predicate_names,
-                device=device,
-            )
-        if variant.reward == "airl":  # SA-GAN-GCL's learned reward r^(s, a) (explain/airl.py)
-            n_actions = int(space.n) if self.discrete else int(np.prod(space.shape))
-            self.discriminator = StateActionDiscriminator(
-                self.x_shape, n_pred, n_actions, self.discrete, recipe.senet, self.rng.torch, device
-            )
-        learners = [m.net for m in (self.explainer, self.discriminator) if m is not None]
-        # bf16 where it pays (serlfd_cli.precision): the convolutional nets and the SE-Net
-        bf16_nets = [m for m in self.agent._nets.values() if has_conv(m)] + learners
-        apply_precision(tc.precision, bf16_nets, self.device)
-
-        self.demos = load_demos(
-            demos if demos is not None else recipe.domain, expected_domain=recipe.domain
-        )
-        if tc.env_options:  # scored by the env they train in, in an env of their own
-            replay_env = make_env(recipe.domain, task_options=task_options)
-            self.demos = replay_in(
-                replay_env, self.demos, f"train.env_options {list(tc.env_options)}"
-            )
-            replay_env.close()
-        n_demo = sum(len(d) for d in self.demos)
-        if n_demo >= recipe.replay.capacity:  # the demos are kept for good: the agent needs room
-            raise SerlfdError(
-                f"{recipe.replay.capacity} leaves no room beside the {n_demo} demonstration "
-                "transitions",
-                field="replay.capacity",
-            )
-        a_shape = () if self.discrete else tuple(space.shape)
-        spec = (self.x_shape, x_dtype, n_pred, a_shape, np.int64 if self.discrete else np.float32)
+        self.demos = run_demos(recipe, demos, task_options)
+        a_shape, a_dtype = ((), np.int64) if self.discrete else (tuple(space.shape), np.float32)
         self.buffers = Buffers(
             recipe,
-            spec,
+            (self.x_shape, x0.dtype, len(self.predicate_names), a_shape, a_dtype),
             self.rng.np,
             holdout=self.explainer is not None,
             imitation=variant.se_mode == "imitation" or self.discriminator is not None,
@@ -151,36 +98,15 @@ class Trainer(TrainerState, Diagnostics):
             self.explainer,
             self.discriminator,
         )
-        self._explanation_probes(DOMAINS[recipe.domain])
+        self.goal_predicates, self.explanation_pairs, self.probe_x = explanation_probes(
+            recipe.domain, self.predicate_names, self.explainer is not None, self.device
+        )
         self.scores: deque[float] = deque(maxlen=tc.score_window)
         self.successes: deque[float] = deque(maxlen=tc.score_window)
         self.one_objects: deque[float] = deque(maxlen=tc.score_window)
         self.explosion_watch = ExplosionWatch()
         self.episode = self.env_steps = 0
         self.shaping_on = False
-
-    def _make_env(self):
-        tc, kwargs = self.recipe.train, {}
-        if tc.max_episode_steps:
-            kwargs["max_episode_steps"] = tc.max_episode_steps
-        if self.recipe.tracking.rerun_every:
-            kwargs["render_mode"] = "rgb_array"
-        if tc.env_options:  # the authors' settings of these factors (results/env-fidelity/)
-            kwargs["task_options"] = authors_task_options(self.recipe.domain, tc.env_options)
-        return make_env(self.recipe.domain, **kwargs), kwargs.get("task_options")
-
-    def _explanation_probes(self, domain) -> None:
-        """The task's true predicates and their distractors (None where the domain names none)."""
-        keys = domain.explanation_keys
-        index = {name: i for i, name in enumerate(self.predicate_names)}
-        self.goal_predicates = None if keys is None else [index[t] for t, _ in keys]
-        self.explanation_pairs = (
-            None if keys is None else [(index[t], index[d]) for t, ds in keys for d in ds]
-        )
-        self.probe_x = None
-        if self.explainer is not None and keys is not None:
-            probe = domain.load("probe_states")(self.recipe.domain)[0]
-            self.probe_x = torch.as_tensor(probe, device=self.device)
 
     # ---- acting -----------------------------------------------------------------------------
     def act(self, x: np.ndarray, p: np.ndarray, explore: bool) -> tuple[Any, np.ndarray | None]:
