@@ -54,7 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from serlfd_cli.explain.discriminator import LARGE_LOGIT, auc, se_loss
+from serlfd_cli.explain.discriminator import LARGE_LOGIT, auc, gradient_step, se_loss
 from serlfd_cli.explain.senet import (
     CONV_LAYERS,
     SENetConfig,
@@ -189,12 +189,9 @@ class StateActionDiscriminator:
         kinds."""
         logit_demo, logit_agent, log_q, lq_absorbing = self._logits(demo, agent)
         out = se_loss(logit_demo, logit_agent)
-        if not torch.isfinite(out.loss):
+        grad_norm = gradient_step(out.loss, self.optimizer, self.net, self.config.grad_clip)
+        if grad_norm is None:
             return {"se_skipped": 1.0, "se_nonfinite": 1.0}
-        self.optimizer.zero_grad(set_to_none=True)
-        out.loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.config.grad_clip)
-        self.optimizer.step()
         logits = torch.cat([logit_demo, logit_agent]).detach()
         return {
             "se_loss": out.loss.item(),

@@ -126,6 +126,20 @@ def auc(score_positive: torch.Tensor, score_negative: torch.Tensor) -> float:
     return ((a > b).float() + 0.5 * (a == b).float()).mean().item()
 
 
+def gradient_step(
+    loss: torch.Tensor, optimizer: torch.optim.Optimizer, net: torch.nn.Module, clip: float
+) -> float | None:
+    """One clipped step of ``optimizer`` on ``loss``; its gradient norm, or None (and no step)
+    when the loss is not finite. Both discriminators train with it."""
+    if not torch.isfinite(loss):
+        return None
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), clip)
+    optimizer.step()
+    return float(grad_norm)
+
+
 LARGE_LOGIT = 20.0  # |logit D| beyond this: D is 0 or 1 to 9 digits, its gradient is gone
 CHANCE_LOSS = 2.0 * math.log(2.0)  # Eq. 6 at logit 0 for both classes
 
@@ -342,12 +356,9 @@ class SelfExplainer:
         logit_pos = discriminator_logit(self._f(pos, u_pos, u2_pos), lq_pos)
         logit_neg = discriminator_logit(self._f(neg, u_neg, u2_neg), lq_neg)
         out = se_loss(logit_pos, logit_neg)
-        if not torch.isfinite(out.loss):
+        grad_norm = gradient_step(out.loss, self.optimizer, self.net, self.config.grad_clip)
+        if grad_norm is None:
             return {"se_skipped": 1.0, "se_nonfinite": 1.0}
-        self.optimizer.zero_grad(set_to_none=True)
-        out.loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.config.grad_clip)
-        self.optimizer.step()
         metrics = {
             "se_loss": out.loss.item(),
             "se_acc": out.acc,
