@@ -59,7 +59,8 @@ class Variant:
         label: legend template; ``{agent}`` becomes TD3, SAC or SQL (see ``label_for``).
         colour: the curve's colour in every figure (hex).
         uses_se: an SE-Net is trained (as the outcome discriminator for +SE variants, as the
-            demonstration-vs-agent discriminator for SA-GAN-GCL).
+            demonstration-vs-agent discriminator for gan-gcl-potential; gan-gcl has none, its
+            discriminator is a learned reward of the state and action).
         logit: the outcome discriminator's logit this variant trains with (``"paper"`` or
             ``"r-free"``, see the module docstring); None where there is no outcome SE-Net.
         utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``
