@@ -131,7 +131,10 @@ def test_completion_lists_match_the_project():
     assert [d for d, _ in completion.complete_domain("")] == list(DOMAINS)
     assert [v for v, _ in completion.complete_variant("")] == list(VARIANTS)
     assert [v for v, _ in completion.complete_variants("")] == ["all", *VARIANTS]
-    assert [v for v, _ in completion.complete_variants("se,rlfd,g")] == ["se,rlfd,gan-gcl"]
+    assert [v for v, _ in completion.complete_variants("se,rlfd,g")] == [
+        "se,rlfd,gan-gcl",
+        "se,rlfd,gan-gcl-potential",
+    ]
     assert completion.complete_variants("se,") == [
         (f"se,{v}", VARIANTS[v].label_for("td3")) for v in VARIANTS if v != "se"
     ]
