@@ -162,9 +162,6 @@ class Trainer(TrainerState, Diagnostics):
                     sums[key] = sums.get(key, 0.0) + value
                 n_updates += 1
 
-        last_u = None
-        if record:
-            last_u = lambda x, p: None if self.explainer is None else self.act(x, p, False)[1]  # noqa: E731
         ep = roll_out(
             self.env,
             len(self.predicate_names),
@@ -172,9 +169,13 @@ class Trainer(TrainerState, Diagnostics):
             seed=self.rng.env_seed(),
             options=options,
             after_step=after_step,
-            record=last_u if record else None,
+            record=self._last_utilities if record else None,
         )
         return ep, {k: v / n_updates for k, v in sums.items()} if n_updates else {}
+
+    def _last_utilities(self, x: np.ndarray, p: np.ndarray) -> np.ndarray | None:
+        """The SE-Net's u of a recorded episode's last state (None without an SE-Net)."""
+        return None if self.explainer is None else self.act(x, p, explore=False)[1]
 
     # ---- updating -----------------------------------------------------------------------------
     def agent_batch(self, batch_size: int) -> tuple[AgentBatch, np.ndarray]:
