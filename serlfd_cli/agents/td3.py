@@ -113,6 +113,11 @@ class TD3Config(BaseModel):
     )
 
 
+def gaussian_log_density(a: torch.Tensor, mean: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """Per dimension, log N(a; mean, sigma^2)."""
+    return -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+
+
 class TD3fD(AgentBase):
     """TD3fD agent; see the module docstring. ``update`` is one critic step (actor every policy_delay)."""
 
@@ -201,11 +206,7 @@ class TD3fD(AgentBase):
             return torch.full((x.shape[0],), self.config.log_q_constant, device=x.device)
         mean = self._policy(self.actor, x, z)
         sigma = max(self.exploration_sigma, 1e-3) * self.scale
-        a = a.reshape(mean.shape).to(mean.dtype)
-        log_density = (
-            -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
-        )
-        return log_density.sum(-1)
+        return gaussian_log_density(a.reshape(mean.shape).to(mean.dtype), mean, sigma).sum(-1)
 
     @torch.no_grad()
     def behaviour_log_density(
@@ -218,7 +219,7 @@ class TD3fD(AgentBase):
         mean = self._policy(self.actor, x, z)
         sigma = max(self.last_sigma, 1e-3) * self.scale
         a = a.reshape(mean.shape).to(mean.dtype)
-        inside = -0.5 * ((a - mean) / sigma) ** 2 - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
+        inside = gaussian_log_density(a, mean, sigma)
         eps = 1e-6 * self.scale
         at_high = torch.special.log_ndtr((mean - self.high) / sigma)
         at_low = torch.special.log_ndtr((self.low - mean) / sigma)
