@@ -10,18 +10,17 @@
 
 The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
 reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
-1 builds (``parts.py``), one episode in the env (``rollout.py``), the agent's batch
-(``batch.py``), the buffers (``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``: the
-algorithm never sees a run folder, and a NaN in an update surfaces as ``NonFinite``.
+1 builds (``parts.py``), how it acts (``policies.py``), one episode in the env (``rollout.py``),
+the agent's batch (``batch.py``), the buffers (``buffers.py``). Running it to the end,
+checkpointed and tracked, is ``serlfd_cli.train``: the algorithm never sees a run folder, and a
+NaN in an update surfaces as ``NonFinite``.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -32,6 +31,7 @@ from serlfd_cli.algorithm.batch import BatchBuilder
 from serlfd_cli.algorithm.buffers import Buffers
 from serlfd_cli.algorithm.diagnostics import Diagnostics
 from serlfd_cli.algorithm.parts import explanation_probes, learners, run_demos, run_env
+from serlfd_cli.algorithm.policies import Policies
 from serlfd_cli.algorithm.rollout import Episode, roll_out
 from serlfd_cli.algorithm.state import TrainerState
 from serlfd_cli.envs import split_observation
@@ -75,6 +75,15 @@ class Trainer(TrainerState, Diagnostics):
         self.agent_state, self.agent, self.reward, self.explainer, self.discriminator = learners(
             recipe, variant, self.x_shape, self.predicate_names, space, self.rng, device
         )
+        self.policies = Policies(
+            self.agent,
+            self.agent_state,
+            self.explainer,
+            self.discriminator,
+            space,
+            self.rng,
+            device,
+        )
         self.demos = run_demos(recipe, demos, task_options)
         a_shape, a_dtype = ((), np.int64) if self.discrete else (tuple(space.shape), np.float32)
         self.buffers = Buffers(
@@ -108,43 +117,7 @@ class Trainer(TrainerState, Diagnostics):
         self.episode = self.env_steps = 0
         self.shaping_on = False
 
-    # ---- acting -----------------------------------------------------------------------------
-    def act(self, x: np.ndarray, p: np.ndarray, explore: bool) -> tuple[Any, np.ndarray | None]:
-        """The agent's action on ``<s,p>`` or ``<s,p,u>``, and the SE-Net's u of the state."""
-        u = None
-        if self.explainer is not None:
-            u = self.explainer.utilities(torch.as_tensor(x[None], device=self.device))[0]
-        z = self.agent_state(
-            torch.as_tensor(p[None], device=self.device), None if u is None else u[None]
-        )[0]
-        action = self.agent.act(x, z.cpu().numpy(), explore)
-        return action, None if u is None else u.cpu().numpy()
-
-    def _policy(self, policy: str):
-        """``policy(x, p) -> (action, u, log q)`` for "random", "agent" (exploring) or "greedy"."""
-        space = self.env.action_space
-
-        def choose(x, p):
-            if policy == "random":
-                if self.discrete:
-                    action, log_q = int(self.rng.np.integers(space.n)), -math.log(space.n)
-                else:
-                    action = self.rng.np.uniform(-1.0, 1.0, space.shape).astype(np.float32)
-                    log_q = -math.log(2.0) * int(np.prod(space.shape))  # uniform on [-1, 1]
-                return action, None, log_q if self.discriminator is not None else None
-            action, u = self.act(x, p, explore=policy == "agent")
-            log_q = None
-            if self.discriminator is not None:  # the behaviour's q, for SA-GAN-GCL
-                log_q = math.nan if policy == "greedy" else self._behaviour_log_q(x, p, action)
-            return action, u, log_q
-
-        return choose
-
-    def _behaviour_log_q(self, x: np.ndarray, p: np.ndarray, action) -> float:
-        z = self.agent_state(torch.as_tensor(p[None], device=self.device), None)
-        x, a = (torch.as_tensor(np.asarray(v)[None], device=self.device) for v in (x, action))
-        return float(self.agent.behaviour_log_density(x, z, a)[0])
-
+    # ---- collecting ---------------------------------------------------------------------------
     def rollout(
         self, policy: str, record: bool = False, update: bool | None = None, options=None
     ) -> tuple[Episode, dict[str, float]]:
@@ -165,17 +138,13 @@ class Trainer(TrainerState, Diagnostics):
         ep = roll_out(
             self.env,
             len(self.predicate_names),
-            self._policy(policy),
+            self.policies(policy),
             seed=self.rng.env_seed(),
             options=options,
             after_step=after_step,
-            record=self._last_utilities if record else None,
+            record=self.policies.last_utilities if record else None,
         )
         return ep, {k: v / n_updates for k, v in sums.items()} if n_updates else {}
-
-    def _last_utilities(self, x: np.ndarray, p: np.ndarray) -> np.ndarray | None:
-        """The SE-Net's u of a recorded episode's last state (None without an SE-Net)."""
-        return None if self.explainer is None else self.act(x, p, explore=False)[1]
 
     # ---- updating -----------------------------------------------------------------------------
     def agent_batch(self, batch_size: int) -> tuple[AgentBatch, np.ndarray]:
