@@ -26,8 +26,9 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from pydantic_core import InitErrorDetails
 
-from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
+from serlfd_cli.agents import AGENTS
 from serlfd_cli.envs import DOMAINS, domain_spec
 from serlfd_cli.envs.registry import default_agent
 from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
@@ -36,13 +37,10 @@ from serlfd_cli.explain.shaping import ShapingConfig
 from serlfd_cli.replay import ReplayConfig
 
 PROFILES = ("smoke", "quick", "paper")
-# The agents whose unused sections the digest hashes as null: the digests of the runs tracked
-# before agents were registered. A later agent's section is hashed only when it is the one in use.
-DIGEST_AGENT_SECTIONS = ("td3", "sac", "sql")
 # Fields added after runs were tracked, with the value that leaves behaviour as it was: at that
-# value the digest leaves them out, so those runs are still found (and skipped) by their digest.
+# value the digest leaves them out, so those runs are still found (and skipped) by their digest
+# (an agent's own such fields are in its registry entry, AgentSpec.digest_neutral).
 DIGEST_NEUTRAL = {
-    ("sac", "log_q_min"): None,
     ("train", "precision"): "fp32",
     ("train", "env_options"): [],
 }
@@ -137,9 +135,16 @@ class TrackingConfig(BaseModel):
 
 
 class Recipe(BaseModel):
-    """A fully resolved experiment: the domain, the agent and every hyperparameter."""
+    """A fully resolved experiment: the domain, the agent and every hyperparameter.
 
-    model_config = ConfigDict(extra="forbid")
+    Besides the sections below, a recipe holds its agent's section, named after the agent
+    (the recipe's ``agent:``) and validated by the config model of the agent's registry entry
+    (``serlfd_cli.agents``); it is filled with that model's defaults when the file leaves it out.
+    Another registered agent's section may be given too (it is validated and unused). Any other
+    top-level name is refused.
+    """
+
+    model_config = ConfigDict(extra="allow")
 
     domain: str = Field(
         description="Domain: a registered domain's name (its short name or env id are read as it)."
@@ -150,9 +155,36 @@ class Recipe(BaseModel):
     senet: SENetConfig = Field(default_factory=SENetConfig)
     shaping: ShapingConfig = Field(default_factory=ShapingConfig)
     tracking: TrackingConfig = Field(default_factory=TrackingConfig)
-    td3: TD3Config | None = None
-    sac: SACConfig | None = None
-    sql: SQLConfig | None = None
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _agent_sections(cls, data: Any, handler) -> Recipe:
+        """Validate each agent section with its agent's config model (its errors keep their
+        dotted place, ``<agent>.tau``) and refuse every other name outside the fields."""
+        problems: list[InitErrorDetails] = []
+        if isinstance(data, dict):
+            data = dict(data)
+            for name in [key for key in data if key not in cls.model_fields]:
+                if name not in AGENTS:
+                    problems.append(_problem("extra_forbidden", (name,), data.pop(name)))
+                elif data[name] is not None and not isinstance(data[name], BaseModel):
+                    try:
+                        data[name] = AGENTS[name].load("config").model_validate(data[name])
+                    except ValidationError as exc:
+                        problems += [
+                            _problem(e["type"], (name, *e["loc"]), e["input"], e)
+                            for e in exc.errors()
+                        ]
+                        data.pop(name)
+        try:
+            recipe = handler(data)
+        except ValidationError as exc:
+            if not problems:
+                raise
+            problems += [_problem(e["type"], e["loc"], e["input"], e) for e in exc.errors()]
+        if problems:
+            raise ValidationError.from_exception_data(cls.__name__, problems)
+        return recipe
 
     @field_validator("domain")
     @classmethod
@@ -186,7 +218,7 @@ class Recipe(BaseModel):
                     f"train.env_options: the authors' settings exist for robot-push-simple and "
                     f"robot-push, not {self.domain!r}"
                 )
-        if getattr(self, self.agent) is None:
+        if getattr(self, self.agent, None) is None:
             setattr(self, self.agent, agent.load("config")())
         if agent.check_fits is not None:
             agent.load("check_fits")(self.agent_config, domain)
@@ -194,16 +226,26 @@ class Recipe(BaseModel):
 
     @property
     def agent_config(self) -> BaseModel:
+        """The agent's section: its registry entry's config model."""
         return getattr(self, self.agent)
 
     def digest(self) -> str:
-        """A short hash of every resolved setting: tracked runs are reused only when it matches."""
+        """A short hash of every resolved setting: tracked runs are reused only when it matches.
+
+        It hashes the layout the first runs were tracked under, so that their digests stay
+        valid: the agents registered with ``digest_legacy`` (the paper's three) appear as null
+        when unused and hold the discount in their section, and each field at its neutral value
+        (``DIGEST_NEUTRAL``, ``AgentSpec.digest_neutral``) is left out."""
         data = self.model_dump(mode="json")
-        for name in AGENTS:
-            if name in data and data[name] is None and name not in DIGEST_AGENT_SECTIONS:
-                del data[name]
-        for (section, key), neutral in DIGEST_NEUTRAL.items():
-            if isinstance(data.get(section), dict) and data[section].get(key, neutral) == neutral:
+        neutral = dict(DIGEST_NEUTRAL)
+        for name, spec in AGENTS.items():
+            if spec.digest_legacy:
+                data.setdefault(name, None)
+            neutral.update({(name, key): value for key, value in spec.digest_neutral.items()})
+        if AGENTS[self.agent].digest_legacy:
+            data[self.agent]["gamma"] = data["replay"]["gamma"]
+        for (section, key), value in neutral.items():
+            if isinstance(data.get(section), dict) and data[section].get(key, value) == value:
                 data[section].pop(key, None)
         text = json.dumps(data, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -212,6 +254,15 @@ class Recipe(BaseModel):
         """Dotted key -> value for every setting that matters to this run (MLflow params)."""
         data = self.model_dump(mode="json", exclude={a for a in AGENTS if a != self.agent})
         return _flatten(data)
+
+
+def _problem(kind: str, loc: tuple, value: Any, error: dict | None = None) -> InitErrorDetails:
+    """One line of a ValidationError, for errors found outside pydantic's own pass."""
+    from pydantic_core import PydanticCustomError
+
+    if error is None or kind in ("extra_forbidden", "missing"):
+        return InitErrorDetails(type=kind, loc=loc, input=value)
+    return InitErrorDetails(type=PydanticCustomError(kind, error["msg"]), loc=loc, input=value)
 
 
 def _flatten(data: dict, prefix: str = "") -> dict[str, Any]:
@@ -290,6 +341,8 @@ def _problems(exc: ValidationError) -> list[tuple[str, str]]:
     for err in exc.errors():
         field = ".".join(str(p) for p in err["loc"])
         message = "no such field" if err["type"] == "extra_forbidden" else err["msg"]
+        if err["type"] == "extra_forbidden" and err["loc"][1:] == ("gamma",):
+            message += " (the discount is replay.gamma, declared once for every agent)"
         found.append((field, message))
     return found
 

@@ -214,7 +214,13 @@ class ReplayConfig(BaseModel):
     n_step: int = Field(
         5, ge=1, description="Length of the n-step return window (TD3/SAC 5, SQL 3)."
     )
-    gamma: float = Field(0.99, ge=0.0, le=1.0, description="Discount of the n-step return.")
+    gamma: float = Field(
+        0.99,
+        ge=0.0,
+        le=1.0,
+        description="The discount, declared once: of the n-step return and of the agent's 1-step "
+        "and n-step TD targets (AgentBatch.gamma_1, gamma_n).",
+    )
 
 
 @dataclass

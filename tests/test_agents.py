@@ -57,6 +57,7 @@ def random_batch(
             xn=x(),
             zn=z(),
             donen=(rng.random(B) < 0.3).astype(np.float32),
+            gamma_1=np.full(B, 0.99),
             gamma_n=0.99 ** rng.integers(1, 6, B),
             weights=rng.uniform(0.2, 1.0, B),
             is_demo=rng.random(B) < 0.5,
@@ -88,6 +89,7 @@ class NStepData:
                 "xn",
                 "zn",
                 "donen",
+                "gamma_1",
                 "gamma_n",
                 "is_demo",
             )
@@ -108,10 +110,11 @@ class NStepData:
                 cols["xn"].append(ep["x2"][last])
                 cols["zn"].append(ep["z2"][last])
                 cols["donen"].append(float(ep["term"][last]))
+                cols["gamma_1"].append(gamma)
                 cols["gamma_n"].append(gamma**k)
                 cols["is_demo"].append(ep.get("demo", False))
         self.cols = {k: np.asarray(v) for k, v in cols.items()}
-        for k in ("x", "z", "x1", "z1", "xn", "zn", "r1", "rn", "done1", "donen", "gamma_n"):
+        for k in ("x", "z", "x1", "z1", "xn", "zn", "r1", "rn", "done1", "donen", "gamma_1", "gamma_n"):
             self.cols[k] = self.cols[k].astype(np.float32)
         self.size = len(self.cols["r1"])
 
@@ -215,7 +218,6 @@ def test_td3_targets_loss_and_priorities_by_hand():
         lr_actor=1e-9,
         lambda_nstep=0.5,
         lambda_actor_prio=1.0,
-        gamma=0.99,
     )
     agent = TD3fD(cfg, (3,), 2, BOX1, "cpu", gen(0))
     _constant_critic(agent.critic, 0.5, -0.5)
@@ -226,7 +228,7 @@ def test_td3_targets_loss_and_priorities_by_hand():
     r1, d1, rn, dn, gn, w = (
         getattr(b, k).double().numpy() for k in ("r1", "done1", "rn", "donen", "gamma_n", "weights")
     )
-    y1 = r1 + 0.99 * (1 - d1) * 1.0
+    y1 = r1 + b.gamma_1.double().numpy() * (1 - d1) * 1.0
     yn = rn + gn * (1 - dn) * 1.0
     elem = (0.5 - y1) ** 2 + (-0.5 - y1) ** 2 + 0.5 * ((0.5 - yn) ** 2 + (-0.5 - yn) ** 2)
     assert metrics["critic_loss"] == pytest.approx(float(np.mean(w * elem)), rel=1e-5)
@@ -285,7 +287,7 @@ def test_td3_learns_1d_reaching():
     rng = np.random.default_rng(0)
     data = reach_data(rng)
     cfg = TD3Config(
-        hidden=(64, 64), lr_actor=1e-3, lr_critic=1e-3, tau=0.01, gamma=0.9, weight_decay=0.0
+        hidden=(64, 64), lr_actor=1e-3, lr_critic=1e-3, tau=0.01, weight_decay=0.0
     )
     agent = TD3fD(cfg, (1,), 1, BOX1, "cpu", gen(0))
     before = reach_final_errors(agent)
@@ -346,7 +348,6 @@ def test_sac_learns_1d_reaching():
         lr_critic=1e-3,
         lr_alpha=1e-3,
         tau=0.01,
-        gamma=0.9,
         policy_delay=1,
         weight_decay=0.0,
         init_alpha=0.1,
@@ -423,7 +424,7 @@ def test_sql_log_q_is_log_softmax_over_alpha():
 
 
 def test_sql_soft_targets_and_margin_loss_by_hand():
-    cfg = SQLConfig(hidden=(16,), alpha=0.5, margin=0.8, lambda_nstep=0.7, gamma=0.9)
+    cfg = SQLConfig(hidden=(16,), alpha=0.5, margin=0.8, lambda_nstep=0.7)
     agent = SQLfD(cfg, (4,), 2, gymnasium.spaces.Discrete(3), "cpu", gen(0))
     b = random_batch(np.random.default_rng(2), 16, (4,), 2, 3)
     with torch.no_grad():
@@ -440,7 +441,7 @@ def test_sql_soft_targets_and_margin_loss_by_hand():
         m = qq.max(1)
         return 0.5 * (np.log(np.exp((qq - m[:, None]) / 0.5).sum(1)) + m / 0.5)
 
-    y1 = r1 + 0.9 * (1 - d1) * soft_v(q1t)
+    y1 = r1 + b.gamma_1.double().numpy() * (1 - d1) * soft_v(q1t)
     yn = rn + gn * (1 - dn) * soft_v(qnt)
     qa = q[np.arange(16), a]
     margins = np.full_like(q, 0.8)
@@ -466,7 +467,7 @@ def test_sql_schedules_decay_per_episode_to_their_floors():
 def test_sql_solves_corridor():
     rng = np.random.default_rng(0)
     data = corridor_data(rng)
-    cfg = SQLConfig(hidden=(32, 32), lr=1e-3, alpha=0.01, tau=0.05, gamma=0.9, weight_decay=0.0)
+    cfg = SQLConfig(hidden=(32, 32), lr=1e-3, alpha=0.01, tau=0.05, weight_decay=0.0)
     agent = SQLfD(cfg, (N_CELLS,), 0, gymnasium.spaces.Discrete(3), "cpu", gen(0))
     for _ in range(400):
         agent.update(data.sample(rng, 64))

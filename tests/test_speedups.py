@@ -150,6 +150,7 @@ def test_agent_checkpoint_round_trip_after_fast_updates(cls, cfg):
                 "xn": rng.normal(size=(B, 6)).astype(np.float32),
                 "zn": rng.normal(size=(B, 2)).astype(np.float32),
                 "donen": np.zeros(B, np.float32),
+                "gamma_1": np.full(B, 0.99, np.float32),
                 "gamma_n": np.full(B, 0.95),
                 "weights": np.ones(B),
                 "is_demo": np.zeros(B, bool),

@@ -73,7 +73,7 @@ class FloorArm(Arm):
             tc.updates_per_step,
             c.policy_delay,
             c.tau,
-            c.gamma,
+            recipe.replay.gamma,
         )
         self.noise, self.noise_clip = c.target_noise, c.target_noise_clip
 
@@ -207,6 +207,7 @@ class UpdateFloorArm(FloorArm):
                 "xn": f(B, x_dim),
                 "zn": z(),
                 "donen": (rng.random(B) < 0.02).astype(np.float32),
+                "gamma_1": np.full(B, recipe.replay.gamma, np.float32),
                 "gamma_n": (recipe.replay.gamma ** rng.integers(1, 6, B)).astype(np.float32),
                 "weights": rng.uniform(0.2, 1.0, B).astype(np.float32),
                 "is_demo": rng.random(B) < 0.1,

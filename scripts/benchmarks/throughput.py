@@ -135,7 +135,7 @@ class SB3Arm(Arm):
             learning_starts=tc.initial_random_steps,
             batch_size=tc.batch_size,
             tau=c.tau,
-            gamma=c.gamma,
+            gamma=recipe.replay.gamma,
             train_freq=1,
             gradient_steps=tc.updates_per_step,
             policy_delay=c.policy_delay,

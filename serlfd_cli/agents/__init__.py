@@ -16,11 +16,32 @@ from gymnasium.spaces import Box, Discrete
 from serlfd_cli.agents.registry import AGENTS, AgentSpec, agent_help, agent_spec, register_agent
 
 _TD3, _SAC, _SQL = "serlfd_cli.agents.td3", "serlfd_cli.agents.sac", "serlfd_cli.agents.sql"
-register_agent(AgentSpec("td3", "TD3fD", "TD3", f"{_TD3}:TD3Config", f"{_TD3}:TD3fD", Box))
-register_agent(AgentSpec("sac", "SACfD", "SAC", f"{_SAC}:SACConfig", f"{_SAC}:SACfD", Box))
+_PAPER = {"digest_legacy": True}  # their runs were tracked before the registry (AgentSpec)
+register_agent(
+    AgentSpec("td3", "TD3fD", "TD3", f"{_TD3}:TD3Config", f"{_TD3}:TD3fD", Box, **_PAPER)
+)
 register_agent(
     AgentSpec(
-        "sql", "SQLfD", "SQL", f"{_SQL}:SQLConfig", f"{_SQL}:SQLfD", Discrete, f"{_SQL}:check_fits"
+        "sac",
+        "SACfD",
+        "SAC",
+        f"{_SAC}:SACConfig",
+        f"{_SAC}:SACfD",
+        Box,
+        digest_neutral={"log_q_min": None},
+        **_PAPER,
+    )
+)
+register_agent(
+    AgentSpec(
+        "sql",
+        "SQLfD",
+        "SQL",
+        f"{_SQL}:SQLConfig",
+        f"{_SQL}:SQLfD",
+        Discrete,
+        f"{_SQL}:check_fits",
+        **_PAPER,
     )
 )
 

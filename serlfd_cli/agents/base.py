@@ -19,11 +19,49 @@ import copy
 import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
+
+
+class AgentConfig(BaseModel):
+    """The fields every agent's config has (its recipe section adds the agent's own).
+
+    An agent whose default differs says so in ``default_overrides`` (SACfD's tau), instead of
+    declaring the field again. The discount is not here: it is the return's, ``replay.gamma``, and
+    reaches the agent in every batch (``AgentBatch.gamma_1``, ``gamma_n``).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    default_overrides: ClassVar[dict[str, Any]] = {}
+
+    tau: float = Field(
+        1e-3, gt=0, le=1, description="Polyak averaging rate of the target networks."
+    )
+    weight_decay: float = Field(
+        1e-5, ge=0, description="L2 weight decay of the Adam optimizers (the authors' lambda2)."
+    )
+    lambda_nstep: float = Field(
+        1.0,
+        ge=0,
+        description="Weight of the n-step TD loss against the 1-step one (the authors' lambda1).",
+    )
+    grad_clip: float | None = Field(
+        None,
+        gt=0,
+        description="Gradient-norm clip of every network the agent trains; none if unset.",
+    )
+
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        super().__pydantic_init_subclass__(**kwargs)
+        if cls.default_overrides:
+            for name, value in cls.default_overrides.items():
+                cls.model_fields[name].default = value
+            cls.model_rebuild(force=True)
 
 
 @dataclass
@@ -35,7 +73,8 @@ class AgentBatch:
     a: the stored action, float (B, action_dim) or int64 (B,).
     r1: 1-step reward (already shaped by the trainer if the variant shapes); done1: terminated
     flag of the 1-step transition (float 0/1). rn: n-step discounted return; donen: terminated
-    flag at the window's end; gamma_n: gamma ** (steps in the window), per sample.
+    flag at the window's end; gamma_1: the discount of the 1-step target (``replay.gamma``) and
+    gamma_n: gamma ** (steps in the window), per sample.
     weights: PER importance weights; is_demo: bool, True for demonstration samples.
     """
 
@@ -50,6 +89,7 @@ class AgentBatch:
     xn: torch.Tensor
     zn: torch.Tensor
     donen: torch.Tensor
+    gamma_1: torch.Tensor
     gamma_n: torch.Tensor
     weights: torch.Tensor
     is_demo: torch.Tensor
@@ -108,13 +148,11 @@ class Agent(Protocol):
     def to(self, device: str | torch.device) -> Agent: ...
 
 
-def one_and_n_step_targets(
-    target, batch: AgentBatch, gamma: float, *extra
-) -> tuple[torch.Tensor, torch.Tensor]:
+def one_and_n_step_targets(target, batch: AgentBatch, *extra) -> tuple[torch.Tensor, torch.Tensor]:
     """(y1, yn): the 1-step and n-step TD targets from one batched forward of ``target``.
 
     ``target(r, x', z', done, discount, *extra)`` computes ``r + discount * (1 - done) * V(s')``;
-    the 1-step half discounts by ``gamma``, the n-step half by the batch's ``gamma_n``.
+    the 1-step half discounts by the batch's ``gamma_1``, the n-step half by its ``gamma_n``.
     """
     b = batch
     return target(
@@ -122,7 +160,7 @@ def one_and_n_step_targets(
         torch.cat([b.x1, b.xn]),
         torch.cat([b.z1, b.zn]),
         torch.cat([b.done1, b.donen]),
-        torch.cat([torch.full_like(b.gamma_n, gamma), b.gamma_n]),
+        torch.cat([b.gamma_1, b.gamma_n]),
         *extra,
     ).chunk(2)
 

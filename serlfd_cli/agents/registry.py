@@ -13,7 +13,8 @@ the agents from here at no cost.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -36,6 +37,11 @@ class AgentSpec:
         action_space: the kind of action space it acts in; it fits the domains with one.
         check_fits: ``check_fits(config, domain) -> None`` raises ValueError when a config cannot
             work on a domain (a CNN too deep for its frames); None: every config fits.
+        digest_legacy: the recipe digest hashes this agent's section as the first tracked runs
+            had it (null when another agent is used, the discount inside it): True for the
+            paper's three only, so that their runs' digests stay valid (``Recipe.digest``).
+        digest_neutral: fields added to the config after runs were tracked, with the value that
+            keeps the old behaviour; the digest leaves a field out at that value.
     """
 
     name: str
@@ -45,6 +51,8 @@ class AgentSpec:
     agent: Ref
     action_space: type[gym.spaces.Space]
     check_fits: Ref = None
+    digest_legacy: bool = False
+    digest_neutral: Mapping[str, Any] = field(default_factory=dict)
 
     def fits(self, domain) -> bool:
         return isinstance(domain.action_space, self.action_space)
@@ -65,6 +73,10 @@ AGENTS: dict[str, AgentSpec] = {}  # name -> spec, in registration order
 def register_agent(spec: AgentSpec) -> AgentSpec:
     AGENTS[spec.name] = spec
     return spec
+
+
+def unregister_agent(name: str) -> None:
+    AGENTS.pop(name)
 
 
 def agent_spec(name: str) -> AgentSpec:

@@ -31,12 +31,13 @@ from collections.abc import Sequence
 import gymnasium
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt
+from pydantic import Field, PositiveInt
 from torch import nn
 
 from serlfd_cli.agents.base import (
     AgentBase,
     AgentBatch,
+    AgentConfig,
     adam_step,
     clip_grads,
     frozen_copy,
@@ -60,10 +61,10 @@ def squashed_gaussian_log_prob(
     return (gauss - (log1p_a + log1m_a)).sum(dim=-1)
 
 
-class SACConfig(BaseModel):
+class SACConfig(AgentConfig):
     """SACfD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
 
-    model_config = ConfigDict(extra="forbid")
+    default_overrides = {"tau": 5e-3}
 
     lr_actor: float = Field(3e-4, gt=0, description="Adam learning rate of the actor.")
     lr_critic: float = Field(3e-4, gt=0, description="Adam learning rate of the twin critics.")
@@ -73,13 +74,6 @@ class SACConfig(BaseModel):
     hidden: tuple[PositiveInt, ...] = Field(
         (256, 256), description="Hidden layer sizes of the actor and of each critic (ReLU MLPs)."
     )
-    gamma: float = Field(
-        0.99,
-        gt=0,
-        le=1,
-        description="Discount of the 1-step TD target (the n-step target uses the batch's gamma_n).",
-    )
-    tau: float = Field(5e-3, gt=0, le=1, description="Polyak averaging rate of the target critics.")
     policy_delay: int = Field(
         2,
         ge=1,
@@ -108,24 +102,11 @@ class SACConfig(BaseModel):
         "(the paper). As the policy narrows, stored actions far from its mean get a log q of "
         "hundreds below zero and -log q swamps the logit (issue 16); SACfD never evaluates q.",
     )
-    weight_decay: float = Field(
-        1e-5,
-        ge=0,
-        description="L2 weight decay of the actor and critic Adam optimizers (the authors' lambda2).",
-    )
-    lambda_nstep: float = Field(
-        1.0,
-        ge=0,
-        description="Weight of the n-step TD loss against the 1-step one (the authors' lambda1).",
-    )
     log_std_min: float = Field(
         -20.0, description="Lower clamp of the actor's log standard deviation."
     )
     log_std_max: float = Field(
         2.0, description="Upper clamp of the actor's log standard deviation."
-    )
-    grad_clip: float | None = Field(
-        None, gt=0, description="Gradient-norm clip of actor and critic; none if unset."
     )
 
 
@@ -247,7 +228,7 @@ class SACfD(AgentBase):
         self.n_updates += 1
         alpha = self.alpha
         # 1-step and n-step targets in one batched forward of the actor and the target critics
-        y1, yn = one_and_n_step_targets(self._target, b, c.gamma, alpha)
+        y1, yn = one_and_n_step_targets(self._target, b, alpha)
 
         q1, q2 = self.critic(b.x, b.z, b.a)
         td1 = q1 - y1

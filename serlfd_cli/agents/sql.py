@@ -19,11 +19,12 @@ import gymnasium
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt, model_validator
+from pydantic import Field, PositiveInt, model_validator
 
 from serlfd_cli.agents.base import (
     AgentBase,
     AgentBatch,
+    AgentConfig,
     clip_grads,
     frozen_copy,
     make_adam,
@@ -39,10 +40,10 @@ from serlfd_cli.agents.networks import (
 )
 
 
-class SQLConfig(BaseModel):
+class SQLConfig(AgentConfig):
     """SQLfD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
 
-    model_config = ConfigDict(extra="forbid")
+    default_overrides = {"weight_decay": 1e-6}
 
     channels: tuple[PositiveInt, ...] = Field(
         CNN_CHANNELS, description="CNN output channels per conv layer (frames only)."
@@ -57,21 +58,6 @@ class SQLConfig(BaseModel):
     )
     lr: float = Field(1e-4, gt=0, description="Adam learning rate of the Q network.")
     adam_eps: float = Field(1e-6, gt=0, description="Adam epsilon (the authors' 1e-6).")
-    weight_decay: float = Field(
-        1e-6, ge=0, description="L2 weight decay of Adam (the authors' 1e-6)."
-    )
-    gamma: float = Field(
-        0.99,
-        gt=0,
-        le=1,
-        description="Discount of the 1-step soft TD target (the n-step target uses the batch's gamma_n).",
-    )
-    tau: float = Field(
-        1e-3,
-        gt=0,
-        le=1,
-        description="Polyak averaging rate of the target Q network (1.0 = hard copy).",
-    )
     target_update_interval: int = Field(
         1, ge=1, description="The target network is averaged once every this many updates."
     )
@@ -101,16 +87,6 @@ class SQLConfig(BaseModel):
         gt=0,
         le=1,
         description="margin_weight <- max(final, margin_weight * decay) at every end_episode().",
-    )
-    lambda_nstep: float = Field(
-        1.0,
-        ge=0,
-        description="Weight of the n-step soft TD loss against the 1-step one (the authors' lambda1).",
-    )
-    grad_clip: float | None = Field(
-        None,
-        gt=0,
-        description="Gradient-norm clip of the Q network; none if unset (as the authors).",
     )
 
     @model_validator(mode="after")
@@ -191,7 +167,7 @@ class SQLfD(AgentBase):
         c, b = self.config, batch
         self.n_updates += 1
         # 1-step and n-step targets in one batched forward of the target network
-        y1, yn = one_and_n_step_targets(self._target, b, c.gamma)
+        y1, yn = one_and_n_step_targets(self._target, b)
 
         q_all = self.q(b.x, b.z)
         a = b.a.long().reshape(-1, 1)

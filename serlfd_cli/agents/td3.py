@@ -16,11 +16,12 @@ from typing import Literal
 import gymnasium
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt
+from pydantic import Field, PositiveInt
 
 from serlfd_cli.agents.base import (
     AgentBase,
     AgentBatch,
+    AgentConfig,
     adam_step,
     clip_grads,
     frozen_copy,
@@ -33,24 +34,13 @@ from serlfd_cli.agents.base import (
 from serlfd_cli.agents.networks import DeterministicActor, TwinCritic, init_from_generator
 
 
-class TD3Config(BaseModel):
+class TD3Config(AgentConfig):
     """TD3fD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     lr_actor: float = Field(3e-4, gt=0, description="Adam learning rate of the actor.")
     lr_critic: float = Field(3e-4, gt=0, description="Adam learning rate of the twin critics.")
     hidden: tuple[PositiveInt, ...] = Field(
         (400, 300), description="Hidden layer sizes of the actor and of each critic (ReLU MLPs)."
-    )
-    gamma: float = Field(
-        0.99,
-        gt=0,
-        le=1,
-        description="Discount of the 1-step TD target (the n-step target uses the batch's gamma_n).",
-    )
-    tau: float = Field(
-        1e-3, gt=0, le=1, description="Polyak averaging rate of the target networks."
     )
     policy_delay: int = Field(
         2,
@@ -85,21 +75,10 @@ class TD3Config(BaseModel):
         ge=1,
         description="Exploring act() calls over which the noise std decays linearly to expl_noise_final.",
     )
-    weight_decay: float = Field(
-        1e-5, ge=0, description="L2 weight decay of both Adam optimizers (the authors' lambda2)."
-    )
-    lambda_nstep: float = Field(
-        1.0,
-        ge=0,
-        description="Weight of the n-step TD loss against the 1-step one (the authors' lambda1).",
-    )
     lambda_actor_prio: float = Field(
         1.0,
         ge=0,
         description="Weight of the squared per-sample actor loss in the new priorities (lambda3).",
-    )
-    grad_clip: float | None = Field(
-        None, gt=0, description="Gradient-norm clip of actor and critic; none if unset."
     )
     log_q: Literal["constant", "gaussian"] = Field(
         "constant",
@@ -251,7 +230,7 @@ class TD3fD(AgentBase):
         c, b = self.config, batch
         self.n_updates += 1
         # 1-step and n-step targets in one batched forward of the target networks
-        y1, yn = one_and_n_step_targets(self._target, b, c.gamma)
+        y1, yn = one_and_n_step_targets(self._target, b)
 
         q1, q2 = self.critic(b.x, b.z, b.a)
         td1 = q1 - y1

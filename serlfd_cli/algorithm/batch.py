@@ -143,6 +143,7 @@ class BatchBuilder:
             xn=x_last,
             zn=self.agent_state(p_last, u_last),
             donen=donen,
+            gamma_1=torch.full_like(gamma_n, gamma),
             gamma_n=gamma_n,
             weights=t(rb.weights).float(),
             is_demo=t(rb.is_demo),

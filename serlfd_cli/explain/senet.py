@@ -32,8 +32,8 @@ from torch import nn
 CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
 
 
-class SENetConfig(BaseModel):
-    """The SE-Net and how it is trained (SPEC section 6, from the authors' code)."""
+class SENetNetworkConfig(BaseModel):
+    """The network u = SE-Net(x) and how p meets u in h (``SENet``, ``SelfExplainer.h``)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -41,6 +41,19 @@ class SENetConfig(BaseModel):
         (400, 300),
         description="Hidden layer widths of the MLP (over x for vectors, after the CNN for frames).",
     )
+    encoding: Literal["signed", "onehot"] = Field(
+        "signed",
+        description="Predicate vector inside h: signed, p in {-1,+1} with one utility each (the "
+        "paper); onehot, [p false, p true] per predicate plus a constant 1, so 2N+1 utilities "
+        "(the authors' code).",
+    )
+
+
+class SENetTrainingConfig(BaseModel):
+    """Its optimiser and its updates (``SelfExplainer.update``, once per episode)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     lr: float = Field(1e-3, gt=0, description="Adam learning rate of the SE-Net.")
     weight_decay: float = Field(1e-5, ge=0, description="Adam (L2) weight decay of the SE-Net.")
     grad_clip: float = Field(
@@ -54,6 +67,13 @@ class SENetConfig(BaseModel):
     updates_per_episode: int = Field(
         2, ge=0, description="SE-Net gradient steps at the start of every episode."
     )
+
+
+class OutcomeBuffersConfig(BaseModel):
+    """D_success, D_failure and the held-out slice it is judged on (``algorithm.buffers``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     success_capacity: int = Field(
         200_000, ge=1, description="Capacity of the success buffer D_success (transitions)."
     )
@@ -66,12 +86,13 @@ class SENetConfig(BaseModel):
         description="Every k-th episode filed into D_success or D_failure (demonstrations included) "
         "goes to a held-out buffer the SE-Net never trains on, for its diagnostics; 0: none.",
     )
-    encoding: Literal["signed", "onehot"] = Field(
-        "signed",
-        description="Predicate vector inside h: signed, p in {-1,+1} with one utility each (the "
-        "paper); onehot, [p false, p true] per predicate plus a constant 1, so 2N+1 utilities "
-        "(the authors' code).",
-    )
+
+
+class LogitConfig(BaseModel):
+    """The discriminator's logit that the SE loss (Eq. 6) trains through (``explain.discriminator``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     reward_weight: float = Field(
         1.0,
         ge=0,
@@ -93,6 +114,13 @@ class SENetConfig(BaseModel):
         description="Upper clamp of f = log p inside the logit; null: none (the paper); the "
         "authors' code clamps at 50 (MAX_ENERGY).",
     )
+
+
+class UtilityStateConfig(BaseModel):
+    """How u enters the agent's state <s,p,u> (``explain.state.UtilityState``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
     u_in_state: Literal["raw", "clip", "normalise"] = Field(
         "raw",
         description="How u enters the agent's state <s,p,u>: raw (the paper), clip to "
@@ -101,6 +129,19 @@ class SENetConfig(BaseModel):
     u_clip: float = Field(
         100.0, gt=0, description="The bound of u_in_state: clip (the authors' 100)."
     )
+
+
+class SENetConfig(
+    SENetNetworkConfig,
+    SENetTrainingConfig,
+    OutcomeBuffersConfig,
+    LogitConfig,
+    UtilityStateConfig,
+):
+    """The recipe's ``senet:`` section: its parts above, one flat section in the YAML (SPEC
+    section 6, from the authors' code). Each reader takes the part it uses."""
+
+    model_config = ConfigDict(extra="forbid")
 
 
 def conv_output_hw(height: int, width: int) -> tuple[int, int]:
