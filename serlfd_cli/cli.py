@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from serlfd_cli.agents.registry import agent_help
+from serlfd_cli.agents.registry import agent_help, default_agent
 from serlfd_cli.completion import (
     complete_agent,
     complete_domain,
@@ -18,7 +18,7 @@ from serlfd_cli.completion import (
     complete_variant,
     complete_variants,
 )
-from serlfd_cli.envs.registry import DOMAINS, default_agent, domain_names_help, one_of
+from serlfd_cli.envs.registry import DOMAINS, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS
 

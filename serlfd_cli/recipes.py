@@ -28,8 +28,8 @@ from pydantic import (
 )
 
 from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
+from serlfd_cli.agents.registry import default_agent
 from serlfd_cli.envs import DOMAINS, domain_spec
-from serlfd_cli.envs.registry import default_agent
 from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import ShapingConfig
@@ -251,7 +251,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def recipe_path(domain: str, agent: str | None = None) -> Path:
     """``recipes/<domain>_<agent>.yaml`` for any name of the domain; ``agent`` None: the
-    domain's own (``serlfd_cli.envs.registry.default_agent``)."""
+    domain's own (``serlfd_cli.agents.registry.default_agent``)."""
     domain = domain_spec(domain, "--domain").name
     agent = default_agent(domain) if agent is None else agent
     check_choice(agent, AGENTS, "agent", field="--agent")

@@ -18,8 +18,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from serlfd_cli.envs.registry import DOMAINS, Ref, one_of, resolve
-from serlfd_cli.errors import check_choice
+from serlfd_cli.envs.registry import DOMAINS, Ref, domain_spec, one_of, resolve
+from serlfd_cli.errors import SerlfdError, check_choice
 
 
 @dataclass(frozen=True)
@@ -74,3 +74,13 @@ def agent_spec(name: str) -> AgentSpec:
 def agent_help() -> str:
     """``"td3 (TD3fD), sac (SACfD) or sql (SQLfD)"``: the registered agents, for help texts."""
     return one_of([f"{name} ({spec.title})" for name, spec in AGENTS.items()])
+
+
+def default_agent(name: str, field: str | None = "--domain") -> str:
+    """The agent ``train`` and ``ablate`` use on a domain when none is given: the first
+    registered agent that fits its actions (td3 on the robot domains, sql on Pacman)."""
+    spec = domain_spec(name, field)
+    for agent, agent_spec in AGENTS.items():
+        if agent_spec.fits(spec):
+            return agent
+    raise SerlfdError(f"no registered agent fits domain {spec.name!r}", field=field)

@@ -137,18 +137,6 @@ def domain_spec(name: str, field: str | None = "domain") -> DomainSpec:
     raise SerlfdError(unknown_choice("domain", name, DOMAINS), field=field)
 
 
-def default_agent(name: str, field: str | None = "--domain") -> str:
-    """The agent ``train`` and ``ablate`` use on a domain when none is given: the first
-    registered agent that fits its actions (td3 on the robot domains, sql on Pacman)."""
-    from serlfd_cli.agents import AGENTS  # (the agents' registry imports this one)
-
-    spec = domain_spec(name, field)
-    for agent, agent_spec in AGENTS.items():
-        if agent_spec.fits(spec):
-            return agent
-    raise SerlfdError(f"no registered agent fits domain {spec.name!r}", field=field)
-
-
 def domain_names() -> tuple[str, ...]:
     return tuple(DOMAINS)
 
