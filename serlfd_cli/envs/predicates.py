@@ -44,6 +44,12 @@ REMOVE_AND_PUSH_PREDICATES: tuple[str, ...] = tuple(
 )
 PACMAN_PREDICATES: tuple[str, ...] = ("is_ghost_nearby", "is_eat_capsule")
 
+# What the robot domains' light registry (``robot_domains``) and their pybullet tasks
+# (``robot_tasks``) both read, kept here below both: the colour layouts a reset can put the regions
+# in (the demonstrations all show the first) and the step limit of a robot episode.
+LAYOUTS = ("blue_on_L1", "yellow_on_L1")
+ROBOT_MAX_EPISODE_STEPS = 50
+
 GHOST_NEARBY_DISTANCE = 6  # Manhattan cells; "nearby" is strictly closer than this
 
 

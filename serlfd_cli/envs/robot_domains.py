@@ -18,10 +18,6 @@ import numpy as np
 from serlfd_cli.envs import predicates as P
 from serlfd_cli.envs.registry import DomainSpec, register_domain
 
-# The colour layouts a reset can put the regions in; the demonstrations all show the first.
-LAYOUTS = ("blue_on_L1", "yellow_on_L1")
-MAX_EPISODE_STEPS = 50
-
 ROBOT_DOMAINS: dict[str, dict[str, Any]] = {
     "push-simple": dict(
         env_id="serlfd/RobotPushSimple-v0",
@@ -77,11 +73,11 @@ for _task, _domain in ROBOT_DOMAINS.items():
             entry_point="serlfd_cli.envs.robot_env:RobotEnv",
             kwargs={"task": _task},
             action_space=gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32),
-            max_episode_steps=MAX_EPISODE_STEPS,
+            max_episode_steps=P.ROBOT_MAX_EPISODE_STEPS,
             keymap="serlfd_cli.envs.robot_env:ROBOT_KEYMAP",
             expert="serlfd_cli.envs.robot_expert:robot_expert_key",
             probe_states="serlfd_cli.envs.robot_expert:expert_probe_states",
-            colour_layouts=LAYOUTS,
+            colour_layouts=P.LAYOUTS,
             **_domain,
         )
     )

@@ -27,7 +27,8 @@ import numpy as np
 import pybullet as pb
 
 from serlfd_cli.envs.panda import PandaRobot
-from serlfd_cli.envs.robot_tasks import LAYOUTS, TASKS, RobotTask
+from serlfd_cli.envs.predicates import LAYOUTS
+from serlfd_cli.envs.robot_tasks import TASKS, RobotTask
 from serlfd_cli.envs.sim import PyBulletSim
 
 ROBOT_KEYMAP: dict[str, np.ndarray] = {

@@ -201,8 +201,8 @@ def expert_probe_states(
     one), at most ``max_steps`` steps each. Returns ``(x, p)``; it depends on nothing but its
     arguments, so every run of a domain probes the same states."""
     from serlfd_cli.envs import make_env, split_observation
+    from serlfd_cli.envs.predicates import LAYOUTS
     from serlfd_cli.envs.robot_env import ROBOT_KEYMAP
-    from serlfd_cli.envs.robot_tasks import LAYOUTS
 
     env = make_env(domain)
     n_pred = len(env.unwrapped.predicate_names)

@@ -67,7 +67,7 @@ import pybullet as pb
 
 from serlfd_cli.envs import predicates as P
 from serlfd_cli.envs.panda import EE_LINK, PandaRobot
-from serlfd_cli.envs.robot_domains import LAYOUTS, MAX_EPISODE_STEPS
+from serlfd_cli.envs.predicates import LAYOUTS, ROBOT_MAX_EPISODE_STEPS
 from serlfd_cli.envs.sim import PyBulletSim
 
 BLUE = (0.10, 0.35, 0.95, 1.0)
@@ -124,7 +124,7 @@ class RobotTask:
     name: str = ""
     predicate_names: tuple[str, ...] = ()
     random_layout: bool = True
-    max_episode_steps: int = MAX_EPISODE_STEPS
+    max_episode_steps: int = ROBOT_MAX_EPISODE_STEPS
     raw_dim: int = 0
     config = TaskConfig(
         ee_step=0.06,
