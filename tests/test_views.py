@@ -157,17 +157,22 @@ def test_panel_tells_how_far_each_object_has_to_go_and_when_it_is_in():
     assert "OFF THE TABLE" in text
 
 
-def test_a_new_robot_domain_gets_its_map_from_its_spec():
-    """The map reads a domain's predicates and scene kind from the registry, never its name."""
+def test_a_new_robot_domain_gets_the_map_registered_for_it():
+    """The map reads a domain's predicates from the domain registry and its scene kind from the
+    top view registered for it, never from its name."""
     from dataclasses import replace
 
     from serlfd_cli.envs import DOMAINS, register_domain
     from serlfd_cli.envs.registry import unregister_domain
+    from serlfd_cli.views import TOP_VIEWS, register_top_view
     from serlfd_cli.views.robot_map import PUSH_VIEW, legend
 
     spec = DOMAINS["robot-push-simple"]
     register_domain(replace(spec, name="robot-push-copy", env_id="test/RobotPushCopy-v0"))
     try:
+        with pytest.raises(ValueError, match="no top-down map"):
+            legend("robot-push-copy")  # a domain's spec names no view
+        register_top_view("robot-push-copy", PUSH_VIEW)
         x, p = push_observation()
         p[5] = 1.0  # ring_at_blue
         scene = scene_from_observation("robot-push-copy", x, p)
@@ -176,6 +181,7 @@ def test_a_new_robot_domain_gets_its_map_from_its_spec():
         assert legend("robot-push-copy") == PUSH_VIEW.legend
     finally:
         unregister_domain("robot-push-copy")
+        TOP_VIEWS.pop("robot-push-copy", None)
     with pytest.raises(ValueError, match="no top-down map"):
         scene_from_observation("pacman", x, p)
 

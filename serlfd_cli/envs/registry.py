@@ -10,7 +10,7 @@ the CLI's help) looks the domain up here. A new domain is one module, one recipe
                                max_episode_steps=30, title="Point-Colour"))
 
 The references that would import heavy modules (``entry_point``, ``keymap``, ``expert``,
-``probe_states``, ``demo_filter``, ``top_view``) may be given as ``"module:attribute"`` strings,
+``probe_states``, ``demo_filter``) may be given as ``"module:attribute"`` strings,
 resolved on use.
 """
 
@@ -55,8 +55,6 @@ class DomainSpec:
             demonstrations equally well (``se_explanation_accuracy``, ``one_object``); None: none.
         probe_states: ``probe_states(name) -> (x, p)``, the fixed states the explanation accuracy
             is measured on (used where ``explanation_keys`` is set).
-        top_view: how ``serlfd collect``'s terminal map reads a robot scene from the raw state
-            (a ``serlfd_cli.views.robot_map.TopView``); None: no map (Pacman draws its maze).
         paper_panels: agent -> the final scores the paper's Fig. 3 shows for it on this domain
             (rlfd, se, se-nu, se-nrs, gan-gcl; SPEC section 8), or None for a panel without a
             table row. Its order is the figure's reading order within an agent.
@@ -80,7 +78,6 @@ class DomainSpec:
     colour_layouts: tuple[str, ...] = ()
     explanation_keys: tuple[tuple[str, tuple[str, ...]], ...] | None = None
     probe_states: Ref = None
-    top_view: Ref = None
     paper_panels: Mapping[str, tuple[float, ...] | None] = field(default_factory=dict)
     paper_demos: int = 0
 

@@ -10,6 +10,11 @@ text and its kind), an ``update`` after every key that changed something (the ev
   or the top-down map of the robot table, with its numbers and predicates.
 - ``RerunView`` (``views.rerun_view``): the camera image, p and the reward streamed live to a
   Rerun viewer.
+
+The robot table's top-down map reads each kind of scene in its own way (a ``TopView`` of
+``views.robot_map``). A view module registers the map it draws for a domain
+(``register_top_view(domain, view)``) and the screen looks the domain's up (``top_view_of``);
+the domain's spec never names a view.
 """
 
 from __future__ import annotations
@@ -20,6 +25,19 @@ VIEWS = ("terminal", "rerun", "lines")
 
 # message kinds: "info", "step" (one step's line), "ready" (an episode starts), "over" (an
 # episode ends), "saved", "help" (the key map), "warn", "end" (the closing summary)
+
+
+TOP_VIEWS: dict[str, Any] = {}  # domain name -> the top-down map its scenes are drawn with
+
+
+def register_top_view(domain: str, view: Any) -> None:
+    """Draw ``domain``'s scenes with ``view`` (a ``views.robot_map.TopView``)."""
+    TOP_VIEWS[domain] = view
+
+
+def top_view_of(domain: str) -> Any | None:
+    """The top-down map registered for a domain (its name), None where none is."""
+    return TOP_VIEWS.get(domain)
 
 
 class View:

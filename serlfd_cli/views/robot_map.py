@@ -29,6 +29,7 @@ import numpy as np
 
 from serlfd_cli.envs import domain_spec
 from serlfd_cli.envs.robot_tasks import TABLE_X, TABLE_Y, PushSimpleTask, RemoveAndPushTask
+from serlfd_cli.views import register_top_view, top_view_of
 from serlfd_cli.views.canvas import Canvas, Style
 
 MAP_X = (0.40, -0.40)  # top row to bottom row
@@ -148,8 +149,8 @@ ObjectReader = Callable[
 
 @dataclass(frozen=True)
 class TopView:
-    """How one kind of robot scene is read and labelled; a domain names its own
-    (``DomainSpec.top_view``, e.g. ``"serlfd_cli.views.robot_map:PUSH_VIEW"``).
+    """How one kind of robot scene is read and labelled; each domain's is registered for it
+    (``register_top_view``: this module registers the paper's three robot domains' below).
 
     Attributes:
         slots: the raw state's 6-float slots, in order (``robot_tasks``' docstring).
@@ -235,11 +236,20 @@ REMOVE_AND_PUSH_VIEW = TopView(
 )
 
 
+for _domain, _view in (
+    ("robot-push-simple", PUSH_VIEW),
+    ("robot-push", PUSH_VIEW),
+    ("robot-remove-and-push", REMOVE_AND_PUSH_VIEW),
+):
+    register_top_view(_domain, _view)
+
+
 def top_view(domain: str) -> TopView:
-    """The registered domain's ``TopView``; ValueError for a domain without one."""
-    view = domain_spec(domain).load("top_view")
+    """The ``TopView`` registered for a domain (any of its names); ValueError for a domain
+    without one."""
+    view = top_view_of(domain_spec(domain).name)
     if view is None:
-        raise ValueError(f"domain {domain!r} has no top-down map (DomainSpec.top_view)")
+        raise ValueError(f"domain {domain!r} has no top-down map (register_top_view)")
     return view
 
 
