@@ -836,6 +836,7 @@ class MlflowTracker:
             lambda record: self._send_record(record, folder, run_id),
             uri=self.shown_uri,
             is_permanent=_is_permanent,
+            reason=reason,
             skip=(lambda r: r["op"] == "terminate") if resuming else None,
         )
         self.spool_dir = folder

@@ -359,7 +359,9 @@ class Writer:
 
     ``send(record)`` does one record (raises on failure; :class:`PermanentError`, or an error
     ``is_permanent`` says is one, is reported in one line and the record skipped; anything else
-    means the store is unreachable and the record is retried). ``say`` prints one line."""
+    means the store is unreachable and the record is retried). ``reason(exc)`` words a failed
+    send in a few words, as the store's side knows them (``tracking.mlflow.reason``); ``say``
+    prints one line."""
 
     def __init__(
         self,
@@ -368,11 +370,12 @@ class Writer:
         *,
         uri: str,
         is_permanent: Callable[[BaseException], bool] = lambda exc: False,
+        reason: Callable[[BaseException], str] = str,
         say: Callable[[str], None] | None = None,
         skip: Callable[[dict[str, Any]], bool] | None = None,
     ):
         self.spool, self._send, self.uri = spool, send, masked_uri(uri)
-        self._is_permanent = is_permanent
+        self._is_permanent, self._reason = is_permanent, reason
         self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
         self._cond = threading.Condition()
         self._queue: collections.deque[dict[str, Any]] = collections.deque()
@@ -458,10 +461,10 @@ class Writer:
             except BaseException as exc:  # noqa: BLE001 - the thread must never die
                 if isinstance(exc, PermanentError) or self._is_permanent(exc):
                     self.rejected += 1
-                    kept = self.spool.reject(record, _first_line(exc))
+                    kept = self.spool.reject(record, self._first_line(exc))
                     self._say(
                         f"tracking: {self.uri} refused a record ({record['op']}: "
-                        f"{_first_line(exc)}); it is kept in {kept}, the next ones are sent"
+                        f"{self._first_line(exc)}); it is kept in {kept}, the next ones are sent"
                     )
                     self._done(record)
                     continue
@@ -476,7 +479,7 @@ class Writer:
                     self._cond.notify_all()
                 if first:
                     self._say(
-                        f"tracking: {self.uri} does not answer ({_first_line(exc)}); training "
+                        f"tracking: {self.uri} does not answer ({self._first_line(exc)}); training "
                         f"goes on, and what it logs is kept in {self.spool.path} and sent when "
                         "the store answers again"
                     )
@@ -496,6 +499,9 @@ class Writer:
             self._done(record)
         self.spool.close()  # (also when close() stopped waiting for a try still under way)
 
+    def _first_line(self, exc: BaseException) -> str:
+        return one_line(self._reason(exc))
+
     def _done(self, record: dict[str, Any]) -> None:
         self.spool.ack(record["seq"])
         with self._cond:
@@ -503,9 +509,3 @@ class Writer:
                 self._queue.popleft()
             self._busy = False
             self._cond.notify_all()
-
-
-def _first_line(exc: BaseException) -> str:
-    from serlfd_cli.tracking.mlflow import reason
-
-    return one_line(reason(exc))
