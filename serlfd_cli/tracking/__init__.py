@@ -1,8 +1,9 @@
 """Experiment tracking: MLflow runs (``tracking.mlflow``) and Rerun recordings (``tracking.rerun``).
 
-This package file holds only the tag names every module agrees on; it imports neither mlflow
-nor rerun (both take seconds to import), so ``serlfd --help`` stays fast. The classes are
-re-exported lazily: ``from serlfd_cli.tracking import MlflowTracker`` works.
+This package file holds only the tag names every module agrees on and the masking of secrets in
+URIs; it imports neither mlflow nor rerun (both take seconds to import), so ``serlfd --help`` stays
+fast, and it imports none of its modules (each of them imports it): the classes are imported from
+their own modules (``from serlfd_cli.tracking.mlflow import MlflowTracker``).
 
 Tag names (on every MLflow run the project creates):
 
@@ -23,7 +24,6 @@ Secrets. A tracking URI may hold a password (``http://alice:pw@host``,
 from __future__ import annotations
 
 import re
-from typing import Any
 
 MASK = "***"
 # where a URI starts inside a text: its scheme and "://"
@@ -133,40 +133,16 @@ __all__ = [
     "LABEL_TAG",
     "MLFLOW_GIT_COMMIT_TAG",
     "MLFLOW_PARENT_TAG",
-    "MlflowTracker",
     "PROFILE_TAG",
     "RERUN_PATH_TAG",
     "RESUMED_TAG",
     "RUN_DIR_TAG",
     "RECIPE_DIGEST_TAG",
-    "RerunRecorder",
     "SEED_TAG",
     "TAG_PREFIX",
     "VARIANT_TAG",
     "VERSION_TAG",
-    "find_run",
     "mask_secrets",
     "masked_uri",
-    "open_viewer",
-    "read_recording",
-    "resolve_tracking_uri",
     "without_masked_password",
 ]
-
-_LAZY = {
-    "MlflowTracker": "serlfd_cli.tracking.mlflow",
-    "find_run": "serlfd_cli.tracking.mlflow",
-    "resolve_tracking_uri": "serlfd_cli.tracking.mlflow",
-    "RerunRecorder": "serlfd_cli.tracking.rerun",
-    "read_recording": "serlfd_cli.tracking.rerun",
-    "open_viewer": "serlfd_cli.tracking.rerun",
-}
-
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    return getattr(importlib.import_module(module), name)
