@@ -33,12 +33,9 @@ from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
 from serlfd_cli.plots.explain import (
     TRUE_COLOUR,
     U_CMAP,
-    artifact_path,
     chosen_steps,
-    load_explanation,
     normalised_utilities,
     plot_explanation,
-    save_explanation,
 )
 from serlfd_cli.plots.table import (
     paper_final_scores,
@@ -54,6 +51,7 @@ from serlfd_cli.tracking import (
     PROFILE_TAG,
     SEED_TAG,
 )
+from serlfd_cli.tracking.explanations import artifact_path, load_explanation, save_explanation
 from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.variants import VARIANTS
 

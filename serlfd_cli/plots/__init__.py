@@ -9,8 +9,9 @@ importing the package (and the CLI) does not pull in matplotlib or MLflow.
 - ``plot_diagnostics(df, smooth=20)`` (``plots.diagnostics``): the SE-Net diagnostics of one
   (domain, agent) over episodes, one colour per group of runs (label).
 - ``results_table(df)``, ``write_table(table, out_stem)``, ``paper_final_scores()`` (``plots.table``).
-- ``load_explanation(path)``, ``save_explanation(path, ...)``, ``plot_explanation(record, max_steps=8)``
-  (``plots.explain``).
+- ``plot_explanation(record, max_steps=8)`` (``plots.explain``) draws an explanation record
+  (``load_explanation(path)`` and ``save_explanation(path, ...)`` are its file format's, in
+  ``serlfd_cli.tracking.explanations``).
 - ``curves_command``, ``diagnostics_command``, ``table_command``, ``explain_command``
   (``plots.cli``): the typer command functions of ``serlfd plot curves|diagnostics|table|explain``
   (files, then MLflow artifacts).
@@ -30,9 +31,6 @@ _EXPORTS = {
     "results_table": "table",
     "write_table": "table",
     "paper_final_scores": "table",
-    "ExplanationRecord": "explain",
-    "load_explanation": "explain",
-    "save_explanation": "explain",
     "plot_explanation": "explain",
 }
 

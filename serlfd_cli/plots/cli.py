@@ -182,7 +182,7 @@ def log_to_figures_runs(
 def recorded_episodes(client: MlflowClient, run_id: str, swapped: bool = False) -> list[int]:
     """The episodes K of the run's ``explain/episode_<K>.npz`` artifacts (``swapped_<K>.npz``
     with ``swapped``), sorted."""
-    from serlfd_cli.plots.explain import ARTIFACT_DIR
+    from serlfd_cli.tracking.explanations import ARTIFACT_DIR
     from serlfd_cli.tracking.mlflow import with_retry
 
     listing = with_retry(client.list_artifacts, run_id, ARTIFACT_DIR)
@@ -425,7 +425,8 @@ def explain_command(
     uri = _store(results, tracking_uri)
     with _mlflow_errors(uri):
         from serlfd_cli.plots.curves import save_figure
-        from serlfd_cli.plots.explain import artifact_path, load_explanation, plot_explanation
+        from serlfd_cli.plots.explain import plot_explanation
+        from serlfd_cli.tracking.explanations import artifact_path, load_explanation
 
         client = open_client(uri)
         found = find_tracked_run(client, run)

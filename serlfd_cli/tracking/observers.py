@@ -155,7 +155,7 @@ class ExplanationObserver(Observer):
             self.log(trainer, swapped, trainer.episode, swapped=True)
 
     def log(self, trainer, ep, episode: int, swapped: bool = False) -> None:
-        from serlfd_cli.plots.explain import artifact_path, save_explanation
+        from serlfd_cli.tracking.explanations import artifact_path, save_explanation
 
         name = artifact_path(episode, swapped=swapped)
         layout = getattr(trainer.env.unwrapped, "colour_layout", None)
