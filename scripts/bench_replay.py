@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay, ReplayConfig
+from serlfd_cli.algorithm.replay import OutcomeBuffer, PrioritizedReplay, ReplayConfig
 
 
 def fill(

@@ -29,11 +29,11 @@ from pydantic import (
 
 from serlfd_cli.agents import AGENTS, SACConfig, SQLConfig, TD3Config
 from serlfd_cli.agents.registry import default_agent
+from serlfd_cli.algorithm.replay import ReplayConfig
 from serlfd_cli.envs import DOMAINS, domain_spec
 from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import ShapingConfig
-from serlfd_cli.replay import ReplayConfig
 
 PROFILES = ("smoke", "quick", "paper")
 # The agents whose unused sections the digest hashes as null: the digests of the runs tracked
@@ -93,7 +93,7 @@ class TrainConfig(BaseModel):
         "fp32",
         description="fp32, or bf16: the convolutional networks and the SE-Net run in bfloat16 "
         "under autocast, everything else (weights, optimiser, buffers, losses) in fp32 "
-        "(serlfd_cli.precision); refused on a CPU without bf16 units.",
+        "(serlfd_cli.algorithm.precision); refused on a CPU without bf16 units.",
     )
     env_options: tuple[str, ...] = Field(
         (),

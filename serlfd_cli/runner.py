@@ -17,8 +17,8 @@ import torch
 from rich.console import Console
 from rich.progress import Progress
 
+from serlfd_cli.algorithm.precision import check_bf16
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.precision import check_bf16
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import Variant, check_label, for_variant, get_variant

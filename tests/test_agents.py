@@ -69,7 +69,7 @@ def params(agent) -> list[torch.Tensor]:
 
 
 # ---------------------------------------------------------------------------------------------
-# A minimal n-step dataset over whole episodes (the real PER lives in serlfd_cli/replay.py).
+# A minimal n-step dataset over whole episodes (the real PER lives in serlfd_cli/algorithm/replay.py).
 
 
 class NStepData:

@@ -49,7 +49,7 @@ def test_bench_tiny_writes_every_section(tmp_path):
     assert "PASS" in proc.stdout or "FAIL" in proc.stdout
     bf16 = report["bf16"]  # fp32 against bf16: a robot case and Pacman, each with its ratio
     assert [r["case"] for r in bf16] == ["TD3fD", "SQLfD+SE on Pacman"]
-    from serlfd_cli.precision import BF16_CPU_FLAGS, cpu_flags
+    from serlfd_cli.algorithm.precision import BF16_CPU_FLAGS, cpu_flags
 
     if set(BF16_CPU_FLAGS) & cpu_flags():
         assert all(r["steps_per_s_ratio"] > 0 for r in bf16)

@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from serlfd_cli.algorithm import Trainer
+from serlfd_cli.algorithm.replay import OutcomeBuffer
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
-from serlfd_cli.replay import OutcomeBuffer
 from serlfd_cli.train import train
 from serlfd_cli.variants import get_variant
 

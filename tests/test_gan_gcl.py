@@ -13,8 +13,8 @@ from scipy.stats import norm
 
 from serlfd_cli.agents.td3 import TD3Config, TD3fD
 from serlfd_cli.algorithm import Trainer
+from serlfd_cli.algorithm.replay import OutcomeBuffer
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.replay import OutcomeBuffer
 from serlfd_cli.variants import get_variant
 
 SMOKE = ["tracking.rerun_every=0", "train.episodes=3"]

@@ -12,8 +12,7 @@ import pytest
 import torch
 from torch import nn
 
-from serlfd_cli import precision
-from serlfd_cli.algorithm import Trainer
+from serlfd_cli.algorithm import Trainer, precision
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.train import train

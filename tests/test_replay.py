@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from serlfd_cli.replay import (
+from serlfd_cli.algorithm.replay import (
     OutcomeBuffer,
     PrioritizedReplay,
     ReplayConfig,

@@ -19,8 +19,8 @@ import torch
 from serlfd_cli.agents import AgentBatch, SACConfig, SACfD, TD3Config, TD3fD
 from serlfd_cli.agents.base import _fast_adam_ok, adam_step, frozen_copy, no_param_grads, zero_grads
 from serlfd_cli.agents.networks import MLP, TwinCritic
+from serlfd_cli.algorithm.replay import OutcomeBuffer, PrioritizedReplay, ReplayConfig
 from serlfd_cli.explain.senet import SENet, SENetConfig
-from serlfd_cli.replay import OutcomeBuffer, PrioritizedReplay, ReplayConfig
 
 torch.set_num_threads(1)
 BOX = gymnasium.spaces.Box(-1.0, 1.0, (4,), np.float32)

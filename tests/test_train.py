@@ -127,7 +127,7 @@ def test_cli_train_smoke_and_bad_recipe(tmp_path, serlfd, smoke_train):
 
 def test_the_algorithm_imports_no_tracking_and_no_plotting():
     code = (
-        "import sys, serlfd_cli.algorithm, serlfd_cli.checkpoints\n"
+        "import sys, serlfd_cli.algorithm.loop, serlfd_cli.checkpoints\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'rerun', 'matplotlib')"
         " or m.startswith(('serlfd_cli.tracking', 'serlfd_cli.plots'))))\n"
     )

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import torch
 
 from serlfd_cli.algorithm import Trainer
+from serlfd_cli.algorithm.precision import BF16_CPU_FLAGS, cpu_flags
 from serlfd_cli.estimate import grow_replay
-from serlfd_cli.precision import BF16_CPU_FLAGS, cpu_flags
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.variants import get_variant
 

@@ -13,6 +13,7 @@ import torch
 from gymnasium import spaces
 
 from serlfd_cli.agents import AGENTS
+from serlfd_cli.algorithm.precision import apply_precision, has_conv
 from serlfd_cli.demos import Trajectory, load_demos, replay_in
 from serlfd_cli.envs import DOMAINS, make_env
 from serlfd_cli.envs.fidelity import authors_task_options
@@ -21,7 +22,6 @@ from serlfd_cli.explain.airl import StateActionDiscriminator
 from serlfd_cli.explain.discriminator import SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
 from serlfd_cli.explain.state import agent_state
-from serlfd_cli.precision import apply_precision, has_conv
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import RunRNG
 from serlfd_cli.variants import Variant
@@ -49,7 +49,7 @@ def learners(
     device: str,
 ) -> tuple[Any, Any, Any, SelfExplainer | None, StateActionDiscriminator | None]:
     """(the agent's state augmentation, the agent, its reward, the SE-Net or None, SA-GAN-GCL's
-    discriminator or None), bf16 applied where it pays (``serlfd_cli.precision``)."""
+    discriminator or None), bf16 applied where it pays (``serlfd_cli.algorithm.precision``)."""
     n_pred = len(predicate_names)
     augment = agent_state(variant.state, recipe.senet)
     agent = AGENTS[recipe.agent].load("agent")(
