@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from serlfd_cli.collect import Collector, ScriptedKeys
-from serlfd_cli.demos import DEMOS_ROOT, load_demos, load_trajectory
+from serlfd_cli.demos.collector import Collector, ScriptedKeys
+from serlfd_cli.demos.format import DEMOS_ROOT, load_demos, load_trajectory
 from serlfd_cli.envs import DOMAINS, make_env
 from serlfd_cli.errors import SerlfdError
 

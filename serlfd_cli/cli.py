@@ -55,7 +55,8 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from serlfd_cli.collect import KEYMAP_HELP, check_demos, collect_demos
+    from serlfd_cli.demos.collect import check_demos, collect_demos
+    from serlfd_cli.demos.collector import KEYMAP_HELP
 
     collect_help = (
         "Record demonstrations by keyboard while you watch the scene: the Pacman maze or a map "
@@ -154,7 +155,7 @@ def train(
             field="domain",
         )
     if demos is not None:
-        from serlfd_cli.demos import load_demos
+        from serlfd_cli.demos.format import load_demos
 
         load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
     with sigterm_as_interrupt():
@@ -184,7 +185,7 @@ _register_tracking()
 
 
 def _register_demo_io() -> None:
-    from serlfd_cli.minari_io import export_demos_command, import_demos_command
+    from serlfd_cli.demos.minari import export_demos_command, import_demos_command
 
     app.command(
         "export-demos",

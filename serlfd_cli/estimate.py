@@ -21,9 +21,9 @@ import numpy as np
 import torch
 
 from serlfd_cli.algorithm import Trainer
+from serlfd_cli.demos.transitions import TRANSITION_FIELDS
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.transitions import TRANSITION_FIELDS
 from serlfd_cli.variants import get_variant
 
 CALIBRATION_STEPS = 60  # longer episodes are cut to this while calibrating

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from terminal_session import CLI, PtySession
 
-from serlfd_cli.collect import (
+from serlfd_cli.demos.collector import (
     KEYMAP_HELP,
     QUIT,
     Collector,
@@ -24,7 +24,7 @@ from serlfd_cli.collect import (
     TerminalKeys,
     action_keymap,
 )
-from serlfd_cli.demos import episode_paths, load_demos, load_trajectory
+from serlfd_cli.demos.format import episode_paths, load_demos, load_trajectory
 from serlfd_cli.errors import SerlfdError
 
 SESSION_KEYS = {"n", "x", "z", "Q", "h", "?"}
@@ -304,7 +304,7 @@ def test_rerun_view_options_are_checked_before_anything_starts(tmp_path):
 
 def test_saved_episodes_are_readable_by_the_group(tmp_path):
     """An episode file gets the mode of any new file (0666 less the umask), not mkstemp's 0600."""
-    from serlfd_cli.demos import current_umask
+    from serlfd_cli.demos.format import current_umask
     from serlfd_cli.envs import make_env
 
     env = make_env("pacman")

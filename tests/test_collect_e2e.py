@@ -25,7 +25,7 @@ from screen_players import (
 )
 from terminal_session import CLI, PtySession
 
-from serlfd_cli.demos import current_umask, load_demos
+from serlfd_cli.demos.format import current_umask, load_demos
 
 MAX_ATTEMPTS = 3
 

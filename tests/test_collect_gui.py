@@ -21,8 +21,8 @@ import pytest
 from screen_players import header_step
 from terminal_session import CLI, PtySession
 
-from serlfd_cli.collect import action_keymap
-from serlfd_cli.demos import load_demos
+from serlfd_cli.demos.collector import action_keymap
+from serlfd_cli.demos.format import load_demos
 from serlfd_cli.tracking.rerun import VIEWER_PORT
 
 XVFB, XDOTOOL = shutil.which("Xvfb"), shutil.which("xdotool")

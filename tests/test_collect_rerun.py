@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from terminal_session import CLI, PtySession
 
+from serlfd_cli.demos.views.rerun_view import RerunView, camera_frame, status_text
 from serlfd_cli.tracking.rerun import read_recordings, rerun_binary
-from serlfd_cli.views.rerun_view import RerunView, camera_frame, status_text
 
 
 def _free_port() -> int:
@@ -155,7 +155,7 @@ class FakeLive:
 
 
 def test_rerun_view_logs_frames_rewards_and_replays_an_undo(tmp_path):
-    from serlfd_cli.collect import Collector, ScriptedKeys
+    from serlfd_cli.demos.collector import Collector, ScriptedKeys
     from serlfd_cli.envs import make_env
 
     live = FakeLive()

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from serlfd_cli import demos as demos_mod
-from serlfd_cli.demos import (
+from serlfd_cli.demos import format as demos_mod
+from serlfd_cli.demos.format import (
     DEMOS_ROOT,
     DemoMeta,
     Trajectory,
@@ -266,7 +266,7 @@ def test_crash_between_write_and_rename_keeps_older_episodes(tmp_path):
 import os, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 from test_demos import make_traj
-import serlfd_cli.demos as d
+import serlfd_cli.demos.format as d
 def crash(src, dst):
     assert os.path.getsize(src) > 0  # the temp file was fully written and fsynced
     os._exit(9)
@@ -295,8 +295,8 @@ def test_shipped_demo_counts():
 
 @pytest.mark.parametrize("domain", list(SHIPPED_COUNTS))
 def test_shipped_demos_replay_to_success(domain):
-    from serlfd_cli.collect import action_keymap
-    from serlfd_cli.demos import check_against_env
+    from serlfd_cli.demos.collector import action_keymap
+    from serlfd_cli.demos.format import check_against_env
     from serlfd_cli.envs import make_env, split_observation
 
     trajs = load_demos(domain)

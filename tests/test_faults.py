@@ -59,7 +59,7 @@ from mlflow.tracking import MlflowClient
 
 from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_checkpoint
 from serlfd_cli.cli import main
-from serlfd_cli.demos import DEMOS_ROOT, episode_paths, load_demos, load_trajectory
+from serlfd_cli.demos.format import DEMOS_ROOT, episode_paths, load_demos, load_trajectory
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.recipes import AGENTS, PROFILES, RECIPES_DIR, load_recipe, recipe_path

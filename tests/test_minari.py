@@ -15,14 +15,14 @@ import pytest
 
 minari = pytest.importorskip("minari")
 
-from serlfd_cli.demos import DEMOS_ROOT, episode_paths, is_robot, load_demos  # noqa: E402
-from serlfd_cli.envs import DOMAINS, env_id  # noqa: E402
-from serlfd_cli.errors import SerlfdError  # noqa: E402
-from serlfd_cli.minari_io import (  # noqa: E402
+from serlfd_cli.demos.format import DEMOS_ROOT, episode_paths, is_robot, load_demos  # noqa: E402
+from serlfd_cli.demos.minari import (  # noqa: E402
     META_ATTR,
     export_minari,
     import_minari,
 )
+from serlfd_cli.envs import DOMAINS, env_id  # noqa: E402
+from serlfd_cli.errors import SerlfdError  # noqa: E402
 
 HOME_MINARI = Path.home() / ".minari"
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from serlfd_cli.demos import DemoMeta, Trajectory, load_demos, save_trajectory
+from serlfd_cli.demos.format import DemoMeta, Trajectory, load_demos, save_trajectory
 from serlfd_cli.envs import DOMAINS, DomainSpec, make_env, register_domain, split_observation
 from serlfd_cli.envs.registry import unregister_domain
 

@@ -23,7 +23,7 @@ import pytest
 from terminal_session import CLI  # the real `serlfd`, as conftest runs it
 
 from serlfd_cli.cli import main
-from serlfd_cli.demos import (
+from serlfd_cli.demos.format import (
     DEMOS_ROOT,
     EpisodeExists,
     episode_paths,
@@ -84,7 +84,7 @@ def files_under(folder: Path) -> set[Path]:
 def exported(tmp_path_factory):
     """The shipped robot-push-simple demos as a Minari dataset (exported once)."""
     pytest.importorskip("minari")
-    from serlfd_cli.minari_io import export_minari
+    from serlfd_cli.demos.minari import export_minari
 
     root = tmp_path_factory.mktemp("minari")
     return export_minari(DOMAIN, root / "datasets")
@@ -94,7 +94,7 @@ def crafted_copy(exported, where: Path, file_name: str) -> Path:
     """A copy of the exported dataset whose episode 0 names ``file_name`` as its file."""
     import shutil
 
-    from serlfd_cli.minari_io import FILE_ATTR, open_dataset
+    from serlfd_cli.demos.minari import FILE_ATTR, open_dataset
 
     folder = where / "crafted"
     shutil.copytree(exported.path, folder)
@@ -682,7 +682,7 @@ def test_ablate_deletes_only_the_empty_runs_it_proves_are_its_own_and_dead(tmp_p
 def test_two_sessions_saving_one_name_never_overwrite_each_other(tmp_path, monkeypatch):
     """The other session saves ep_000 while this one writes it: this save is refused (not a
     replace), and the next save takes ep_001."""
-    import serlfd_cli.demos as demos_mod
+    import serlfd_cli.demos.format as demos_mod
 
     folder = tmp_path / DOMAIN
     folder.mkdir()
@@ -782,7 +782,7 @@ def test_screenshots_pipe_the_window_without_a_shell(tmp_path, monkeypatch):
 
 
 def test_printed_hints_are_quoted(tmp_path):
-    from serlfd_cli.minari_io import Exported, Imported, describe_export, describe_import
+    from serlfd_cli.demos.minari import Exported, Imported, describe_export, describe_import
 
     out = tmp_path / "my demos; rm -rf x"
     text = describe_import(Imported("d/x-v0", DOMAIN, [], 0, 0), out)

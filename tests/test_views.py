@@ -9,20 +9,20 @@ import math
 import numpy as np
 import pytest
 
-from serlfd_cli.collect import KEYMAP_HELP, Collector, ScriptedKeys
-from serlfd_cli.envs import make_env, split_observation
-from serlfd_cli.envs.pacman import PacmanGame
-from serlfd_cli.views import View
-from serlfd_cli.views.canvas import Canvas, FullScreen, Style, can_redraw, colour_wanted
-from serlfd_cli.views.pacman_board import draw_maze, ghost_lines
-from serlfd_cli.views.robot_map import (
+from serlfd_cli.demos.collector import KEYMAP_HELP, Collector, ScriptedKeys
+from serlfd_cli.demos.views import View
+from serlfd_cli.demos.views.canvas import Canvas, FullScreen, Style, can_redraw, colour_wanted
+from serlfd_cli.demos.views.pacman_board import draw_maze, ghost_lines
+from serlfd_cli.demos.views.robot_map import (
     MapGrid,
     draw_map,
     panel_lines,
     scene_from_observation,
     signed,
 )
-from serlfd_cli.views.screen import ScreenView, render_frame
+from serlfd_cli.demos.views.screen import ScreenView, render_frame
+from serlfd_cli.envs import make_env, split_observation
+from serlfd_cli.envs.pacman import PacmanGame
 
 PUSH_SIMPLE_N = 6
 
@@ -162,10 +162,10 @@ def test_a_new_robot_domain_gets_the_map_registered_for_it():
     top view registered for it, never from its name."""
     from dataclasses import replace
 
+    from serlfd_cli.demos.views import TOP_VIEWS, register_top_view
+    from serlfd_cli.demos.views.robot_map import PUSH_VIEW, legend
     from serlfd_cli.envs import DOMAINS, register_domain
     from serlfd_cli.envs.registry import unregister_domain
-    from serlfd_cli.views import TOP_VIEWS, register_top_view
-    from serlfd_cli.views.robot_map import PUSH_VIEW, legend
 
     spec = DOMAINS["robot-push-simple"]
     register_domain(replace(spec, name="robot-push-copy", env_id="test/RobotPushCopy-v0"))
@@ -374,7 +374,7 @@ def test_a_long_panel_line_continues_on_the_next_row_and_the_help_is_whole(tmp_p
 
 
 def test_a_terminal_below_80_by_24_gets_a_frame_of_its_size_that_says_so(tmp_path):
-    from serlfd_cli.views.screen import too_small_frame
+    from serlfd_cli.demos.views.screen import too_small_frame
 
     env = make_env("pacman")
     try:

@@ -11,7 +11,7 @@ from .settings import DOMAIN
 
 
 def find_or_make_demos(tmp: Path, n: int = 4) -> tuple[Path, str]:
-    from serlfd_cli.demos import DEMOS_ROOT, episode_paths
+    from serlfd_cli.demos.format import DEMOS_ROOT, episode_paths
 
     folder = DEMOS_ROOT / DOMAIN
     if folder.is_dir() and episode_paths(folder):
@@ -22,7 +22,7 @@ def find_or_make_demos(tmp: Path, n: int = 4) -> tuple[Path, str]:
         for path in paths:
             shutil.copy2(path, out / path.name)
         return out, f"{folder} ({len(paths)} episodes, copied)"
-    from serlfd_cli.demos import DemoMeta, Trajectory, save_trajectory
+    from serlfd_cli.demos.format import DemoMeta, Trajectory, save_trajectory
     from serlfd_cli.envs import make_env, split_observation
     from serlfd_cli.envs.robot_env import ROBOT_KEYMAP
     from serlfd_cli.envs.robot_expert import robot_expert_key

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from serlfd_cli.algorithm.replay import OutcomeBuffer, PrioritizedReplay
-from serlfd_cli.transitions import step_fields
+from serlfd_cli.demos.transitions import step_fields
 
 HELDOUT_CAPACITY = 20_000  # transitions per class kept in the SE-Net's held-out slice
 

@@ -34,11 +34,11 @@ from serlfd_cli.algorithm.diagnostics import Diagnostics
 from serlfd_cli.algorithm.parts import explanation_probes, learners, run_demos, run_env
 from serlfd_cli.algorithm.rollout import Episode, roll_out
 from serlfd_cli.algorithm.state import TrainerState
+from serlfd_cli.demos.transitions import STEP_FIELDS, TRANSITION_FIELDS
 from serlfd_cli.envs import split_observation
 from serlfd_cli.explain.discriminator import ExplosionWatch
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import RunRNG
-from serlfd_cli.transitions import STEP_FIELDS, TRANSITION_FIELDS
 from serlfd_cli.variants import Variant
 
 

@@ -14,7 +14,7 @@ from gymnasium import spaces
 
 from serlfd_cli.agents import AGENTS
 from serlfd_cli.algorithm.precision import apply_precision, has_conv
-from serlfd_cli.demos import Trajectory, load_demos, replay_in
+from serlfd_cli.demos.format import Trajectory, load_demos, replay_in
 from serlfd_cli.envs import DOMAINS, make_env
 from serlfd_cli.envs.fidelity import authors_task_options
 from serlfd_cli.errors import SerlfdError

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from serlfd_cli.transitions import STEP_FIELDS
+from serlfd_cli.demos.transitions import STEP_FIELDS
 
 __all__ = [
     "SumTree",

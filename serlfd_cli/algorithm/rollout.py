@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from serlfd_cli.demos.transitions import TRANSITION_FIELDS
 from serlfd_cli.envs import split_observation
-from serlfd_cli.transitions import TRANSITION_FIELDS
 
 # The dtypes an episode's lists become (x and a keep the env's: floats, frames or ints).
 EPISODE_DTYPES = dict(p=np.float32, r=np.float32, p2=np.float32, terminated=bool, truncated=bool)
@@ -26,7 +26,7 @@ Policy = Callable[[np.ndarray, np.ndarray], tuple[Any, np.ndarray | None, float 
 
 @dataclass
 class Episode:
-    """One rollout: a list per transition field (``serlfd_cli.transitions``), one item a step."""
+    """One rollout: a list per transition field (``serlfd_cli.demos.transitions``), one item a step."""
 
     x: list = field(default_factory=list)
     p: list = field(default_factory=list)

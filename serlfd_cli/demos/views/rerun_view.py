@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from serlfd_cli.views import View
+from serlfd_cli.demos.views import View
 
 ROBOT_FRAME = (320, 240)  # width, height
 PACMAN_CELL_PX = 20

@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from serlfd_cli.demos.views import register_top_view, top_view_of
+from serlfd_cli.demos.views.canvas import Canvas, Style
 from serlfd_cli.envs import domain_spec
 from serlfd_cli.envs.robot_tasks import TABLE_X, TABLE_Y, PushSimpleTask, RemoveAndPushTask
-from serlfd_cli.views import register_top_view, top_view_of
-from serlfd_cli.views.canvas import Canvas, Style
 
 MAP_X = (0.40, -0.40)  # top row to bottom row
 MAP_Y = (0.40, -0.40)  # left column to right column

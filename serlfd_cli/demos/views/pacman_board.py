@@ -7,8 +7,8 @@ second is ``H`` / ``h``.
 
 from __future__ import annotations
 
+from serlfd_cli.demos.views.canvas import Canvas, Style
 from serlfd_cli.envs.pacman import PacmanGame
-from serlfd_cli.views.canvas import Canvas, Style
 
 CELL_W = 2
 S_WALL = Style(fg="blue", bg="blue")

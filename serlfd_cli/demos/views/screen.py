@@ -19,11 +19,11 @@ from __future__ import annotations
 import textwrap
 from typing import Any, TextIO
 
-from serlfd_cli.demos import is_robot
-from serlfd_cli.views import View
-from serlfd_cli.views.canvas import MIN_HEIGHT, MIN_WIDTH, Canvas, FullScreen, Style
-from serlfd_cli.views.pacman_board import LEGEND, dots_line, draw_maze, ghost_lines
-from serlfd_cli.views.robot_map import (
+from serlfd_cli.demos.format import is_robot
+from serlfd_cli.demos.views import View
+from serlfd_cli.demos.views.canvas import MIN_HEIGHT, MIN_WIDTH, Canvas, FullScreen, Style
+from serlfd_cli.demos.views.pacman_board import LEGEND, dots_line, draw_maze, ghost_lines
+from serlfd_cli.demos.views.robot_map import (
     draw_map,
     legend,
     panel_lines,

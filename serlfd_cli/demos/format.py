@@ -49,14 +49,14 @@ from typing import Any
 import numpy as np
 
 from serlfd_cli import __version__
+from serlfd_cli.demos.transitions import TRANSITION_FIELDS
 from serlfd_cli.envs import split_observation
 from serlfd_cli.envs.registry import DOMAINS, DomainSpec
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.transitions import TRANSITION_FIELDS
 
 FORMAT_VERSION = 1
 COLLECTED_BY: tuple[str, ...] = ("keyboard-terminal", "keyboard-gui", "scripted-keys", "minari")
-DEMOS_ROOT = Path(__file__).resolve().parent.parent / "demos"
+DEMOS_ROOT = Path(__file__).resolve().parents[2] / "demos"
 EPISODE_GLOB = "ep_*.npz"
 _EPISODE_RE = re.compile(r"^ep_(\d+)\.npz$")
 _EPISODE_NAME = re.compile(r"ep_[0-9]+\.npz")  # a plain episode file name, nothing else

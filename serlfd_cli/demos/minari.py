@@ -41,7 +41,7 @@ import numpy as np
 import typer
 
 from serlfd_cli import __version__
-from serlfd_cli.demos import (
+from serlfd_cli.demos.format import (
     DemoMeta,
     Trajectory,
     check_against_env,

@@ -1,8 +1,9 @@
 """What a person sees while collecting demonstrations: the views of a ``Collector``.
 
-A view is told three things by the collector (``serlfd_cli.collect``): a ``message`` (a line of
-text and its kind), an ``update`` after every key that changed something (the event: ``reset``,
-``step``, ``undo``, ``help`` or ``key``), and ``close`` at the end. Views never change the episode.
+A view is told three things by the collector (``serlfd_cli.demos.collector``): a ``message``
+(a line of text and its kind), an ``update`` after every key that changed something (the event:
+``reset``, ``step``, ``undo``, ``help`` or ``key``), and ``close`` at the end. Views never change
+the episode.
 
 - ``LineView``: one line of text per message (a log, a pipe, a terminal that cannot redraw;
   the scripted demo recorder uses it).
