@@ -33,7 +33,7 @@ def main() -> None:
 
 if __name__ == "__main__":
     from serlfd_cli.errors import SerlfdError
-    from serlfd_cli.grid_signals import GridInterrupted
+    from serlfd_cli.grid.signals import GridInterrupted
 
     try:
         main()

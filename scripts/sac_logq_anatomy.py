@@ -26,7 +26,7 @@ import pandas as pd
 import torch
 
 from serlfd_cli.algorithm import Trainer
-from serlfd_cli.checkpoints import RUN_INFO, load_checkpoint
+from serlfd_cli.grid.checkpoints import RUN_INFO, load_checkpoint
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.variants import get_variant
 

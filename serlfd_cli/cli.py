@@ -132,8 +132,8 @@ def train(
 
     Recipe: recipes/<domain>_<agent>.yaml (or --recipe), then its profile, then every --set."""
     from serlfd_cli.envs import domain_name
+    from serlfd_cli.grid.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.variants import get_variant
 
     common = dict(device=device, threads=threads, tracking_uri=tracking_uri, track=track)
@@ -295,9 +295,9 @@ def ablate(
     elsewhere, a summary table at the end."""
     from rich.console import Console
 
-    from serlfd_cli.ablate import ablate as run_grid
     from serlfd_cli.envs import domain_name
-    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.grid.ablate import ablate as run_grid
+    from serlfd_cli.grid.progress import GridProgress
 
     domain = domain_name(domain, "--domain")
     agent = default_agent(domain) if agent is None else agent
@@ -442,7 +442,7 @@ def main() -> None:
         typer.echo(f"error: {one_line(message)}", err=True)
         sys.exit(getattr(exc, "exit_code", 2))
     except Exception as exc:
-        from serlfd_cli.grid_signals import GridInterrupted
+        from serlfd_cli.grid.signals import GridInterrupted
 
         if isinstance(exc, GridInterrupted):  # what ran, what finished, how to resume
             typer.echo(exc.line(), err=True)

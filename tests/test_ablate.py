@@ -3,8 +3,8 @@
 import pytest
 from mlflow.tracking import MlflowClient
 
-from serlfd_cli.ablate import ablate
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.grid.ablate import ablate
 from serlfd_cli.tracking import KIND_TAG, MLFLOW_PARENT_TAG, SEED_TAG, VARIANT_TAG
 
 GRID = dict(

@@ -13,7 +13,7 @@ from serlfd_cli.errors import SerlfdError
 from serlfd_cli.explain.discriminator import SelfExplainer, auc, reward_estimate
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import active_utilities, encode, n_utilities, per_predicate
-from serlfd_cli.train import train
+from serlfd_cli.grid.train import train
 from serlfd_cli.variants import get_variant
 
 # --- the formulas ----------------------------------------------------------------------------
@@ -282,7 +282,7 @@ def test_results_folder_probe_is_safe_from_concurrent_grids(tmp_path):
     """Two grids started at once (a study runs two) each probe the folder."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from serlfd_cli.checkpoints import check_writable
+    from serlfd_cli.grid.checkpoints import check_writable
 
     with ThreadPoolExecutor(4) as pool:
         list(pool.map(lambda _: check_writable(tmp_path), range(200)))

@@ -244,9 +244,9 @@ class Crafted:
 
 
 def test_a_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path):
-    from serlfd_cli.checkpoints import CHECKPOINT, load_checkpoint
+    from serlfd_cli.grid.checkpoints import CHECKPOINT, load_checkpoint
+    from serlfd_cli.grid.train import train
     from serlfd_cli.recipes import load_recipe
-    from serlfd_cli.train import train
     from serlfd_cli.variants import get_variant
 
     recipe = load_recipe(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from serlfd_cli.algorithm.replay import PrioritizedReplay, ReplayConfig
-from serlfd_cli.estimate import estimate_grid, grow_replay
+from serlfd_cli.grid.estimate import estimate_grid, grow_replay
 
 
 def test_grow_replay_copies_agent_rows_up_to_the_asked_size_and_no_further():

@@ -57,11 +57,11 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from mlflow.tracking import MlflowClient
 
-from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_checkpoint
 from serlfd_cli.cli import main
 from serlfd_cli.demos.format import DEMOS_ROOT, episode_paths, load_demos, load_trajectory
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError, one_line
+from serlfd_cli.grid.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO, load_checkpoint
 from serlfd_cli.recipes import AGENTS, PROFILES, RECIPES_DIR, load_recipe, recipe_path
 from serlfd_cli.tracking import KIND_TAG, RESUMED_TAG, SEED_TAG, VARIANT_TAG, masked_uri
 from serlfd_cli.variants import VARIANTS
@@ -204,7 +204,7 @@ def all_finite(obj) -> bool:
 
 
 def test_four_workers_into_one_fresh_sqlite_store_lose_no_metric(tmp_path):
-    from serlfd_cli.ablate import ablate
+    from serlfd_cli.grid.ablate import ablate
 
     episodes = 3
     out = ablate(
@@ -419,7 +419,7 @@ def recover(
             "no usable checkpoint" in line or "not a resumable run folder" in line
         ), line
         if run_id is not None:
-            from serlfd_cli.ablate import plan
+            from serlfd_cli.grid.ablate import plan
 
             recipe = load_recipe(
                 recipe_path(DOMAIN, AGENT), profile="smoke", overrides=RUN_SETS + extra

@@ -14,8 +14,8 @@ from torch import nn
 
 from serlfd_cli.algorithm import Trainer, precision
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.grid.train import train
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.train import train
 from serlfd_cli.variants import get_variant
 
 HAS_BF16 = bool(set(precision.BF16_CPU_FLAGS) & precision.cpu_flags())

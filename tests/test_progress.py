@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from serlfd_cli.ablate import Job, ablate
-from serlfd_cli.progress import (
+from serlfd_cli.grid.ablate import Job, ablate
+from serlfd_cli.grid.progress import (
     PROGRESS_DIR,
     WRITE_INTERVAL,
     GridProgress,
@@ -108,7 +108,7 @@ def test_a_failing_run_says_so(tmp_path):
 
 
 def test_a_stopped_grid_shows_its_runs_stopped_not_failed(tmp_path):
-    """Ctrl-C or SIGTERM stops a grid's runs at their checkpoints (serlfd_cli.grid_signals): the
+    """Ctrl-C or SIGTERM stops a grid's runs at their checkpoints (serlfd_cli.grid.signals): the
     summary says stopped, and the runs resume."""
     clock = Clock()
     grid, placed, _, out = _grid(tmp_path, clock)
@@ -130,7 +130,7 @@ def test_worker_output_goes_to_the_runs_log(tmp_path):
     code = textwrap.dedent(
         f"""
         import os, subprocess, sys
-        from serlfd_cli.progress import worker_output
+        from serlfd_cli.grid.progress import worker_output
         with worker_output({str(progress)!r}):
             print("python stdout")
             print("python stderr", file=sys.stderr)
@@ -386,7 +386,7 @@ def test_the_train_bar_is_one_uncut_line(total, width):
     terminal drops steps/s, then the success rate, never the clocks."""
     from rich.progress import Progress
 
-    from serlfd_cli.progress import clock, train_bar_columns
+    from serlfd_cli.grid.progress import clock, train_bar_columns
 
     console = Console(width=width, record=True, file=io.StringIO(), color_system=None)
     bar = Progress(*train_bar_columns(width, total), console=console, expand=True)

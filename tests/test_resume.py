@@ -9,14 +9,14 @@ import time
 import pytest
 from mlflow.tracking import MlflowClient
 
-from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint
 from serlfd_cli.envs import DOMAINS
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.grid.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT, load_checkpoint
+from serlfd_cli.grid.train import train
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.tracking import RERUN_PATH_TAG, RUN_DIR_TAG
 from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.tracking.rerun import read_recording
-from serlfd_cli.train import train
 from serlfd_cli.variants import get_variant
 
 LONG = [
@@ -199,7 +199,7 @@ def test_an_interrupt_during_a_checkpoint_write_waits_for_the_file(tmp_path, how
 
     import torch
 
-    from serlfd_cli.checkpoints import save_checkpoint
+    from serlfd_cli.grid.checkpoints import save_checkpoint
 
     class Trainer:
         def state_dict(self):

@@ -321,8 +321,8 @@ def test_every_cpu_kind_pins_the_same_runs():
 def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
     tmp_path, domain, agent, variant
 ):
+    from serlfd_cli.grid.train import train
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.train import train
     from serlfd_cli.variants import get_variant
 
     recipe = load_recipe(

@@ -404,7 +404,7 @@ def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int
 
 def checkpoint_episode(run_dir: Path) -> int:
     """The episode of the newest checkpoint (run.json's neighbour), from its mtime-ordered copy."""
-    from serlfd_cli.checkpoints import load_checkpoint
+    from serlfd_cli.grid.checkpoints import load_checkpoint
 
     state, _ = load_checkpoint(run_dir)
     return int(state["episode"])
@@ -588,9 +588,9 @@ def test_server_down_to_the_end_then_sync(tmp_path, server):
 
 
 def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, server):
+    from serlfd_cli.grid.train import train
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.tracking.mlflow import MlflowTracker
-    from serlfd_cli.train import train
     from serlfd_cli.variants import get_variant
 
     results = tmp_path / "results"
@@ -838,8 +838,8 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
     ids=["process-ctrl-c", "ray-sigterm", "ray-ctrl-c"],
 )
 def test_interrupt_stops_the_grid_cleanly(tmp_path, executor, how):
-    from serlfd_cli.ablate import plan
-    from serlfd_cli.checkpoints import load_checkpoint
+    from serlfd_cli.grid.ablate import plan
+    from serlfd_cli.grid.checkpoints import load_checkpoint
     from serlfd_cli.recipes import load_recipe, recipe_path
 
     results = tmp_path / "results"

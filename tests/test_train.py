@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from serlfd_cli.algorithm import Trainer
+from serlfd_cli.grid.train import train
 from serlfd_cli.recipes import recipe_path
-from serlfd_cli.train import train
 from serlfd_cli.variants import VARIANTS, get_variant
 
 PANELS = [
@@ -127,7 +127,7 @@ def test_cli_train_smoke_and_bad_recipe(tmp_path, serlfd, smoke_train):
 
 def test_the_algorithm_imports_no_tracking_and_no_plotting():
     code = (
-        "import sys, serlfd_cli.algorithm.loop, serlfd_cli.checkpoints\n"
+        "import sys, serlfd_cli.algorithm.loop, serlfd_cli.grid.checkpoints\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mlflow', 'rerun', 'matplotlib')"
         " or m.startswith(('serlfd_cli.tracking', 'serlfd_cli.plots'))))\n"
     )

@@ -213,8 +213,8 @@ def test_mlflow_log_lines_are_masked():
 
 
 def test_the_resume_command_of_an_interrupted_grid_holds_no_password(tmp_path, monkeypatch):
-    import serlfd_cli.ablate as ablate_mod
-    from serlfd_cli.grid_signals import GridInterrupted
+    import serlfd_cli.grid.ablate as ablate_mod
+    from serlfd_cli.grid.signals import GridInterrupted
 
     def interrupted(jobs, workers, executor, ray_address, on_done=None, command=None):
         raise GridInterrupted("SIGINT", [], [], jobs, [], command)
@@ -517,7 +517,7 @@ def test_ablate_refuses_a_label_that_is_not_a_slug(tmp_path, capfd, label):
 
 
 def test_the_labels_in_use_stay_valid():
-    from serlfd_cli.runner import check_label
+    from serlfd_cli.grid.runner import check_label
 
     for label in (
         "rlfd", "se", "se-rfree", "se-frozen", "rlfd-stepcost", "se-nu-rfree", "se-q1e-6",
@@ -623,7 +623,7 @@ def test_abandoned_proves_a_run_is_this_users_and_dead(tmp_path, monkeypatch):
 
 
 def test_ablate_deletes_only_the_empty_runs_it_proves_are_its_own_and_dead(tmp_path):
-    from serlfd_cli.ablate import plan
+    from serlfd_cli.grid.ablate import plan
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.tracking import (
         AGENT_TAG,

@@ -30,7 +30,7 @@ def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
     """Fresh process: a paper-setting TD3fD+SE trainer with full buffers, updates, a checkpoint."""
     configure_torch()
     from serlfd_cli.algorithm import Trainer
-    from serlfd_cli.checkpoints import save_checkpoint
+    from serlfd_cli.grid.checkpoints import save_checkpoint
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.variants import get_variant
 

@@ -2,7 +2,7 @@
 
 For each case (domain, agent, variant, replay rows) two trainers are built from the same recipe
 and seed, one per precision, set up, and their replays filled to ``rows`` (copies of their own
-rows, ``serlfd_cli.estimate.grow_replay``). Then ``rounds`` times: one training episode of the
+rows, ``serlfd_cli.grid.estimate.grow_replay``). Then ``rounds`` times: one training episode of the
 fp32 trainer, one of the bf16 trainer, each timed per env step (its agent updates and SE-Net
 updates included). The line gives each one's best and median seconds per step and the ratio of
 env steps per second, bf16 over fp32 (medians). One torch thread, as a worker of the grid runs.
@@ -24,7 +24,7 @@ import torch
 
 from serlfd_cli.algorithm import Trainer
 from serlfd_cli.algorithm.precision import BF16_CPU_FLAGS, cpu_flags
-from serlfd_cli.estimate import grow_replay
+from serlfd_cli.grid.estimate import grow_replay
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.variants import get_variant
 

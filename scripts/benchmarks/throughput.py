@@ -74,7 +74,7 @@ class OursArm(Arm):
         self.trainer = Trainer(recipe, get_variant(self.variant), SEED, demos=self.s.demos)
         self.trainer.setup()
         if self.replay_rows:
-            from serlfd_cli.estimate import grow_replay
+            from serlfd_cli.grid.estimate import grow_replay
 
             grow_replay(self.trainer.replay, self.replay_rows)
         tc = recipe.train

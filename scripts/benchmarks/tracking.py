@@ -105,7 +105,7 @@ class TrainThreadArm(Arm):
             self._hand_back()
 
     def _run(self) -> None:
-        from serlfd_cli.train import train
+        from serlfd_cli.grid.train import train
 
         try:
             configure_torch()

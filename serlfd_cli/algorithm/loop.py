@@ -11,7 +11,7 @@
 The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
 reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
 1 builds (``parts.py``), one episode in the env (``rollout.py``), the agent's batch
-(``batch.py``), the buffers (``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.train``: the
+(``batch.py``), the buffers (``buffers.py``). Running it to the end, checkpointed and tracked, is ``serlfd_cli.grid.train``: the
 algorithm never sees a run folder, and a NaN in an update surfaces as ``NonFinite``.
 """
 

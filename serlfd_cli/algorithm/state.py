@@ -1,5 +1,5 @@
 """A ``Trainer``'s state as one dict, and back: everything a resumed run needs to continue
-exactly as an uninterrupted one (``serlfd_cli.checkpoints`` writes it). A mixin of ``Trainer``."""
+exactly as an uninterrupted one (``serlfd_cli.grid.checkpoints`` writes it). A mixin of ``Trainer``."""
 
 from __future__ import annotations
 

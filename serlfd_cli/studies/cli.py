@@ -16,7 +16,7 @@ def _names(text: str | None) -> list[str] | None:
 
 
 def _seeds(text: str | None) -> list[int] | None:
-    from serlfd_cli.ablate import parse_seeds
+    from serlfd_cli.grid.ablate import parse_seeds
 
     return None if not text else parse_seeds(text)
 
@@ -64,7 +64,7 @@ def run_command(
     """Train the runs the study's ledger lacks (resumable: rerun after a kill or Ctrl-C)."""
     from rich.console import Console
 
-    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.grid.progress import GridProgress
     from serlfd_cli.studies.run import run_study
     from serlfd_cli.tracking import mask_secrets
 
@@ -100,7 +100,7 @@ def status_command(
     from rich.console import Console
     from rich.table import Table
 
-    from serlfd_cli.progress import duration
+    from serlfd_cli.grid.progress import duration
     from serlfd_cli.studies.run import status
 
     out = status(name, results, workers)

@@ -61,7 +61,7 @@ def reproduce(
 ) -> Path:
     """Run the profile's studies, report each, write ``claims.csv`` and ``README.md``;
     ``report_only``: rebuild the pages from the ledgers and train nothing."""
-    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.grid.progress import GridProgress
     from serlfd_cli.studies.report import report, write_claims
     from serlfd_cli.studies.run import run_study
 

@@ -232,9 +232,9 @@ def run_study(
     ``threads``: torch threads per run, 1 by default whatever the number of workers, so that a
     study's numbers never depend on how many ran at once (and one run per core never
     oversubscribes the machine)."""
-    from serlfd_cli.ablate import execute, plan
-    from serlfd_cli.checkpoints import RUN_INFO, check_writable
-    from serlfd_cli.runner import removed_if_refused, resolve_device
+    from serlfd_cli.grid.ablate import execute, plan
+    from serlfd_cli.grid.checkpoints import RUN_INFO, check_writable
+    from serlfd_cli.grid.runner import removed_if_refused, resolve_device
     from serlfd_cli.tracking.mlflow import open_client, probe_store, resolve_tracking_uri
 
     resolve_device(device)
@@ -314,7 +314,7 @@ def status(name: str, results: Path = Path("results"), workers: int = 2) -> dict
     """What is done (in the ledger), running (a live progress file of ``study run``) and missing,
     and an estimate of the time left: each missing cell at the mean wall time per episode of the
     ledger's runs of its panel (its arm's where there are some), ``workers`` at a time."""
-    from serlfd_cli.progress import PROGRESS_DIR, progress_file_name, read_progress
+    from serlfd_cli.grid.progress import PROGRESS_DIR, progress_file_name, read_progress
 
     study = load_study(study_path(name))
     entries = ledger_for(study, results).entries()

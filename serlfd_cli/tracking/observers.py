@@ -1,6 +1,6 @@
 """What watches a training run: the MLflow run, the Rerun recording and the explanation artifacts.
 
-Each is an observer of ``serlfd_cli.train``'s loop (``Observer``): it is shown every episode
+Each is an observer of ``serlfd_cli.grid.train``'s loop (``Observer``): it is shown every episode
 that was not logged before (with its metrics and, every ``tracking.rerun_every``-th, its recorded
 frames), is told before each checkpoint and at the end, and is closed with the run's status. It
 only reads the trainer; what the algorithm computes does not depend on which observers watch.

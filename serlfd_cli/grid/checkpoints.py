@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.grid_signals import interrupts_held
+from serlfd_cli.grid.signals import interrupts_held
 
 CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt", "run.json"
 

@@ -95,7 +95,7 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
 
 def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
     """The recipe and the ``run.json`` record of a run folder; SerlfdError when it is not one."""
-    from serlfd_cli.checkpoints import RUN_INFO
+    from serlfd_cli.grid.checkpoints import RUN_INFO
 
     try:
         info = json.loads((run_dir / RUN_INFO).read_text())
@@ -170,7 +170,7 @@ def run_training(
     """Train one seed (or ``resume`` one); prints a live progress bar and a final summary.
 
     ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own).
-    ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.progress``)."""
+    ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.grid.progress``)."""
     device = resolve_device(device)
     # Every argument is checked before anything is written (no results folder, store or run folder).
     if threads is not None and threads < 1:
@@ -189,14 +189,14 @@ def run_training(
 
         probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
     # (after the probe: importing the trainer takes seconds)
-    from serlfd_cli.checkpoints import (
+    from serlfd_cli.grid.checkpoints import (
         CHECKPOINT,
         PREVIOUS_CHECKPOINT,
         check_writable,
         load_checkpoint,
         refuse_unsafe_checkpoint,
     )
-    from serlfd_cli.train import train
+    from serlfd_cli.grid.train import train
 
     with removed_if_refused(Path(results)):
         check_writable(Path(results))
@@ -215,7 +215,7 @@ def run_training(
     else:
         run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
 
-    from serlfd_cli.progress import (
+    from serlfd_cli.grid.progress import (
         ProgressFile,
         failure_reported,
         import_quietly,

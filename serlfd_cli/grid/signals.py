@@ -4,7 +4,7 @@ The first Ctrl-C or SIGTERM stops every worker at its last checkpoint; the secon
 Pool workers ignore the terminal's SIGINT and are stopped by the driver's SIGTERM, so each run is
 interrupted exactly once and its clean-up (the MLflow run ended KILLED, the tracking spool
 closed) is not cut short. A worker whose driver died (``kill -9``) stops its job the same way
-and leaves. ``serlfd_cli.ablate.execute`` uses these; nothing here imports torch or mlflow.
+and leaves. ``serlfd_cli.grid.ablate.execute`` uses these; nothing here imports torch or mlflow.
 """
 
 from __future__ import annotations

@@ -16,9 +16,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from serlfd_cli import grid_signals
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.grid_signals import GridInterrupted
+from serlfd_cli.grid import signals as grid_signals
+from serlfd_cli.grid.signals import GridInterrupted
 from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
 from serlfd_cli.seeding import check_seed
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS, for_variant, get_variant
@@ -42,7 +42,9 @@ class Job:
     device: str
     threads: int
     label: str | None = None
-    progress_path: str | None = None  # where the run reports its progress (serlfd_cli.progress)
+    progress_path: str | None = (
+        None  # where the run reports its progress (serlfd_cli.grid.progress)
+    )
 
 
 def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
@@ -50,8 +52,8 @@ def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
     driver's SIGTERM in a pool worker, ``ray.cancel`` in a Ray task) stops the run at its last
     checkpoint (MLflow status KILLED) and returns ``{"interrupted": True}``; a worker told to
     stop (or started after the grid's stop, ``stopped_before``) starts no further job."""
-    from serlfd_cli.progress import worker_output
-    from serlfd_cli.runner import run_training
+    from serlfd_cli.grid.progress import worker_output
+    from serlfd_cli.grid.runner import run_training
 
     if stopped_before or grid_signals.worker.stopping:
         return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": False}
@@ -119,7 +121,7 @@ def plan(
     threads: int | None = None,
 ) -> tuple[list[Job], list[tuple[str, int, str]], str]:
     """Find the parent run and decide, per cell, skip / resume / fresh. Returns (jobs, skipped, parent)."""
-    from serlfd_cli.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT
+    from serlfd_cli.grid.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT
     from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
     from serlfd_cli.tracking.mlflow import MlflowTracker, experiment_name, find_run, with_retry
 
@@ -452,12 +454,12 @@ def ablate(
     """Plan and run the grid; returns {"parent_run_id", "skipped", "ran"}. ``command``: the
     command that resumes it, named when a signal stops it (:class:`GridInterrupted`).
 
-    ``progress``: a ``serlfd_cli.progress.GridProgress`` to show the grid live (or None).
+    ``progress``: a ``serlfd_cli.grid.progress.GridProgress`` to show the grid live (or None).
 
     ``label`` names the configuration the runs are grouped under (see ``LABEL_TAG``); with
     several variants it must contain ``{variant}``, e.g. ``{variant}-stepcost``."""
-    from serlfd_cli.checkpoints import check_writable
-    from serlfd_cli.runner import check_label, removed_if_refused, resolve_device
+    from serlfd_cli.grid.checkpoints import check_writable
+    from serlfd_cli.grid.runner import check_label, removed_if_refused, resolve_device
 
     # Every argument is checked before anything is written: no store, no parent run, no run folder.
     recipe = load_recipe(recipe_path(domain, agent), profile=profile, overrides=overrides)

@@ -1,7 +1,7 @@
 """One seed of Algorithm 1 run to its end: checkpointed, and watched by its observers.
 
 ``Trainer`` (``serlfd_cli.algorithm``) is the algorithm. ``train`` starts it (or resumes it from its
-checkpoint, ``serlfd_cli.checkpoints``), runs it episode by episode, checkpoints it every
+checkpoint, ``serlfd_cli.grid.checkpoints``), runs it episode by episode, checkpoints it every
 ``tracking.checkpoint_every`` episodes, and shows every new episode to the run's observers
 (``serlfd_cli.tracking.observers``: the MLflow run, the Rerun recording, the explanation
 artifacts). A NaN loss stops it naming the loss; the run always ends with a status.
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from serlfd_cli import grid_signals
 from serlfd_cli.algorithm import NonFinite, Trainer
-from serlfd_cli.checkpoints import (
+from serlfd_cli.grid import signals as grid_signals
+from serlfd_cli.grid.checkpoints import (
     RUN_INFO,
     check_finite,
     check_writable,
