@@ -165,7 +165,7 @@ def train(
 
 
 def _register_tracking() -> None:
-    from serlfd_cli.runs import runs_command, sync_command, view_command
+    from serlfd_cli.tracking.runs import runs_command, sync_command, view_command
 
     app.command(
         "runs",

@@ -14,8 +14,8 @@ import pytest
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.runs import COLUMNS, SHORT_ID, runs_command, runs_table
 from serlfd_cli.tracking.mlflow import MlflowTracker
+from serlfd_cli.tracking.runs import COLUMNS, SHORT_ID, runs_command, runs_table
 
 ROOT = Path(__file__).resolve().parents[1]
 # (domain, agent, variant, label, seed, episodes, status): made in a scrambled order

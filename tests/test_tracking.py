@@ -18,7 +18,6 @@ from mlflow import MlflowClient
 import serlfd_cli
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import load_recipe, recipe_path
-from serlfd_cli.runs import runs_command, runs_table, view_command
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
@@ -40,6 +39,7 @@ from serlfd_cli.tracking.mlflow import (
     with_retry,
 )
 from serlfd_cli.tracking.rerun import RerunRecorder, open_viewer, read_recording
+from serlfd_cli.tracking.runs import runs_command, runs_table, view_command
 
 DOMAIN, AGENT = "robot-push-simple", "td3"
 PREDICATES = ("is_on_region", "is_touching", "is_far")

@@ -1,6 +1,6 @@
 """`serlfd plot curves|diagnostics|table|explain`: figures and tables from the tracked runs.
 
-The command functions use ``Annotated`` typer options (as ``serlfd_cli.runs`` does), so they can be
+The command functions use ``Annotated`` typer options (as ``serlfd_cli.tracking.runs`` does), so they can be
 registered as they are (``plot_app.command("curves")(curves_command)``) and called directly.
 
 Store. All four read the MLflow store the trainer writes: ``--tracking-uri`` if given, else
@@ -35,7 +35,6 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.runs import ResultsOption, TrackingUriOption
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
@@ -47,6 +46,7 @@ from serlfd_cli.tracking import (
     mask_secrets,
     masked_uri,
 )
+from serlfd_cli.tracking.runs import ResultsOption, TrackingUriOption
 
 if TYPE_CHECKING:
     from mlflow import MlflowClient

@@ -1,5 +1,14 @@
 """Experiment tracking: MLflow runs (``tracking.mlflow``) and Rerun recordings (``tracking.rerun``).
 
+``mlflow.py`` is the tracker (``MlflowTracker``, ``probe_store``), ``spool.py`` a run's write-ahead
+spool and the writer thread that sends it, ``lookup.py`` the tracked runs (``find_tracked_run``,
+shared by the commands, ``--resume`` and the grid), ``rerun.py`` every Rerun call,
+``observers.py`` the run's MLflow, Rerun and explanation-artifact observers,
+``explanations.py`` the explanation record's file format, ``runs.py`` the ``serlfd runs``,
+``view`` and ``sync`` commands. It may import the envs, the errors and the package root; never
+the algorithm, the grid, the demonstrations, the plots or the studies, which import it (an
+observer only reads the trainer it is handed).
+
 This package file holds only the tag names every module agrees on and the masking of secrets in
 URIs; it imports neither mlflow nor rerun (both take seconds to import), so ``serlfd --help`` stays
 fast, and it imports none of its modules (each of them imports it): the classes are imported from
