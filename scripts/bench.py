@@ -52,7 +52,7 @@ section 10: subnormal Adam moments slow CPU arithmetic; both sides get the flush
 ``--tiny`` is a seconds-long smoke run (tiny budgets and buffers; its numbers mean nothing).
 
 This file is the command line, the order of the sections and the report; the pieces live in
-``scripts/benchmarks/``: ``arms.py`` (how arms are timed side by side and compared),
+``serlfd_cli/bench/``: ``arms.py`` (how arms are timed side by side and compared),
 ``checks.py`` (the targets, a verdict), ``throughput.py`` + ``floor.py`` (1-3), ``env.py`` (4),
 ``tracking.py`` (5), ``memory.py`` (6), ``settings.py`` / ``demos.py`` (what every arm shares)
 and ``machine.py`` (where it ran).
@@ -68,16 +68,12 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-# serlfd_cli from this checkout; scripts/ (so the benchmarks package) is on the path already
-sys.path.insert(0, str(ROOT))
-
-from benchmarks.checks import Check  # noqa: E402
-from benchmarks.demos import find_or_make_demos  # noqa: E402
-from benchmarks.env import run_env  # noqa: E402
-from benchmarks.machine import git_state, machine_info  # noqa: E402
-from benchmarks.memory import memory_child, run_memory  # noqa: E402
-from benchmarks.settings import (  # noqa: E402
+from serlfd_cli.bench.checks import Check
+from serlfd_cli.bench.demos import find_or_make_demos
+from serlfd_cli.bench.env import run_env
+from serlfd_cli.bench.machine import git_state, machine_info
+from serlfd_cli.bench.memory import memory_child, run_memory
+from serlfd_cli.bench.settings import (
     DOMAIN,
     SEED,
     TINY_OVERRIDES,
@@ -85,9 +81,10 @@ from benchmarks.settings import (  # noqa: E402
     configure_torch,
     recipe_rerun_every,
 )
-from benchmarks.throughput import run_throughput  # noqa: E402
-from benchmarks.tracking import run_tracking  # noqa: E402
+from serlfd_cli.bench.throughput import run_throughput
+from serlfd_cli.bench.tracking import run_tracking
 
+ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16")
 
 
@@ -192,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
 
     bf16_rows = []
     if "bf16" in want:  # train.precision: fp32 against bf16, interleaved episodes, in this process
-        from benchmarks.precision import CASES, line, measure
+        from serlfd_cli.bench.precision import CASES, line, measure
 
         log("[7] bf16 against fp32 (train.precision), interleaved training episodes")
         for case in CASES if not args.tiny else CASES[:1] + CASES[-1:]:

@@ -70,9 +70,8 @@ def test_update_matmul_work_counts_what_torch_counts(arm_name, td3fd):
     (two updates: one with the actor step, one without)."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from benchmarks import floor
-    from benchmarks.settings import Settings
+    from serlfd_cli.bench import floor
+    from serlfd_cli.bench.settings import Settings
 
     s = Settings(steps=1, reps=1, tiny=True, rerun_every=0, capacity=1000, demos=ROOT / "demos")
     arm = getattr(floor, arm_name)(s)
@@ -93,9 +92,14 @@ def test_update_matmul_work_counts_what_torch_counts(arm_name, td3fd):
 
 
 def test_every_line_says_what_it_compares_and_sums_of_arms_are_floors():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from benchmarks.arms import Arm, sum_ratio
-    from benchmarks.checks import FLOOR_TARGET, SB3_TARGET, SE_LATE_TARGET, TRACKING_TARGET, Check
+    from serlfd_cli.bench.arms import Arm, sum_ratio
+    from serlfd_cli.bench.checks import (
+        FLOOR_TARGET,
+        SB3_TARGET,
+        SE_LATE_TARGET,
+        TRACKING_TARGET,
+        Check,
+    )
 
     # issue 26's re-based targets
     assert (SB3_TARGET, FLOOR_TARGET, SE_LATE_TARGET, TRACKING_TARGET) == (1.10, 1.10, 1.05, 1.03)

@@ -1,4 +1,6 @@
-"""The pieces of ``scripts/bench.py``, one module per thing measured.
+"""The benchmarks behind ``make bench``: the pieces of ``scripts/bench.py``, one module per thing
+measured. A wing on top of everything: it may import any module of the package, and none imports
+it (only ``scripts/bench*.py`` and ``tests/test_bench.py`` do).
 
 settings.py    the domain, the seed, torch's settings, recipes and ``--tiny`` overrides
 demos.py       the demonstrations every arm trains from

@@ -23,7 +23,7 @@ import numpy as np
 from .checks import MEMORY_TARGET_GIB, Check
 from .settings import DOMAIN, GIB, ROOT, SEED, Settings, configure_torch
 
-BENCH = Path(__file__).resolve().parents[1] / "bench.py"  # the entry point, with --memory-child
+BENCH = ROOT / "scripts" / "bench.py"  # the entry point, with --memory-child
 
 
 def memory_child(capacity: int, demos: str, tiny: bool) -> dict[str, Any]:
