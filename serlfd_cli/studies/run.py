@@ -8,9 +8,9 @@
 3. a cell whose finished run is in the MLflow store (same panel, label, seed, profile and
    digest: a run started by ``serlfd ablate`` or by a killed ``study run``) is brought in.
 
-What is left runs through ``ablate.plan`` and ``ablate.execute`` (process pool or Ray, resumable,
-Ctrl-C safe, live progress), two cells at a time on this 2-core machine, seed by seed; each
-finished run is written to the ledger as soon as it ends.
+What is left runs through ``grid.ablate.plan`` and ``grid.ablate.execute`` (process pool or Ray,
+resumable, Ctrl-C safe, live progress), two cells at a time on this 2-core machine, seed by seed;
+each finished run is written to the ledger as soon as it ends.
 """
 
 from __future__ import annotations
