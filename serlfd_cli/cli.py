@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from serlfd_cli.agents.registry import agent_help
+from serlfd_cli.agents.registry import agent_help, default_agent
 from serlfd_cli.completion import (
     complete_agent,
     complete_domain,
@@ -18,7 +18,7 @@ from serlfd_cli.completion import (
     complete_variant,
     complete_variants,
 )
-from serlfd_cli.envs.registry import DOMAINS, default_agent, domain_names_help, one_of
+from serlfd_cli.envs.registry import DOMAINS, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS
 
@@ -55,7 +55,8 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from serlfd_cli.collect import KEYMAP_HELP, check_demos, collect_demos
+    from serlfd_cli.demos.collect import check_demos, collect_demos
+    from serlfd_cli.demos.collector import KEYMAP_HELP
 
     collect_help = (
         "Record demonstrations by keyboard while you watch the scene: the Pacman maze or a map "
@@ -131,8 +132,8 @@ def train(
 
     Recipe: recipes/<domain>_<agent>.yaml (or --recipe), then its profile, then every --set."""
     from serlfd_cli.envs import domain_name
+    from serlfd_cli.grid.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.runner import run_training, sigterm_as_interrupt
     from serlfd_cli.variants import get_variant
 
     common = dict(device=device, threads=threads, tracking_uri=tracking_uri, track=track)
@@ -154,7 +155,7 @@ def train(
             field="domain",
         )
     if demos is not None:
-        from serlfd_cli.demos import load_demos
+        from serlfd_cli.demos.format import load_demos
 
         load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
     with sigterm_as_interrupt():
@@ -164,7 +165,7 @@ def train(
 
 
 def _register_tracking() -> None:
-    from serlfd_cli.runs import runs_command, sync_command, view_command
+    from serlfd_cli.tracking.runs import runs_command, sync_command, view_command
 
     app.command(
         "runs",
@@ -184,7 +185,7 @@ _register_tracking()
 
 
 def _register_demo_io() -> None:
-    from serlfd_cli.minari_io import export_demos_command, import_demos_command
+    from serlfd_cli.demos.minari import export_demos_command, import_demos_command
 
     app.command(
         "export-demos",
@@ -294,9 +295,9 @@ def ablate(
     elsewhere, a summary table at the end."""
     from rich.console import Console
 
-    from serlfd_cli.ablate import ablate as run_grid
     from serlfd_cli.envs import domain_name
-    from serlfd_cli.progress import GridProgress
+    from serlfd_cli.grid.ablate import ablate as run_grid
+    from serlfd_cli.grid.progress import GridProgress
 
     domain = domain_name(domain, "--domain")
     agent = default_agent(domain) if agent is None else agent
@@ -441,7 +442,7 @@ def main() -> None:
         typer.echo(f"error: {one_line(message)}", err=True)
         sys.exit(getattr(exc, "exit_code", 2))
     except Exception as exc:
-        from serlfd_cli.grid_signals import GridInterrupted
+        from serlfd_cli.grid.signals import GridInterrupted
 
         if isinstance(exc, GridInterrupted):  # what ran, what finished, how to resume
             typer.echo(exc.line(), err=True)

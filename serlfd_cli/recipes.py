@@ -29,12 +29,12 @@ from pydantic import (
 from pydantic_core import InitErrorDetails
 
 from serlfd_cli.agents import AGENTS
+from serlfd_cli.agents.registry import default_agent
+from serlfd_cli.algorithm.replay import ReplayConfig
 from serlfd_cli.envs import DOMAINS, domain_spec
-from serlfd_cli.envs.registry import default_agent
 from serlfd_cli.errors import SerlfdError, check_choice, unknown_choice
 from serlfd_cli.explain.senet import SENetConfig
 from serlfd_cli.explain.shaping import ShapingConfig
-from serlfd_cli.replay import ReplayConfig
 
 PROFILES = ("smoke", "quick", "paper")
 # Fields added after runs were tracked, with the value that leaves behaviour as it was: at that
@@ -91,7 +91,7 @@ class TrainConfig(BaseModel):
         "fp32",
         description="fp32, or bf16: the convolutional networks and the SE-Net run in bfloat16 "
         "under autocast, everything else (weights, optimiser, buffers, losses) in fp32 "
-        "(serlfd_cli.precision); refused on a CPU without bf16 units.",
+        "(serlfd_cli.algorithm.precision); refused on a CPU without bf16 units.",
     )
     env_options: tuple[str, ...] = Field(
         (),
@@ -302,7 +302,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def recipe_path(domain: str, agent: str | None = None) -> Path:
     """``recipes/<domain>_<agent>.yaml`` for any name of the domain; ``agent`` None: the
-    domain's own (``serlfd_cli.envs.registry.default_agent``)."""
+    domain's own (``serlfd_cli.agents.registry.default_agent``)."""
     domain = domain_spec(domain, "--domain").name
     agent = default_agent(domain) if agent is None else agent
     check_choice(agent, AGENTS, "agent", field="--agent")

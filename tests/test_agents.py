@@ -70,7 +70,7 @@ def params(agent) -> list[torch.Tensor]:
 
 
 # ---------------------------------------------------------------------------------------------
-# A minimal n-step dataset over whole episodes (the real PER lives in serlfd_cli/replay.py).
+# A minimal n-step dataset over whole episodes (the real PER lives in serlfd_cli/algorithm/replay.py).
 
 
 class NStepData:
@@ -114,7 +114,20 @@ class NStepData:
                 cols["gamma_n"].append(gamma**k)
                 cols["is_demo"].append(ep.get("demo", False))
         self.cols = {k: np.asarray(v) for k, v in cols.items()}
-        for k in ("x", "z", "x1", "z1", "xn", "zn", "r1", "rn", "done1", "donen", "gamma_1", "gamma_n"):
+        for k in (
+            "x",
+            "z",
+            "x1",
+            "z1",
+            "xn",
+            "zn",
+            "r1",
+            "rn",
+            "done1",
+            "donen",
+            "gamma_1",
+            "gamma_n",
+        ):
             self.cols[k] = self.cols[k].astype(np.float32)
         self.size = len(self.cols["r1"])
 
@@ -286,9 +299,7 @@ def test_td3_exploration_noise_decays_linearly_and_actions_stay_in_bounds():
 def test_td3_learns_1d_reaching():
     rng = np.random.default_rng(0)
     data = reach_data(rng)
-    cfg = TD3Config(
-        hidden=(64, 64), lr_actor=1e-3, lr_critic=1e-3, tau=0.01, weight_decay=0.0
-    )
+    cfg = TD3Config(hidden=(64, 64), lr_actor=1e-3, lr_critic=1e-3, tau=0.01, weight_decay=0.0)
     agent = TD3fD(cfg, (1,), 1, BOX1, "cpu", gen(0))
     before = reach_final_errors(agent)
     for _ in range(1500):

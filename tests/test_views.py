@@ -9,20 +9,20 @@ import math
 import numpy as np
 import pytest
 
-from serlfd_cli.collect import KEYMAP_HELP, Collector, ScriptedKeys
-from serlfd_cli.envs import make_env, split_observation
-from serlfd_cli.envs.pacman import PacmanGame
-from serlfd_cli.views import View
-from serlfd_cli.views.canvas import Canvas, FullScreen, Style, can_redraw, colour_wanted
-from serlfd_cli.views.pacman_board import draw_maze, ghost_lines
-from serlfd_cli.views.robot_map import (
+from serlfd_cli.demos.collector import KEYMAP_HELP, Collector, ScriptedKeys
+from serlfd_cli.demos.views import View
+from serlfd_cli.demos.views.canvas import Canvas, FullScreen, Style, can_redraw, colour_wanted
+from serlfd_cli.demos.views.pacman_board import draw_maze, ghost_lines
+from serlfd_cli.demos.views.robot_map import (
     MapGrid,
     draw_map,
     panel_lines,
     scene_from_observation,
     signed,
 )
-from serlfd_cli.views.screen import ScreenView, render_frame
+from serlfd_cli.demos.views.screen import ScreenView, render_frame
+from serlfd_cli.envs import make_env, split_observation
+from serlfd_cli.envs.pacman import PacmanGame
 
 PUSH_SIMPLE_N = 6
 
@@ -157,17 +157,22 @@ def test_panel_tells_how_far_each_object_has_to_go_and_when_it_is_in():
     assert "OFF THE TABLE" in text
 
 
-def test_a_new_robot_domain_gets_its_map_from_its_spec():
-    """The map reads a domain's predicates and scene kind from the registry, never its name."""
+def test_a_new_robot_domain_gets_the_map_registered_for_it():
+    """The map reads a domain's predicates from the domain registry and its scene kind from the
+    top view registered for it, never from its name."""
     from dataclasses import replace
 
+    from serlfd_cli.demos.views import TOP_VIEWS, register_top_view
+    from serlfd_cli.demos.views.robot_map import PUSH_VIEW, legend
     from serlfd_cli.envs import DOMAINS, register_domain
     from serlfd_cli.envs.registry import unregister_domain
-    from serlfd_cli.views.robot_map import PUSH_VIEW, legend
 
     spec = DOMAINS["robot-push-simple"]
     register_domain(replace(spec, name="robot-push-copy", env_id="test/RobotPushCopy-v0"))
     try:
+        with pytest.raises(ValueError, match="no top-down map"):
+            legend("robot-push-copy")  # a domain's spec names no view
+        register_top_view("robot-push-copy", PUSH_VIEW)
         x, p = push_observation()
         p[5] = 1.0  # ring_at_blue
         scene = scene_from_observation("robot-push-copy", x, p)
@@ -176,6 +181,7 @@ def test_a_new_robot_domain_gets_its_map_from_its_spec():
         assert legend("robot-push-copy") == PUSH_VIEW.legend
     finally:
         unregister_domain("robot-push-copy")
+        TOP_VIEWS.pop("robot-push-copy", None)
     with pytest.raises(ValueError, match="no top-down map"):
         scene_from_observation("pacman", x, p)
 
@@ -368,7 +374,7 @@ def test_a_long_panel_line_continues_on_the_next_row_and_the_help_is_whole(tmp_p
 
 
 def test_a_terminal_below_80_by_24_gets_a_frame_of_its_size_that_says_so(tmp_path):
-    from serlfd_cli.views.screen import too_small_frame
+    from serlfd_cli.demos.views.screen import too_small_frame
 
     env = make_env("pacman")
     try:

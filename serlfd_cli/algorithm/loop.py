@@ -12,7 +12,7 @@ The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/sta
 reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
 1 builds (``parts.py``), how it acts (``policies.py``), one episode in the env (``rollout.py``),
 the agent's batch (``batch.py``), the buffers (``buffers.py``). Running it to the end,
-checkpointed and tracked, is ``serlfd_cli.train``: the algorithm never sees a run folder, and a
+checkpointed and tracked, is ``serlfd_cli.grid.train``: the algorithm never sees a run folder, and a
 NaN in an update surfaces as ``NonFinite``.
 """
 
@@ -34,11 +34,11 @@ from serlfd_cli.algorithm.parts import explanation_probes, learners, run_demos, 
 from serlfd_cli.algorithm.policies import Policies
 from serlfd_cli.algorithm.rollout import Episode, roll_out
 from serlfd_cli.algorithm.state import TrainerState
+from serlfd_cli.demos.transitions import STEP_FIELDS, TRANSITION_FIELDS
 from serlfd_cli.envs import split_observation
 from serlfd_cli.explain.discriminator import ExplosionWatch
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import RunRNG
-from serlfd_cli.transitions import STEP_FIELDS, TRANSITION_FIELDS
 from serlfd_cli.variants import Variant
 
 

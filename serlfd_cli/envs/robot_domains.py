@@ -18,17 +18,12 @@ import numpy as np
 from serlfd_cli.envs import predicates as P
 from serlfd_cli.envs.registry import DomainSpec, register_domain
 
-# The colour layouts a reset can put the regions in; the demonstrations all show the first.
-LAYOUTS = ("blue_on_L1", "yellow_on_L1")
-MAX_EPISODE_STEPS = 50
-
 ROBOT_DOMAINS: dict[str, dict[str, Any]] = {
     "push-simple": dict(
         env_id="serlfd/RobotPushSimple-v0",
         predicate_names=P.PUSH_SIMPLE_PREDICATES,
         title="Robot-Push-Simple",
         short_title="push-simple",
-        top_view="serlfd_cli.views.robot_map:PUSH_VIEW",
         paper_demos=8,
         paper_panels={"td3": (1.0, 37.0, 23.0, 41.0, 6.0), "sac": (39.5, 35.0, 26.0, 29.0, 1.0)},
         explanation_keys=(
@@ -41,7 +36,6 @@ ROBOT_DOMAINS: dict[str, dict[str, Any]] = {
         predicate_names=P.PUSH_PREDICATES,
         title="Robot-Push",
         short_title="push",
-        top_view="serlfd_cli.views.robot_map:PUSH_VIEW",
         paper_demos=15,
         paper_panels={"td3": (0.5, 29.0, 4.0, 28.0, 3.0), "sac": (4.5, 29.0, 4.5, 13.0, 4.0)},
         explanation_keys=(
@@ -54,7 +48,6 @@ ROBOT_DOMAINS: dict[str, dict[str, Any]] = {
         predicate_names=P.REMOVE_AND_PUSH_PREDICATES,
         title="Robot-Remove-and-Push",
         short_title="remove-push",
-        top_view="serlfd_cli.views.robot_map:REMOVE_AND_PUSH_VIEW",
         paper_demos=16,
         paper_panels={"td3": (3.5, 11.0, 0.0, 13.0, 0.0)},
         explanation_keys=(
@@ -77,11 +70,11 @@ for _task, _domain in ROBOT_DOMAINS.items():
             entry_point="serlfd_cli.envs.robot_env:RobotEnv",
             kwargs={"task": _task},
             action_space=gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32),
-            max_episode_steps=MAX_EPISODE_STEPS,
+            max_episode_steps=P.ROBOT_MAX_EPISODE_STEPS,
             keymap="serlfd_cli.envs.robot_env:ROBOT_KEYMAP",
             expert="serlfd_cli.envs.robot_expert:robot_expert_key",
             probe_states="serlfd_cli.envs.robot_expert:expert_probe_states",
-            colour_layouts=LAYOUTS,
+            colour_layouts=P.LAYOUTS,
             **_domain,
         )
     )

@@ -1,6 +1,6 @@
 """`serlfd plot curves|diagnostics|table|explain`: figures and tables from the tracked runs.
 
-The command functions use ``Annotated`` typer options (as ``serlfd_cli.runs`` does), so they can be
+The command functions use ``Annotated`` typer options (as ``serlfd_cli.tracking.runs`` does), so they can be
 registered as they are (``plot_app.command("curves")(curves_command)``) and called directly.
 
 Store. All four read the MLflow store the trainer writes: ``--tracking-uri`` if given, else
@@ -35,7 +35,6 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.runs import ResultsOption, TrackingUriOption
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
@@ -47,6 +46,7 @@ from serlfd_cli.tracking import (
     mask_secrets,
     masked_uri,
 )
+from serlfd_cli.tracking.runs import ResultsOption, TrackingUriOption
 
 if TYPE_CHECKING:
     from mlflow import MlflowClient
@@ -182,7 +182,7 @@ def log_to_figures_runs(
 def recorded_episodes(client: MlflowClient, run_id: str, swapped: bool = False) -> list[int]:
     """The episodes K of the run's ``explain/episode_<K>.npz`` artifacts (``swapped_<K>.npz``
     with ``swapped``), sorted."""
-    from serlfd_cli.plots.explain import ARTIFACT_DIR
+    from serlfd_cli.tracking.explanations import ARTIFACT_DIR
     from serlfd_cli.tracking.mlflow import with_retry
 
     listing = with_retry(client.list_artifacts, run_id, ARTIFACT_DIR)
@@ -425,7 +425,8 @@ def explain_command(
     uri = _store(results, tracking_uri)
     with _mlflow_errors(uri):
         from serlfd_cli.plots.curves import save_figure
-        from serlfd_cli.plots.explain import artifact_path, load_explanation, plot_explanation
+        from serlfd_cli.plots.explain import plot_explanation
+        from serlfd_cli.tracking.explanations import artifact_path, load_explanation
 
         client = open_client(uri)
         found = find_tracked_run(client, run)
