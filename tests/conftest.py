@@ -103,3 +103,23 @@ def pytest_terminal_summary(terminalreporter) -> None:
     terminalreporter.write_line(
         f"fuzz: {sum(fuzzing.TRIED.values()):,} examples ({counts}); {outcome}"
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# Order: the files with the longest tests first, so that `make test`'s workers (pytest-xdist hands
+# tests out in this order) end together, instead of one finishing a two-minute fault test alone.
+
+HEAVY_FIRST = (
+    "test_tracking_server.py",
+    "test_bench.py",
+    "test_faults.py",
+    "test_studies.py",
+    "test_resume.py",
+    "test_ablate.py",
+    "test_progress.py",
+)
+
+
+def pytest_collection_modifyitems(items) -> None:
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
