@@ -168,8 +168,9 @@ class Recipe(BaseModel):
                 if name not in AGENTS:
                     problems.append(_problem("extra_forbidden", (name,), data.pop(name)))
                 elif data[name] is not None and not isinstance(data[name], BaseModel):
+                    section = _without_replay_gamma(data[name], data.get("replay"))
                     try:
-                        data[name] = AGENTS[name].load("config").model_validate(data[name])
+                        data[name] = AGENTS[name].load("config").model_validate(section)
                     except ValidationError as exc:
                         problems += [
                             _problem(e["type"], (name, *e["loc"]), e["input"], e)
@@ -254,6 +255,19 @@ class Recipe(BaseModel):
         """Dotted key -> value for every setting that matters to this run (MLflow params)."""
         data = self.model_dump(mode="json", exclude={a for a in AGENTS if a != self.agent})
         return _flatten(data)
+
+
+def _without_replay_gamma(section: Any, replay: Any) -> Any:
+    """An agent section written before the discount was declared once (a run folder's
+    run.json, an old recipe) named it there too: it is dropped where it equals replay.gamma, and
+    refused, naming replay.gamma, where it does not."""
+    if not isinstance(section, dict) or "gamma" not in section:
+        return section
+    given = replay.get("gamma") if isinstance(replay, dict) else None
+    declared = ReplayConfig.model_fields["gamma"].default if given is None else given
+    if section["gamma"] != declared:
+        return section
+    return {key: value for key, value in section.items() if key != "gamma"}
 
 
 def _problem(kind: str, loc: tuple, value: Any, error: dict | None = None) -> InitErrorDetails:
