@@ -493,7 +493,7 @@ def kill_and_recover(
     }
 
 
-def test_kill_minus_nine_at_random_points_then_resume(tmp_path, store, capfd):
+def test_kill_minus_nine_at_random_points_then_resume(tmp_path, store, capfd, monkeypatch):
     rng = random.Random(20240)
     repetitions = [  # (results, seed, kill point, delay after it, kill the resume too)
         (tmp_path / "fresh", 31, "store", rng.uniform(0.0, 3.0), False),
@@ -501,10 +501,12 @@ def test_kill_minus_nine_at_random_points_then_resume(tmp_path, store, capfd):
         (store, 33, "no-checkpoint", rng.uniform(0.0, 0.3), False),
         (store, 34, "startup", rng.uniform(0.3, 2.0), False),
     ]
-    done = [
-        kill_and_recover(results, seed, point, delay, kill_resume, rng, capfd)
-        for results, seed, point, delay, kill_resume in repetitions
-    ]
+    done = []
+    for results, seed, point, delay, kill_resume in repetitions:
+        with monkeypatch.context() as m:
+            if point == "store":  # no cached empty store: the kill meets MLflow's migrations
+                m.setitem(ENV, "XDG_CACHE_HOME", str(tmp_path / "empty-cache"))
+            done.append(kill_and_recover(results, seed, point, delay, kill_resume, rng, capfd))
     with capfd.disabled():
         for row in done:
             print(

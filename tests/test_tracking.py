@@ -505,11 +505,57 @@ def test_a_store_creation_stopped_by_a_lock_halfway_starts_again_from_nothing(
         return real(tracking_uri=tracking_uri)
 
     monkeypatch.setattr(tm, "MlflowClient", flaky)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the migrations, not a copy
     db = tmp_path / "mlflow.db"
     tm._create_sqlite_store(db)
     assert len(calls) == 2 and db.exists()
     monkeypatch.setattr(tm, "MlflowClient", real)
     assert tm.open_client(f"sqlite:///{db}").search_experiments()
+
+
+def _contents(db: Path) -> tuple[list, dict]:
+    """A store's schema and every table's rows, the Default experiment's place and times left out
+    (MLflow sets them from the working folder and the clock). A table's lines are compared as a
+    set: MLflow's migrations write the CHECK constraints of ``runs`` in an order that follows
+    Python's string hashing, which differs between processes."""
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    try:
+        schema = sorted(
+            (kind, name, tuple(sorted(line.strip(" ,") for line in (sql or "").splitlines())))
+            for kind, name, sql in con.execute("SELECT type, name, sql FROM sqlite_master")
+        )
+        tables = [t for (t,) in con.execute("SELECT name FROM sqlite_master WHERE type='table'")]
+        rows = {t: sorted(con.execute(f'SELECT * FROM "{t}"').fetchall(), key=str) for t in tables}
+    finally:
+        con.close()
+    rows["experiments"] = [(e[0], e[1], e[3], e[6]) for e in rows["experiments"]]
+    return schema, rows
+
+
+def test_a_new_store_from_the_cached_empty_one_equals_a_migrated_one(tmp_path, monkeypatch):
+    """The first store is made by MLflow's migrations and kept less its Default experiment; the
+    next is a copy, to which MLflow adds the Default experiment itself. Both hold the same."""
+    import serlfd_cli.tracking.mlflow as tm
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    migrated, copied = tmp_path / "a" / "mlflow.db", tmp_path / "b" / "mlflow.db"
+    tm.open_client(tm.sqlite_uri(migrated))
+    template = tm._empty_store_template()
+    assert template is not None and template.parent == tmp_path / "cache" / "serlfd"
+    assert template.read_bytes().startswith(tm.SQLITE_HEADER)
+    tm.open_client(tm.sqlite_uri(copied))
+    assert _contents(migrated) == _contents(copied)
+    (default,) = [e for e in tm.MlflowClient(tm.sqlite_uri(copied)).search_experiments()]
+    assert default.name == "Default" and default.artifact_location == str(tmp_path / "mlruns" / "0")
+    # a cached file that is not an SQLite store is not copied: the migrations run again
+    template.write_bytes(b"not a store")
+    third = tmp_path / "c" / "mlflow.db"
+    tm.open_client(tm.sqlite_uri(third))
+    assert _contents(third) == _contents(migrated)
+    assert template.read_bytes().startswith(tm.SQLITE_HEADER), "and the cache is made again"
 
 
 def test_the_viewer_command_names_the_rerun_that_runs_here(tmp_path, monkeypatch):

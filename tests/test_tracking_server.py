@@ -383,8 +383,8 @@ def episode_seconds(client: MlflowClient, run_id: str) -> float:
 def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int, first: int):
     """A training run that is still going ``outlast_s`` seconds after its ``first``-th episode is
     in the store, on a slow machine or a fast one: the number of episodes comes from the
-    measured pace (a first, short run measures it when it is not known yet; it runs to its end,
-    fast). Returns (process, stderr reader, episodes, the run once ``first`` episodes are in)."""
+    measured pace (a first, short run measures it when it is not known yet, and is killed once
+    it has). Returns (process, stderr reader, episodes, the run once ``first`` episodes are in)."""
     server.spare.ready()  # the restart to come is then immediate, however slow the machine
     env = {**ENV, "MLFLOW_TRACKING_URI": server.uri}
     for attempt in range(3):
@@ -398,7 +398,7 @@ def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int
         _PACE.append(pace)
         if (episodes - first) * pace >= outlast_s * 1.2:
             return proc, err, episodes, run
-        proc.wait(timeout=900)  # too fast for this length: let it end, then a longer one
+        stop(proc)  # too fast for this length: its pace is known, a longer one follows
     raise AssertionError(f"could not size a run to outlast {outlast_s} s (pace {_PACE})")
 
 
@@ -794,21 +794,27 @@ def test_ray_driver_sigkill_mid_grid_resumes_without_duplicates(tmp_path, server
         proc.wait(timeout=30)
         killed_at = time.monotonic()
         # Nothing the driver started goes on training on its own: the task workers die with
-        # the raylet. Ray's idle agents exit later: on finding the raylet gone they report it to
-        # the (dead) GCS with a 60 s timeout first (ray._private.utils.publish_error_to_driver).
+        # the raylet.
         wait_for(lambda: not alive(tasks), 30, "the grid's training tasks to end", every=0.5)
         tasks_gone_s = time.monotonic() - killed_at
+        client = server.client()
+        before = {r.info.run_id for r in seed_runs(client)}
+        assert len(before) == 2
+        # The grid again, at once. Ray's idle agents exit later: on finding the raylet gone they
+        # report it to the (dead) GCS with a 60 s timeout first
+        # (ray._private.utils.publish_error_to_driver); they are waited for while it runs.
+        again = subprocess.run(
+            grid_args(results, "ray", episodes),
+            capture_output=True,
+            text=True,
+            timeout=900,
+            env=env,
+        )
         wait_for(lambda: not alive(family), 120, "Ray's processes to end", every=1.0)
         gone_s = time.monotonic() - killed_at
     finally:
         stop(proc)
         kill_all(family)
-    client = server.client()
-    before = {r.info.run_id for r in seed_runs(client)}
-    assert len(before) == 2
-    again = subprocess.run(
-        grid_args(results, "ray", episodes), capture_output=True, text=True, timeout=900, env=env
-    )
     assert again.returncode == 0, again.stderr[-3000:]
     assert "Traceback" not in again.stderr
     runs = seed_runs(client)
@@ -992,21 +998,25 @@ def test_unreachable_uri_at_start_is_one_line_within_15s(tmp_path, monkeypatch):
             assert "--tracking-uri" in line and "MLFLOW_TRACKING_URI" in line, line
             assert "--no-track" in line, line
             assert not results.exists(), "nothing is written"
-        # ablate, runs and plot: the same line (in this process, so the probe is what is timed)
-        monkeypatch.setenv("MLFLOW_TRACKING_URI", hung)
-        for args in (
-            ["train", "--domain", DOMAIN, "--profile", "smoke"],
-            ["ablate", "--domain", DOMAIN, "--variants", "rlfd", "--seeds", "1"],
-            ["runs"],
-            ["plot", "curves"],
-            ["plot", "table"],
+        # ablate, runs and plot: the same line (in this process, so the probe is what is timed).
+        # The hung server is tried on two of them (each waits out the probe's 10 s), the refused
+        # port on every one.
+        for args, uris in (
+            (["train", "--domain", DOMAIN, "--profile", "smoke"], (refused, hung)),
+            (["ablate", "--domain", DOMAIN, "--variants", "rlfd", "--seeds", "1"], (refused,)),
+            (["runs"], (refused, hung)),
+            (["plot", "curves"], (refused,)),
+            (["plot", "table"], (refused,)),
         ):
-            out = tmp_path / "cmd"
-            code, err, took = _in_process([*args, "--results", out])
-            line = one_line(err)
-            report(f"unreachable URI at start, serlfd {' '.join(args[:2])}", seconds=f"{took:.1f}")
-            assert code == 2 and hung in line and "does not answer" in line, (args, err)
-            assert took < 20, (args, took)  # the probe: 10 s without an answer, + the command
-            assert not out.exists(), args
+            for uri in uris:
+                monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+                out = tmp_path / "cmd"
+                code, err, took = _in_process([*args, "--results", out])
+                line = one_line(err)
+                what = f"serlfd {' '.join(args[:2])}, {'hung' if uri == hung else 'refused'}"
+                report(f"unreachable URI at start, {what}", seconds=f"{took:.1f}")
+                assert code == 2 and uri in line and "does not answer" in line, (args, err)
+                assert took < 20, (args, took)  # the probe: 10 s without an answer, + the command
+                assert not out.exists(), args
     finally:
         silent.close()

@@ -482,9 +482,9 @@ def test_the_light_robot_model_is_built_in_a_private_folder_and_checked(tmp_path
     (shared / "serlfd").mkdir(parents=True)
     (shared / "serlfd").chmod(0o777)
     monkeypatch.setenv("XDG_CACHE_HOME", str(shared))
-    import serlfd_cli.envs.panda as panda
+    import serlfd_cli.envs.user_cache as user_cache
 
-    monkeypatch.setattr(panda, "_private_fallback", [])
+    monkeypatch.setattr(user_cache, "_private_fallback", [])
     own = Path(panda_urdf("light"))
     assert own.parent != shared / "serlfd" and own.read_text() == good
     assert stat.S_IMODE(own.parent.stat().st_mode) == 0o700
@@ -738,7 +738,9 @@ def test_a_question_mark_in_results_does_not_move_the_store(tmp_path):
     tracker = MlflowTracker(results)
     assert sqlite_path(tracker.tracking_uri) == results.resolve() / "mlflow.db"
     assert (results / "mlflow.db").is_file()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a?b%25c"], "no store elsewhere"
+    # (besides this user's config and cache, which this file's fixture keeps in tmp_path)
+    elsewhere = {p.name for p in tmp_path.iterdir()} - {"config", "cache"}
+    assert elsewhere == {"a?b%25c"}, "no store elsewhere"
 
 
 def test_an_empty_store_file_is_refused(tmp_path, capfd):

@@ -29,8 +29,6 @@ reference* ``Rx(pi)``, so the neutral pose reads (0, 0, yaw) instead of a roll t
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -39,6 +37,7 @@ import pybullet as pb
 import pybullet_data
 
 from serlfd_cli.envs.sim import PyBulletSim
+from serlfd_cli.envs.user_cache import cache_folder, read_own, write_atomic
 
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
@@ -56,63 +55,12 @@ LIGHT_LINKS = tuple(f"link{i}" for i in range(1, 7))
 PANDA_MESHES = ("light", "full")
 
 
-_private_fallback: list[Path] = []  # this process's own folder, when the cache cannot be used
-
-
-def _private_folder(folder: Path) -> bool:
-    """``folder`` is a real folder (not a link) of this user that nobody else may write to."""
-    import stat
-
-    try:
-        st = folder.lstat()
-    except OSError:
-        return False
-    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
-
-
-def _model_folder() -> Path:
-    """Where the light model is kept: ``$XDG_CACHE_HOME/serlfd`` (else ``~/.cache/serlfd``),
-    made with mode 0700, when it is this user's own and no one else may write to it; else a
-    folder made for this process alone by ``mkdtemp`` (removed at exit)."""
-    base = os.environ.get("XDG_CACHE_HOME", "").strip()
-    folder = (Path(base) if base else Path.home() / ".cache") / "serlfd"
-    try:
-        folder.mkdir(parents=True, exist_ok=True, mode=0o700)
-    except OSError:
-        pass
-    if _private_folder(folder):
-        return folder
-    if not _private_fallback:
-        import atexit
-        import shutil
-
-        own = Path(tempfile.mkdtemp(prefix="serlfd-panda-"))
-        atexit.register(shutil.rmtree, own, ignore_errors=True)
-        _private_fallback.append(own)
-    return _private_fallback[0]
-
-
-def _holds(path: Path, text: str) -> bool:
-    """``path`` is a regular file (not a link) of this user holding exactly ``text``."""
-    import stat
-
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
-    except OSError:
-        return False
-    with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
-            return False
-        return fh.read() == text.encode()
-
-
 def panda_urdf(meshes: str = "light") -> str:
     """The URDF to load: ``pybullet_data``'s own (``"full"``), or (``"light"``) a copy that draws
     links 1-6 with the decimated meshes and names every other file by its absolute path, written
-    once under its content's digest to a folder of this user's alone (:func:`_model_folder`),
-    through ``mkstemp`` and an atomic rename, and read back before each use: a file that is
-    not exactly that text is written again."""
+    once under its content's digest to this user's private cache
+    (:mod:`serlfd_cli.envs.user_cache`) with an atomic rename, and read back before each use: a
+    file that is not exactly that text is written again."""
     if meshes not in PANDA_MESHES:
         raise ValueError(f"meshes must be one of {PANDA_MESHES}, got {meshes!r}")
     if meshes == "full":
@@ -125,20 +73,10 @@ def panda_urdf(meshes: str = "light") -> str:
         )
     text = text.replace("package://meshes/", f"{source}/meshes/")
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    folder = _model_folder()
+    folder = cache_folder()
     path = folder / f"panda-light-{digest}.urdf"
-    if not _holds(path, text):
-        fd, partial = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(partial, 0o644)
-            os.replace(partial, path)  # a concurrent writer writes the same bytes
-        except BaseException:
-            Path(partial).unlink(missing_ok=True)
-            raise
+    if read_own(path) != text.encode():
+        write_atomic(path, text.encode())
     return str(path)
 
 

@@ -61,6 +61,7 @@ from mlflow.entities import Experiment, Metric, Param, Run, RunTag, ViewType
 from mlflow.exceptions import MlflowException
 
 import serlfd_cli
+from serlfd_cli.envs.user_cache import cache_folder, read_own, write_atomic
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.tracking import (
     AGENT_TAG,
@@ -303,20 +304,68 @@ def _create_sqlite_store(db: Path) -> None:
     a half-made schema that every later open refuses ("table _alembic_tmp_... already exists").
     Built aside and renamed, a store is either complete or absent; a leftover of a killed
     creation, or of a try that SQLite's lock stopped, is removed by the next one. (Called under
-    the store's file lock.)"""
+    the store's file lock.)
+
+    The migrations take seconds and give the same schema every time, so the first store made
+    with this MLflow is also kept, without its Default experiment, in this user's private cache
+    (:func:`_empty_store_template`), and later stores start from a copy of it: MLflow then adds
+    the Default experiment itself, with this store's own artifact root and time."""
     tmp = db.with_name(f".{db.name}.creating")
+    template = _empty_store_template()
+    empty = read_own(template) if template is not None else None
+    if empty is not None and not empty.startswith(SQLITE_HEADER):
+        empty = None
 
     def create() -> MlflowClient:
         # every try starts from nothing: a try that met "database is locked" halfway through the
         # migrations left tables that the next one would find ("table ... already exists")
         for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
             leftover.unlink(missing_ok=True)
+        if empty is not None:
+            tmp.write_bytes(empty)
         return MlflowClient(tracking_uri=sqlite_uri(tmp))
 
     with_retry(create)
+    if empty is None and template is not None:
+        _save_empty_store(tmp, template)
     with tmp.open("rb+") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, db)
+
+
+def _empty_store_template() -> Path | None:
+    """The cached empty store of the installed MLflow and SQLAlchemy (their migrations make the
+    schema), or None where no cache folder can be had."""
+    import mlflow
+    import sqlalchemy
+
+    try:
+        folder = cache_folder()
+    except OSError:
+        return None
+    return folder / f"mlflow-{mlflow.__version__}-sqlalchemy-{sqlalchemy.__version__}-empty.db"
+
+
+def _save_empty_store(store: Path, template: Path) -> None:
+    """Keep a copy of the freshly made ``store`` less its Default experiment as ``template``. A
+    cache that cannot be written costs the next store its seconds, nothing else."""
+    import sqlite3
+
+    partial = template.with_name(f".{template.name}.{os.getpid()}.partial")
+    try:
+        partial.write_bytes(store.read_bytes())
+        con = sqlite3.connect(partial)
+        try:
+            with con:
+                con.execute("DELETE FROM experiments WHERE experiment_id = 0")
+            con.execute("VACUUM")
+        finally:
+            con.close()
+        write_atomic(template, partial.read_bytes())
+    except (OSError, sqlite3.Error):
+        pass
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def _check_sqlite_file(db: Path) -> None:
