@@ -5,6 +5,9 @@
 # (scripts/benchmarks/precision.py). 300 episodes of ~70 to 150 steps are then 0.5 to 1.1 hours
 # a run in fp32 and about half in bf16. The runs use bf16 only if bf16-equivalence holds on
 # Pacman; otherwise this file is changed to fp32 before its first run, and says so.
+# 2026-12-22, before any run: bf16-equivalence has not run and cannot run on the CPUs this
+# project has had since (AMD EPYC, AVX2: no bfloat16 units, so train.precision=bf16 is refused),
+# so, as planned above, the arms are fp32. Nothing else in the plan or the rule changed.
 name: claim5-pacman
 claim: 5
 question: >-
@@ -16,12 +19,12 @@ episodes: 300
 seeds: [777, 92, 450]
 panels: [pacman/sql]
 arms:
-  - {label: rlfd-bf16, variant: rlfd, set: [train.precision=bf16], about: "SQLfD, bf16"}
-  - {label: se-rfree-bf16, variant: se-rfree, set: [train.precision=bf16], about: "SQLfD+SE (r-free logit), bf16"}
-  - {label: se-bf16, variant: se, set: [train.precision=bf16], about: "SQLfD+SE (paper logit), bf16"}
+  - {label: rlfd, variant: rlfd, about: "SQLfD"}
+  - {label: se-rfree, variant: se-rfree, about: "SQLfD+SE (r-free logit)"}
+  - {label: se, variant: se, about: "SQLfD+SE (paper logit)"}
 comparisons:
-  - {a: se-rfree-bf16, b: rlfd-bf16}
-  - {a: se-bf16, b: rlfd-bf16}
+  - {a: se-rfree, b: rlfd}
+  - {a: se, b: rlfd}
 rule:
   statistic: final_score    # Pacman's score: 1 for a success (every ghost eaten while scared), else 0
   test: welch
