@@ -175,6 +175,21 @@ def test_probability_of_improvement_and_iqm():
     assert stats.arm_stats(np.array([0.0, 3.0, 100.0])) == three  # one seeded generator a call
 
 
+def test_the_bootstraps_are_the_same_on_every_call_and_leave_numpys_generator_alone():
+    """rliable draws its resamples from numpy's global generator whatever random_state it is
+    given: unseeded, six seeds' IQM interval moved between two builds of the same ledger."""
+    six, other = np.array([3.0, 1.3, 1.1, 31.7, 43.9, -0.5]), np.array([18.6, 8.8, 4.2, 0.5, 7.7])
+    arms, improvements = set(), set()
+    for seed in range(8):
+        np.random.seed(seed)
+        arms.add(stats.arm_stats(six))
+        improvements.add(stats.probability_of_improvement(other, six))
+        after = np.random.get_state()[1].copy()
+        np.random.seed(seed)
+        assert (np.random.get_state()[1] == after).all(), "the caller's generator is untouched"
+    assert len(arms) == 1 and len(improvements) == 1, (arms, improvements)
+
+
 @pytest.mark.parametrize(
     "n, low, high, p, diff, rule, verdict",
     [

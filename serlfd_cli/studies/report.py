@@ -53,6 +53,16 @@ CLAIM_COLUMNS = [
 
 
 STATISTIC_COLUMNS = {"final_score": "score_100", "final_success": "success_rate_100"}
+RULE_STATISTIC_WORDS = {  # what the rule compares, and the unit of its smallest gain
+    "final_score": (
+        "the final score (each seed's mean of its last 100 training episodes)",
+        " points",
+    ),
+    "final_success": (
+        "the final success rate (each seed's share of successes in its last 100 training episodes)",
+        " (a share of the episodes)",
+    ),
+}
 
 
 def final_scores(runs: pd.DataFrame, column: str = "score_100") -> tuple[int, dict[int, float]]:
@@ -286,12 +296,12 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
         + (f" (unseen: {', '.join(map(str, study.unseen_seeds))})" if study.unseen_seeds else "")
         + ".",
         "",
-        f"**Rule**, fixed before the runs: the final score (each seed's mean of its last 100 "
-        f"training episodes); {study.rule.test} test at level {study.rule.level:g}; a comparison "
+        f"**Rule**, fixed before the runs: {RULE_STATISTIC_WORDS[study.rule.statistic][0]}; "
+        f"{study.rule.test} test at level {study.rule.level:g}; a comparison "
         f"**holds** when both arms have at least {study.rule.min_seeds} seeds and the "
         f"{1 - study.rule.level:.0%} interval of the difference lies above 0, **fails** when it "
-        f"lies below {study.rule.min_effect:g} points (the smallest gain that counts), and is "
-        "**undecided** otherwise.",
+        f"lies below {study.rule.min_effect:g}{RULE_STATISTIC_WORDS[study.rule.statistic][1]} "
+        "(the smallest gain that counts), and is **undecided** otherwise.",
         "",
         "Statistics: mean ± std over seeds; IQM with a 95% stratified bootstrap interval "
         "(rliable; with 3 seeds the IQM is the mean and the interval lies within the seeds' "

@@ -16,8 +16,11 @@ episode every seed of the arm reached):
   stratified bootstrap interval.
 - **verdict**: see :class:`serlfd_cli.studies.schema.Rule`.
 
-Every bootstrap draws from one ``numpy.random.RandomState(BOOTSTRAP_SEED)`` made for that call,
-so a table does not depend on which other rows it holds.
+Every bootstrap draws from ``BOOTSTRAP_SEED`` anew for that call, so a table is the same on every
+build and does not depend on which other rows it holds. rliable 1.2's bootstraps draw their
+resamples from numpy's *global* generator (``np.random.choice`` in ``update_indices``), whatever
+``random_state`` they are given; :func:`_seeded` seeds that generator for the call and puts its
+state back afterwards.
 """
 
 from __future__ import annotations
@@ -78,6 +81,19 @@ def _quiet():
         yield
 
 
+@contextlib.contextmanager
+def _seeded():
+    """A bootstrap of rliable's, quiet and drawn from ``BOOTSTRAP_SEED``: numpy's global generator
+    (the one rliable samples from) is seeded for the call and given back its state after."""
+    state = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        with _quiet():
+            yield
+    finally:
+        np.random.set_state(state)
+
+
 def arm_stats(scores: np.ndarray) -> ArmStats:
     from rliable import library as rly
     from rliable import metrics
@@ -89,7 +105,7 @@ def arm_stats(scores: np.ndarray) -> ArmStats:
     iqm = float(metrics.aggregate_iqm(x[:, None]))
     if n == 1:
         return ArmStats(1, float(x[0]), math.nan, iqm, iqm, iqm)
-    with _quiet():
+    with _seeded():
         _, intervals = rly.get_interval_estimates(
             {"arm": x[:, None]},
             lambda s: np.array([metrics.aggregate_iqm(s)]),
@@ -132,7 +148,7 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> tuple[float, flo
 
     if a.size < 1 or b.size < 1:
         return math.nan, math.nan, math.nan
-    with _quiet():
+    with _seeded():
         point, intervals = rly.get_interval_estimates(
             {"ab": (a[:, None], b[:, None])},
             metrics.probability_of_improvement,
