@@ -17,7 +17,7 @@ from pathlib import Path
 _private_fallback: list[Path] = []  # this process's own folder, when the cache cannot be used
 
 
-def _private_folder(folder: Path) -> bool:
+def private_folder(folder: Path) -> bool:
     """``folder`` is a real folder (not a link) of this user that nobody else may write to."""
     try:
         st = folder.lstat()
@@ -34,7 +34,7 @@ def cache_folder() -> Path:
         folder.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError:
         pass
-    if _private_folder(folder):
+    if private_folder(folder):
         return folder
     if not _private_fallback:
         import atexit

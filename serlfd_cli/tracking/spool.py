@@ -46,6 +46,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from serlfd_cli.envs.user_cache import private_folder
 from serlfd_cli.errors import SerlfdError, one_line
 from serlfd_cli.tracking import masked_uri
 
@@ -60,17 +61,6 @@ def _config_dir() -> Path:
     return (Path(base) if base else Path.home() / ".config") / "serlfd"
 
 
-def _private_dir(folder: Path) -> bool:
-    """``folder`` is a real folder of this user that nobody else may write to."""
-    try:
-        st = folder.lstat()
-    except OSError:
-        return False
-    import stat
-
-    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
-
-
 def user_key(create: bool = True) -> bytes | None:
     """This user's seal key (32 random bytes), made on first use; None when it cannot be kept
     privately (no home, a folder others may write to, a file others may read)."""
@@ -79,7 +69,7 @@ def user_key(create: bool = True) -> bytes | None:
     try:
         if create:
             folder.mkdir(parents=True, exist_ok=True, mode=0o700)
-        if not _private_dir(folder):
+        if not private_folder(folder):
             return None
         try:
             fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
