@@ -61,7 +61,7 @@ from mlflow.entities import Experiment, Metric, Param, Run, RunTag, ViewType
 from mlflow.exceptions import MlflowException
 
 import serlfd_cli
-from serlfd_cli.envs.user_cache import cache_folder, read_own, write_atomic
+from serlfd_cli.envs.user_cache import cache_folder, read_own
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.tracking import (
     AGENT_TAG,
@@ -361,7 +361,8 @@ def _save_empty_store(store: Path, template: Path) -> None:
             con.execute("VACUUM")
         finally:
             con.close()
-        write_atomic(template, partial.read_bytes())
+        os.chmod(partial, 0o644)
+        os.replace(partial, template)  # beside it, so atomic; a concurrent maker writes the same
     except (OSError, sqlite3.Error):
         pass
     finally:
