@@ -45,6 +45,7 @@ class BatchBuilder:
         self.x_shape, self.device = x_shape, device
         self.explainer, self.discriminator = explainer, discriminator
         self.utilities: ReplayUtilities | None = None
+        self._discounts_of: tuple[float, int] | None = None
         if explainer is not None:
             self.utilities = ReplayUtilities(
                 replay, explainer.utilities, list(explainer.net.parameters()), device
@@ -57,6 +58,13 @@ class BatchBuilder:
 
     def _t(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(a, device=self.device)
+
+    def _discounts(self, gamma: float, n: int) -> torch.Tensor:
+        """``gamma ** k`` for the window's steps k < n (kept: the same tensor every batch)."""
+        if self._discounts_of != (gamma, n):
+            self._discounts_of = (gamma, n)
+            self._discount_k = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
+        return self._discount_k
 
     def _window_utilities(self, rb, x_win, B: int, n: int):
         """u of every state of the windows and of the state after each (None without an SE-Net)."""
@@ -75,7 +83,7 @@ class BatchBuilder:
         # last valid step)
         rows = torch.arange(B, device=self.device)
         nsteps = self._t(rb.nsteps).long()
-        u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1).clone()
+        u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1)
         u_next[rows, nsteps - 1] = u_last
         return u_win, u_next, u_last
 
@@ -87,25 +95,28 @@ class BatchBuilder:
         gamma, step_cost, t = self.recipe.replay.gamma, self.recipe.train.step_cost, self._t
         B, n = rb.nidx.shape
         reward = self.reward if shaping_on else self.reward.before_shaping
-        # the whole window's states only where log q (or the uncached SE-Net) needs them
-        x_win = None
+        flat = rb.nidx.reshape(-1)
+        # the whole window's states, features and actions only where a reward term (or the
+        # uncached SE-Net) reads them; the first step's come with the sample
+        x_win = p_win = a_win = None
         if reward.needs_log_q or (self.explainer is not None and self.utilities is None):
-            x_win = t(self.replay.gather("x", rb.nidx.reshape(-1))).reshape(B, n, *self.x_shape)
-        p_win = t(self.replay.gather("p", rb.nidx.reshape(-1))).reshape(B, n, -1)
-        a_win = t(self.replay.gather("a", rb.nidx.reshape(-1)))
-        r_win = t(self.replay.gather("r", rb.nidx.reshape(-1))).reshape(B, n)
+            x_win = t(self.replay.gather("x", flat)).reshape(B, n, *self.x_shape)
+        if reward.needs_h or reward.needs_log_q or reward.needs_rhat:
+            p_win = t(self.replay.gather("p", flat)).reshape(B, n, -1)
+        if reward.needs_log_q or reward.needs_rhat:
+            a_win = t(self.replay.gather("a", flat))
+        r_win = t(self.replay.gather("r", flat)).reshape(B, n)
         x_last = t(self.replay.gather("x2", rb.nlast))
         p_last = t(self.replay.gather("p2", rb.nlast))
         mask = t(rb.nmask)
         nsteps = t(rb.nsteps).long()
-        rows = torch.arange(B, device=self.device)
         u_win, u_next, u_last = self._window_utilities(rb, x_win, B, n)
 
-        p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1).clone()
-        p_next[rows, nsteps - 1] = p_last
         r_step = r_win + step_cost if step_cost else r_win
         h_s = h_next = log_q = rhat = log_q_mean = None
         if reward.needs_h:
+            p_next = torch.cat([p_win[:, 1:], p_last[:, None]], dim=1)
+            p_next[torch.arange(B, device=self.device), nsteps - 1] = p_last
             h_s, h_next = self.explainer.h(u_win, p_win), self.explainer.h(u_next, p_next)
         if reward.needs_log_q:
             z_win = self.agent_state(p_win, u_win).reshape(B * n, -1)
@@ -122,8 +133,7 @@ class BatchBuilder:
         r_step, shaping = reward(r_step, h_s, h_next, log_q, rhat)
         mean_shaping = None if shaping is None else float((shaping * mask).sum() / mask.sum())
 
-        discounts = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
-        rn = (r_step * mask * discounts).sum(dim=1)
+        rn = (r_step * mask * self._discounts(gamma, n)).sum(dim=1)
         r1, done1 = r_step[:, 0], t(rb.terminated).float()
         donen = t(self.replay.gather("terminated", rb.nlast)).float()
         gamma_n = gamma ** nsteps.float()
@@ -133,7 +143,7 @@ class BatchBuilder:
             rn = rn + gamma_n * donen * v_absorbing
         batch = AgentBatch(
             x=t(rb.x),  # the window's first state
-            z=self.agent_state(p_win[:, 0], None if u_win is None else u_win[:, 0]),
+            z=self.agent_state(t(rb.p), None if u_win is None else u_win[:, 0]),
             a=t(rb.a),
             r1=r1,
             x1=t(rb.x2),

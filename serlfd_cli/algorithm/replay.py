@@ -29,6 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from serlfd_cli.demos.transitions import STEP_FIELDS
 
+from . import kernels
+
 __all__ = [
     "SumTree",
     "ReplayConfig",
@@ -52,9 +54,8 @@ class SumTree:
     Stored as a binary heap in flat float64 arrays: node 1 is the root, node ``i`` has children
     ``2i`` and ``2i+1``, and the leaves are ``n_leaves .. 2*n_leaves-1`` with ``n_leaves`` the next
     power of two >= ``capacity`` (the padding leaves stay 0). Batch updates and batch prefix-sum
-    searches walk the tree one level at a time for the whole batch (a loop over the depth, never
-    over the batch). The min tree holds the smallest *positive* leaf (``inf`` when none), which
-    gives the largest importance weight.
+    searches are the compiled loops of ``kernels.py``. The min tree holds the smallest *positive*
+    leaf (``inf`` when none), which gives the largest importance weight.
     """
 
     def __init__(self, capacity: int):
@@ -105,27 +106,7 @@ class SumTree:
 
     def _set(self, idx: np.ndarray, values: np.ndarray) -> None:
         """``update`` without the checks, for callers that made them (int64 ``idx``, float64 values)."""
-        pos = idx + self.n_leaves
-        self._sum[pos] = values
-        self._min[pos] = np.where(values > 0, values, np.inf)
-        if pos.size == 1:  # one leaf (add): plain Python floats are ~10x faster than tiny arrays
-            self._update_one(int(pos[0]))
-            return
-        s, m = self._sum, self._min
-        for _ in range(self.depth):
-            pos >>= 1
-            left = pos << 1
-            right = left + 1
-            s[pos] = s[left] + s[right]
-            m[pos] = np.minimum(m[left], m[right])
-
-    def _update_one(self, pos: int) -> None:
-        s, m = self._sum, self._min
-        while pos > 1:
-            pos >>= 1
-            left = pos << 1
-            s[pos] = float(s[left]) + float(s[left + 1])
-            m[pos] = min(float(m[left]), float(m[left + 1]))
+        kernels.set_leaves(self._sum, self._min, idx + self.n_leaves, values, self.depth)
 
     def rebuild(self, values: np.ndarray) -> None:
         """Set all ``capacity`` leaves at once and rebuild every level (used by checkpoints)."""
@@ -156,16 +137,9 @@ class SumTree:
         """
         if self._sum[1] <= 0.0:
             raise ValueError("SumTree.find_prefix_sum on a tree whose total is 0")
-        v = np.array(values, dtype=np.float64).reshape(-1)
-        node = np.ones(v.shape, dtype=np.int64)
-        s = self._sum
-        for _ in range(self.depth):
-            left = node << 1
-            lsum = s[left]
-            go_right = (v >= lsum) & (s[left + 1] > 0.0)
-            v -= lsum * go_right
-            node = left + go_right
-        return node - self.n_leaves
+        v = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+        nodes = kernels.descend(self._sum, v, self.depth, np.empty(v.shape, dtype=np.int64))
+        return nodes - self.n_leaves
 
 
 # --------------------------------------------------------------------------------------------------
@@ -589,21 +563,11 @@ class PrioritizedReplay:
         n = self.config.n_step
         B = idx.shape[0]
         nidx = np.empty((B, n), dtype=np.int64)
-        nmask = np.zeros((B, n), dtype=np.float32)
-        nidx[:, 0] = idx
-        nmask[:, 0] = 1.0
+        nmask = np.empty((B, n), dtype=np.float32)
         ends = self._arrays["episode_end"]
-        n_demos, cap, ptr = self.n_demos, self.capacity, self.ptr
-        demo = idx < n_demos
-        cur = idx.copy()
-        valid = np.ones(B, dtype=bool)
-        for k in range(1, n):
-            nxt = cur + 1
-            nxt[nxt == cap] = n_demos  # agent ring wraps (demo slots never reach cap)
-            valid &= ~ends[cur] & np.where(demo, nxt < n_demos, nxt != ptr)
-            cur = np.where(valid, nxt, cur)
-            nidx[:, k] = cur
-            nmask[:, k] = valid
+        cur = kernels.nstep_windows(
+            idx, ends, n, self.n_demos, self.capacity, self.ptr, nidx, nmask
+        )
         nsteps = nmask.sum(axis=1).astype(np.int64)
         return nidx, nmask, cur, nsteps
 

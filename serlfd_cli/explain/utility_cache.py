@@ -45,6 +45,7 @@ class ReplayUtilities:
         capacity = replay.config.capacity
         self.known = {f: np.zeros(capacity, dtype=bool) for f in fields}
         self.values: dict[str, torch.Tensor | None] = {f: None for f in fields}
+        self._stamp = np.zeros(capacity, dtype=np.int64)  # scratch for dropping repeated rows
         self.asked = self.computed = 0  # states asked for / sent through the net since forget()
 
     def forget(self) -> None:
@@ -68,8 +69,7 @@ class ReplayUtilities:
             raise ValueError("ReplayUtilities: ask for each field once (join its rows)")
         new = {}
         for field, rows in requests:
-            known = self.known[field]
-            new[field] = np.unique(rows[~known[rows]])
+            new[field] = self._distinct(rows[~self.known[field][rows]])
             self.asked += rows.size
         n_new = sum(rows.size for rows in new.values())
         if n_new:
@@ -84,16 +84,39 @@ class ReplayUtilities:
                     continue
                 if self.values[field] is None:
                     self.values[field] = u.new_empty((self.known[field].size, u.shape[-1]))
-                at = torch.as_tensor(rows, device=self.device)
-                self.values[field][at] = u[start : start + rows.size]
+                part = u[start : start + rows.size]
+                if _numpy_view(part) is not None:
+                    _numpy_view(self.values[field])[rows] = _numpy_view(part)
+                else:
+                    self.values[field][torch.as_tensor(rows, device=self.device)] = part
                 self.known[field][rows] = True
                 start += rows.size
-        return [
-            self.values[field][torch.as_tensor(rows, device=self.device)]
-            for field, rows in requests
-        ]
+        return [self._remembered(field, rows) for field, rows in requests]
+
+    def _distinct(self, rows: np.ndarray) -> np.ndarray:
+        """``rows`` without repeats (in no particular order: a row's u does not depend on the
+        other rows of its batch)."""
+        order = np.arange(rows.size)
+        self._stamp[rows] = order  # a repeated row keeps its last position
+        return rows[self._stamp[rows] == order]
+
+    def _remembered(self, field: str, rows: np.ndarray) -> torch.Tensor:
+        values = self.values[field]
+        view = _numpy_view(values)
+        if view is not None:
+            return torch.from_numpy(view[rows])
+        return values[torch.as_tensor(rows, device=self.device)]
 
     @property
     def reuse(self) -> float:
         """The share of asked-for states that did not need the net since ``forget()``."""
         return 1.0 - self.computed / self.asked if self.asked else 0.0
+
+
+def _numpy_view(t: torch.Tensor) -> np.ndarray | None:
+    """A numpy view of a CPU float tensor's memory, else None. On the CPU a fancy index of a few
+    hundred rows through numpy costs a fifth of torch's ``index`` / ``index_put_``; the values
+    are the same bits either way."""
+    if t.device.type != "cpu" or t.dtype not in (torch.float32, torch.float64):
+        return None
+    return t.numpy()
