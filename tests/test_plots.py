@@ -799,3 +799,24 @@ def test_explain_on_a_run_without_an_se_net_blames_the_run_not_episode(store):
     (line,) = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and line.startswith("error: field 'RUN': run ")
     assert "--episode" not in line and "no explain/ records" in line
+
+
+def test_six_arms_legend_fits_inside_the_figure(histories):
+    """All six arms of a six-seed study, long labels included: every legend entry lies inside the
+    figure (three to a row would run off both sides of one panel)."""
+    panel = histories[(histories.domain == "robot-push") & (histories.agent == "td3")]
+    one = panel[panel.variant == panel.variant.iloc[0]]
+    arms = ["rlfd", "se", "se-rfree", "se-nu-rfree", "se-nrs-rfree", "gan-gcl"]
+    fig = plot_curves(
+        pd.concat([one.assign(variant=v, base_variant=v, run_id=one.run_id + v) for v in arms])
+    )
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    fig.set_dpi(150)  # as save_figure writes it
+    canvas.draw()
+    legend = fig.axes[0].get_legend()
+    assert len(legend.get_texts()) == 6
+    for text in legend.get_texts():
+        extent = text.get_window_extent(canvas.get_renderer())
+        assert fig.bbox.x0 <= extent.x0 and extent.x1 <= fig.bbox.x1, text.get_text()

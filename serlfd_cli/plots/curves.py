@@ -34,6 +34,7 @@ from serlfd_cli.plots.data import (
 
 BAND_ALPHA = 0.2
 PANEL_SIZE = (4.6, 3.5)  # inches per panel (legend included)
+LEGEND_ROW_CHARS = 60  # label characters that fit in one legend row above a panel
 MAX_COLUMNS = 3
 MIN_Y_SPAN = 1.0  # score points: the least a panel's y axis shows
 
@@ -165,12 +166,13 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
         handles, labels = ax.get_legend_handles_labels()
         # Line-only legend handles (no end-of-curve dot), laid out above the axes like the paper's.
         proxies = [Line2D([], [], color=h.get_color(), lw=2.0) for h in handles]
+        columns = legend_columns(labels)
         ax.legend(
             proxies,
             labels,
             loc="lower center",
             bbox_to_anchor=(0.5, 1.0),
-            ncols=max(1, min(3, len(labels))),
+            ncols=columns,
             frameon=False,
             fontsize=8,
             handlelength=1.2,
@@ -179,7 +181,7 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
             borderaxespad=0.2,
         )
         # The title sits above the legend (the legend sits above the axes, as in the paper).
-        legend_rows = math.ceil(len(labels) / 3)
+        legend_rows = math.ceil(len(labels) / columns)
         ax.set_title(
             panel_title(domain, agent), fontweight="bold", fontsize=11, pad=6 + 13 * legend_rows
         )
@@ -187,6 +189,15 @@ def plot_curves(df: pd.DataFrame, minmax: bool = False, smooth: int = 1) -> Figu
         ax.set_visible(False)
     fig.suptitle(f"Learning curves ({band_name})", fontsize=12)
     return fig
+
+
+def legend_columns(labels: list[str]) -> int:
+    """Three legend columns above a panel, or two when three of these labels would not fit its
+    width (at the legend's 8 pt, a panel holds about 60 characters of labels in a row)."""
+    if len(labels) <= 1:
+        return 1
+    widest_three = sum(sorted((len(label) for label in labels), reverse=True)[:3])
+    return 3 if len(labels) >= 3 and widest_three <= LEGEND_ROW_CHARS else 2
 
 
 def save_figure(fig: Figure, out_stem: Path | str) -> list[Path]:
