@@ -5,7 +5,8 @@ time, paying a dozen small array operations a level: 18 levels for a 200,000-slo
 64-row descent or update cost about 100 us, a sixth of the time the agent's batch took to build.
 Compiled with numba (``nogil``, no ``fastmath``), the same float64 additions and comparisons run
 in the same order on the same values, so the results are identical bit for bit
-(``tests/test_kernels.py`` checks them against the level-by-level numpy forms) at 2 to 5 us.
+(``tests/test_kernels.py`` checks them against the level-by-level numpy forms), and a 64-row
+call takes 5 to 16 us.
 
 The trees are the heap layout of ``replay.SumTree``: node 1 is the root, node ``i`` has children
 ``2i`` and ``2i + 1``.
