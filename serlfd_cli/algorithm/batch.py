@@ -66,7 +66,7 @@ class BatchBuilder:
             self._discount_k = gamma ** torch.arange(n, device=self.device, dtype=torch.float32)
         return self._discount_k
 
-    def _window_utilities(self, rb, x_win, B: int, n: int):
+    def _window_utilities(self, rb, x_win, nsteps: torch.Tensor, B: int, n: int):
         """u of every state of the windows and of the state after each (None without an SE-Net)."""
         if self.explainer is None:
             return None, None, None
@@ -82,7 +82,6 @@ class BatchBuilder:
         # window step k goes from state k to state k+1 (or to the state after the window at its
         # last valid step)
         rows = torch.arange(B, device=self.device)
-        nsteps = self._t(rb.nsteps).long()
         u_next = torch.cat([u_win[:, 1:], u_last[:, None]], dim=1)
         u_next[rows, nsteps - 1] = u_last
         return u_win, u_next, u_last
@@ -110,7 +109,7 @@ class BatchBuilder:
         p_last = t(self.replay.gather("p2", rb.nlast))
         mask = t(rb.nmask)
         nsteps = t(rb.nsteps).long()
-        u_win, u_next, u_last = self._window_utilities(rb, x_win, B, n)
+        u_win, u_next, u_last = self._window_utilities(rb, x_win, nsteps, B, n)
 
         r_step = r_win + step_cost if step_cost else r_win
         h_s = h_next = log_q = rhat = log_q_mean = None
