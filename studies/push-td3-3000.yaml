@@ -1,25 +1,31 @@
 # Issue 24, item 3: Robot-Push (the ambiguous domain) at the paper's 3,000 episodes, TD3.
 # Written 2026-12-18 before any of its runs. At 1,000 episodes (claim1) neither SE-Net beat
 # TD3fD; the paper's figure runs 3,000 here.
+# 2026-12-22, before any of its runs: an SA-GAN-GCL arm (claim 4, the paper's Eq. 2 as in
+# push-simple-td3) is added, last in the queue and run if time allows. On Robot-Push-Simple it
+# matched TD3fD+SE (claim 4 failed there), where the 8 demonstrations are unambiguous; this arm
+# asks the same on the ambiguous domain. Nothing else in the plan or the rule changed.
 name: push-td3-3000
 claim: 1
 question: >-
   On Robot-Push at the paper's 3,000 episodes, does TD3fD+SE with the r-free logit (and, if time
-  allows, the paper's) beat TD3fD?
+  allows, the paper's) beat TD3fD? And, if time allows, does it beat SA-GAN-GCL there (claim 4)?
 written: "2026-12-18"
 profile: paper          # 3,000 episodes at the paper's settings
 episodes: 3000
 seeds: [777, 92, 450]
 panels: [robot-push/td3]
 paper:
-  robot-push/td3: {rlfd: 0.5, se: 29, se-rfree: 29}
+  robot-push/td3: {rlfd: 0.5, se: 29, se-rfree: 29, gan-gcl: 3}
 arms:
   - {label: rlfd, variant: rlfd, about: "TD3fD"}
   - {label: se-rfree, variant: se-rfree, about: "TD3fD+SE with the r-free logit"}
   - {label: se, variant: se, about: "TD3fD+SE with the paper's logit (if time allows)"}
+  - {label: gan-gcl, variant: gan-gcl, about: "SA-GAN-GCL as the paper's Eq. 2 (if time allows)"}
 comparisons:
   - {a: se-rfree, b: rlfd, claim: 1}
   - {a: se, b: rlfd, claim: 1}
+  - {a: se-rfree, b: gan-gcl, claim: 4}
 rule:
   statistic: final_score
   test: welch
