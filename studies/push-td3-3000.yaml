@@ -5,6 +5,7 @@
 # push-simple-td3) is added, last in the queue and run if time allows. On Robot-Push-Simple it
 # matched TD3fD+SE (claim 4 failed there), where the 8 demonstrations are unambiguous; this arm
 # asks the same on the ambiguous domain. Nothing else in the plan or the rule changed.
+# Its Robot-Push rows replace claim1's (planned at 1,000 episodes, never run): supersedes.
 name: push-td3-3000
 claim: 1
 question: >-
@@ -15,6 +16,7 @@ profile: paper          # 3,000 episodes at the paper's settings
 episodes: 3000
 seeds: [777, 92, 450]
 panels: [robot-push/td3]
+supersedes: [claim1]
 paper:
   robot-push/td3: {rlfd: 0.5, se: 29, se-rfree: 29, gan-gcl: 3}
 arms:

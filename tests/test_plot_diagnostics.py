@@ -243,6 +243,9 @@ def test_baselines_only_no_diagnostics_and_ambiguous_pairs():
     base = synthetic_histories(se_free=("se", "rlfd"))[HISTORY_COLUMNS]
     fig = plot_diagnostics(base)
     assert list(_panels(fig)) == [TITLES["score"], TITLES["rates"]]
+    assert fig._suptitle.get_text().startswith("Training diagnostics:")  # no SE-Net here
+    with_se = plot_diagnostics(synthetic_histories())
+    assert with_se._suptitle.get_text().startswith("SE-Net diagnostics:")
     assert len(_data_lines(_panels(fig)[TITLES["rates"]])) == 2
     # sparse logging (every 5th episode, NaN between) and a NaN-only series are fine
     sparse = synthetic_histories()

@@ -439,3 +439,41 @@ def test_a_success_rule_compares_success_rates_not_scores(tmp_path):
     assert (
         row.diff == pytest.approx(0.55 - 0.1) and row.verdict == "holds"
     )  # scores say the opposite
+
+
+def test_reuse_and_supersedes_name_shipped_studies():
+    studies = list_studies(STUDIES_DIR)
+    names = {s.name for s in studies}
+    for study in studies:
+        assert set(study.reuse) | set(study.supersedes) <= names - {study.name}, study.name
+
+
+def test_a_row_that_a_later_study_settles_moves_below_the_claims_table(tmp_path):
+    """claim1's rows that push-simple-td3 (which reuses its runs) and push-td3-3000 (which
+    supersedes its Robot-Push plan) settle are named as such, and listed apart."""
+    from serlfd_cli.studies.paper import claims_markdown
+    from serlfd_cli.studies.report import superseded_by
+
+    def row(study, domain, a="se-rfree", claim="1", n=3):
+        return dict(
+            claim=claim, domain=domain, agent="td3", arm_a=a, arm_b="rlfd", metric="final_score",
+            study=study, n_a=n, n_b=n, episodes=1000.0, diff=1.0, ci_low=-1.0, ci_high=3.0,
+            p=0.5, verdict="undecided", mean_a=2.0, mean_b=1.0, paper_a=37.0, paper_b=1.0,
+        )  # fmt: skip
+
+    table = pd.DataFrame(
+        [
+            row("claim1", "robot-push-simple"),
+            row("claim1", "robot-push"),
+            row("claim1", "robot-push-simple", a="se-frozen"),  # only claim1 has it
+            row("push-simple-td3", "robot-push-simple", n=6),
+            row("push-td3-3000", "robot-push"),
+            row("bf16-equivalence", "robot-push-simple", claim="precision"),
+        ]
+    )
+    table["superseded_by"] = superseded_by(table, list_studies(STUDIES_DIR))
+    assert table.superseded_by.tolist() == ["push-simple-td3", "push-td3-3000", "", "", "", ""]
+    main = "\n".join(claims_markdown(table))
+    earlier = claims_markdown(table, superseded=True)
+    assert main.count("[`claim1`]") == 1 and len(earlier) == 2 + 2
+    assert "(see [`push-simple-td3`](push-simple-td3/README.md))" in earlier[2]

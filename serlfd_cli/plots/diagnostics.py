@@ -411,6 +411,10 @@ def plot_diagnostics(
             handles, labels, loc="outside lower center", ncols=min(4, len(labels)), **legend_kw
         )
     smooth_txt = f"{smooth}-episode moving average" if smooth > 1 else "no smoothing"
+    if title == "SE-Net diagnostics" and not any(
+        c.startswith("se_") and df[c].notna().any() for c in df.columns
+    ):
+        title = "Training diagnostics"  # no run here has an SE-Net (SA-GAN-GCL, TD3fD alone)
     fig.suptitle(
         f"{title}: {panel_title(domain, agent)} (mean ± std over seeds, {smooth_txt})",
         fontsize=12,

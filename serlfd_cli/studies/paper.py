@@ -32,6 +32,7 @@ QUICK = [("claim1", {"panels": ["robot-push-simple/td3"], "arms": ["rlfd", "se",
 PAPER = [
     "claim1",
     "push-simple-td3",
+    "claim4-baseline-form",
     "push-td3-3000",
     "claim3-sac",
     "claim3-sac-rfree",
@@ -97,10 +98,18 @@ def _num(value: float, fmt: str = "{:.1f}") -> str:
     )
 
 
-def claims_markdown(claims: pd.DataFrame) -> list[str]:
-    """The claims table: one row per claim, panel and comparison."""
+def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]:
+    """The claims table: one row per claim, panel and comparison; ``superseded``: the rows that
+    a later study settles instead (``superseded_by``), else the others."""
     from serlfd_cli.plots.data import domain_title, variant_label
 
+    if "superseded_by" in claims:
+        later = claims.superseded_by.fillna("").astype(str) != ""
+        claims = claims[later if superseded else ~later]
+    elif superseded:
+        claims = claims.iloc[:0]
+    if superseded and not len(claims):
+        return []
     lines = [
         "| claim | panel | a − b | paper (a / b) | ours (a / b) | n | difference [Welch 95% CI] | p | verdict | study |",
         "|---|---|---|--:|--:|--:|--:|--:|---|---|",
@@ -116,9 +125,15 @@ def claims_markdown(claims: pd.DataFrame) -> list[str]:
         lines.append(
             f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {int(r.episodes) if not math.isnan(r.episodes) else '–'} ep. | "
             f"{label_a} − {label_b} | {paper} | {ours} | {r.n_a} v {r.n_b} | {diff} | "
-            f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md) |"
+            f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md)"
+            + (f" (see {_links(r.superseded_by)})" if superseded else "")
+            + " |"
         )
     return lines
+
+
+def _links(names: str) -> str:
+    return ", ".join(f"[`{n}`]({n}/README.md)" for n in names.split(","))
 
 
 def write_readme(results: Path, profile: str, command: str, wall: float) -> Path:
@@ -144,6 +159,20 @@ def write_readme(results: Path, profile: str, command: str, wall: float) -> Path
         "Legend: `se` is the SE-Net with the paper's logit (r inside the discriminator, Eq. 3 and",
         "5); `se-rfree` takes r out of the logit (the r-free logit; see the top-level README).",
         "",
+    ]
+    earlier = claims_markdown(claims, superseded=True) if len(claims) else []
+    if earlier:
+        lines += [
+            "### Rows settled by a later study",
+            "",
+            "The same comparisons in an earlier study with fewer seeds or a shorter budget. The",
+            "study named at the end of a row reuses its runs or replaces its plan, and its row",
+            "above is the verdict.",
+            "",
+            *earlier,
+            "",
+        ]
+    lines += [
         "## Studies",
         "",
     ]

@@ -49,6 +49,7 @@ CLAIM_COLUMNS = [
     "paper_a",
     "paper_b",
     "test",
+    "superseded_by",
 ]
 
 
@@ -475,6 +476,30 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
     return lines
 
 
+def superseded_by(table: pd.DataFrame, studies: list[Study]) -> list[str]:
+    """For each claims row, the study that settles the same comparison in its place ("" if none):
+    one that reuses or supersedes the row's study and has a row of the same claim, panel, arms
+    and statistic."""
+    key = ["claim", "domain", "agent", "arm_a", "arm_b", "metric"]
+    later = {s.name: s for s in studies}
+    rows_of = {
+        name: {tuple(r) for r in group[key].itertuples(index=False)}
+        for name, group in table.groupby("study")
+    }
+    out = []
+    for row in table.itertuples(index=False):
+        mine = tuple(getattr(row, k) for k in key)
+        by = [
+            name
+            for name, study in later.items()
+            if name != row.study
+            and row.study in (*study.reuse, *study.supersedes)
+            and mine in rows_of.get(name, set())
+        ]
+        out.append(",".join(sorted(by)))
+    return out
+
+
 def write_claims(results: Path = Path("results")) -> Path:
     """``results/claims.csv``: every study's claim rows (comparisons with a claim, planned seeds)."""
     frames = []
@@ -494,6 +519,7 @@ def write_claims(results: Path = Path("results")) -> Path:
     table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CLAIM_COLUMNS)
     if len(table):
         table["claim"] = table.claim.map(_claim)
+        table["superseded_by"] = superseded_by(table, list_studies())
         # the paper's claims in order, then claims of ours (precision); a stable sort
         rank = table.claim.map(lambda c: (0, int(c), "") if c.isdigit() else (1, 0, c))
         table = table.iloc[sorted(range(len(table)), key=lambda i: rank.iloc[i])]

@@ -185,6 +185,12 @@ class Study(BaseModel):
         default_factory=list,
         description="Studies whose ledgers' runs (same panel, label, seed and digest) count here.",
     )
+    supersedes: list[str] = Field(
+        default_factory=list,
+        description="Studies whose rows of the same comparisons (claim, panel, arms, statistic) "
+        "this one settles instead, with more seeds or a longer budget; a study that reuses "
+        "another's runs supersedes it too. Their rows move below the claims table.",
+    )
     arms: list[Arm]
     comparisons: list[Comparison] = Field(default_factory=list)
     rule: Rule = Field(default_factory=Rule)
