@@ -8,6 +8,11 @@
 # 2026-12-22, before any run: bf16-equivalence has not run and cannot run on the CPUs this
 # project has had since (AMD EPYC, AVX2: no bfloat16 units, so train.precision=bf16 is refused),
 # so, as planned above, the arms are fp32. Nothing else in the plan or the rule changed.
+# 2026-12-22, still before any run: measured on this AMD EPYC, fp32 SQLfD+SE took 161.5 ms an env
+# step on an idle core (about 260 ms beside two other trainings), so a run of 300 episodes of up
+# to 150 steps would take up to 2 to 3.3 hours. The CNNs now run channels-last: 102.3 ms idle,
+# 168 ms beside two trainings (scripts/bench_pacman_layout.py), so 0.6 to 2.1 hours a run. The
+# budget stays 300 episodes.
 name: claim5-pacman
 claim: 5
 question: >-

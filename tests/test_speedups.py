@@ -337,12 +337,17 @@ def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
 
 
 # --- the SE-Net's utilities of replay rows, remembered within an episode ----------------------------
-@pytest.mark.parametrize("x_shape", [(25,), (9, 36, 100)])
-def test_senet_rows_are_bitwise_the_same_in_any_batch_of_min_rows_or_more(x_shape):
+@pytest.mark.parametrize(
+    "x_shape, layout",
+    [((25,), None), ((9, 36, 100), torch.contiguous_format), ((9, 36, 100), torch.channels_last)],
+)
+def test_senet_rows_are_bitwise_the_same_in_any_batch_of_min_rows_or_more(x_shape, layout):
     from serlfd_cli.explain.utility_cache import MIN_ROWS
 
     g = torch.Generator().manual_seed(0)
     net = SENet(x_shape, 6, SENetConfig(), g)
+    if layout is not None:  # runs put every convolutional network channels-last
+        net.to(memory_format=layout)
     n = 200 if len(x_shape) == 1 else 48
     x = torch.randn(n, *x_shape, generator=g) * 3
     if len(x_shape) == 3:
@@ -413,3 +418,34 @@ def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
             assert (reuse is not None) == remember
         histories.append(rows)
     assert histories[0] == histories[1]
+
+
+def test_a_run_puts_its_convolutional_networks_channels_last_and_leaves_the_robot_alone():
+    """Pacman's CNNs (the Q-network, its target and the SE-Net) go channels-last, where oneDNN's
+    first convolution is fastest (``scripts/bench_pacman_layout.py``), and reorder their frames
+    to match; the robot's MLPs are never touched, so its fp32 bits stay what they were."""
+    from serlfd_cli.algorithm import Trainer
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.variants import get_variant
+
+    def convs(module):
+        return [m for m in module.modules() if isinstance(m, torch.nn.Conv2d)]
+
+    pacman = Trainer(load_recipe(recipe_path("pacman", "sql"), "smoke"), get_variant("se"), 1)
+    nets = [*pacman.agent._nets.values(), pacman.explainer.net]
+    assert all(convs(n) for n in nets)
+    for conv in (c for n in nets for c in convs(n)):
+        assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    frames = torch.zeros(2, *pacman.x_shape, dtype=torch.uint8)
+    seen = []
+    first = convs(pacman.explainer.net)[0]
+    handle = first.register_forward_pre_hook(lambda m, args: seen.append(args[0]))
+    with torch.no_grad():
+        pacman.explainer.net(frames)
+    handle.remove()
+    assert seen[0].is_contiguous(memory_format=torch.channels_last)
+    robot = Trainer(
+        load_recipe(recipe_path("robot-push-simple", "td3"), "smoke"), get_variant("se"), 1
+    )
+    for net in (*robot.agent._nets.values(), robot.explainer.net):
+        assert all(p.is_contiguous() for p in net.parameters())

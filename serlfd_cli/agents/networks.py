@@ -98,6 +98,10 @@ class ImageEncoder(nn.Module):
             self.out_dim = int(self.net(torch.zeros(1, *frame_shape)).shape[1])
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        # channels-last frames where the convolutions are (algorithm.precision puts them there):
+        # reordering the uint8 frames is a one-byte pass, and their float copy keeps the order
+        if self.net[0].weight.is_contiguous(memory_format=torch.channels_last):
+            frames = frames.contiguous(memory_format=torch.channels_last)
         if frames.dtype == torch.uint8:
             x = frames.to(torch.float32).mul_(1.0 / 255.0)  # one pass over the new float copy
         else:

@@ -20,7 +20,8 @@ Which networks, chosen from measurements on this machine (one thread, an Adam up
 A call with fewer rows (a single state when the agent acts, a small batch) stays in fp32
 (``MIN_ROWS_MLP``, ``MIN_ROWS_CONV``), on the CPU; on CUDA every call runs in bf16.
 
-``fp32`` (the default) changes nothing: no hook is installed and every number is bit-identical.
+``fp32`` (the default) installs no hook. Convolutional networks are channels-last under both
+precisions (``apply_precision``): under fp32 that changes Pacman's last bits, never the robot's.
 bf16 is emulated, and slower, on a CPU without bf16 units (AVX512-BF16 or AMX): such a run is
 refused before it trains (``check_bf16``).
 """
@@ -145,8 +146,15 @@ def has_conv(module: nn.Module) -> bool:
 
 
 def apply_precision(precision: str, modules: Iterable[nn.Module], device) -> None:
-    """``in_bf16`` on each of ``modules`` under ``bf16``; nothing under ``fp32``."""
-    if precision == "fp32":
-        return
+    """Every convolutional network of ``modules`` goes channels-last (weights here, frames in
+    its encoder), whatever the precision; ``in_bf16`` on each under ``bf16``.
+
+    Channels-last is oneDNN's fast layout for Pacman's first convolution (8 x 8, stride 4, over
+    9 channels): 2 to 3 times faster than NCHW at 64 to 320 frames on this AVX2 CPU, in fp32 too.
+    Its sums run in another order, so fp32 Pacman numbers differ in the last bits from NCHW's;
+    a network without convolutions (the robot's) is untouched and keeps every bit."""
     for module in modules:
-        in_bf16(module, device)
+        if has_conv(module):
+            module.to(memory_format=torch.channels_last)
+        if precision != "fp32":
+            in_bf16(module, device)

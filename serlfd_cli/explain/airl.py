@@ -60,6 +60,7 @@ from serlfd_cli.explain.senet import (
     SENetConfig,
     conv_output_hw,
     frame_encoder,
+    in_encoder_layout,
     init_from_generator_,
     mlp,
 )
@@ -103,7 +104,7 @@ class StateActionReward(nn.Module):
 
     def _features(self, x: torch.Tensor) -> torch.Tensor:
         if len(self.x_shape) == 3:
-            return self.encoder(x.to(torch.float32) / 255.0)
+            return self.encoder(in_encoder_layout(x, self.encoder).to(torch.float32) / 255.0)
         return x.float()
 
     def forward(

@@ -163,6 +163,16 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def in_encoder_layout(frames: torch.Tensor, encoder: nn.Module) -> torch.Tensor:
+    """``frames`` in the memory order of the encoder's first convolution: channels-last when its
+    weights are (``algorithm.precision`` puts every convolutional network there), else as given.
+    Reordering the uint8 frames is a one-byte pass; the float copy made from them keeps it."""
+    first = next(m for m in encoder.modules() if isinstance(m, nn.Conv2d))
+    if first.weight.is_contiguous(memory_format=torch.channels_last):
+        return frames.contiguous(memory_format=torch.channels_last)
+    return frames
+
+
 def frame_encoder(in_channels: int) -> nn.Sequential:
     """The 32/64/64 CNN, flattened."""
     layers: list[nn.Module] = []
@@ -237,13 +247,16 @@ class SENet(nn.Module):
         batch, twice per env step). uint8 frames are divided in place in their new float copy:
         the same bits as ``x.float() / 255.0``, in one pass and one allocation instead of two (a
         window batch of 256 frames is 33 MB; the second copy cost more than the CNN's first conv).
+        Frames go channels-last first where the encoder is (``in_encoder_layout``).
         """
         if not self.is_frames:
             h = x.float()
-        elif x.dtype == torch.float32:
-            h = self.encoder(x / 255.0)  # never in place: the caller's tensor
         else:
-            h = self.encoder(x.to(torch.float32).div_(255.0))
+            x = in_encoder_layout(x, self.encoder)
+            if x.dtype == torch.float32:
+                h = self.encoder(x / 255.0)  # never in place: the caller's tensor
+            else:
+                h = self.encoder(x.to(torch.float32).div_(255.0))
         last = len(self._linears) - 1
         for i, layer in enumerate(self._linears):
             h = F.linear(h, layer.weight, layer.bias)
