@@ -2,8 +2,7 @@
 
 Two trainers from one recipe and seed, each with its replay grown to ``--rows``; then training
 episodes alternate between them (cut to ``--steps`` env steps, as the bf16 benchmark does), one
-thread. Prints the median time per env step of each and the ratio of the medians of their
-per-round ratios. The NCHW trainer is the same trainer with its convolutional networks put back
+thread. Prints the median time per env step of each and the median of their per-round ratios. The NCHW trainer is the same trainer with its convolutional networks put back
 in torch's default layout, which is what every run did before channels-last.
 
 .venv/bin/python scripts/bench_pacman_layout.py [--rounds 6] [--rows 5000] [--steps 60]
@@ -34,7 +33,8 @@ def trainer(layout: str, rows: int, steps: int, variant: str) -> Trainer:
     recipe = load_recipe(recipe_path("pacman", "sql"), "quick", overrides)
     tr = Trainer(recipe, get_variant(variant), seed=0)
     if layout == "nchw":
-        nets = [*tr.agent._nets.values(), *(m.net for m in (tr.explainer,) if m is not None)]
+        learned = (tr.explainer, tr.discriminator)
+        nets = [*tr.agent._nets.values(), *(m.net for m in learned if m is not None)]
         for net in nets:
             if has_conv(net):
                 net.to(memory_format=torch.contiguous_format)

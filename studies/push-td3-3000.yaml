@@ -2,7 +2,8 @@
 # Written 2026-12-18 before any of its runs. At 1,000 episodes (claim1) neither SE-Net beat
 # TD3fD; the paper's figure runs 3,000 here.
 # 2026-12-22, before any of its runs: an SA-GAN-GCL arm (claim 4, the paper's Eq. 2 as in
-# push-simple-td3) is added, last in the queue and run if time allows. On Robot-Push-Simple it
+# push-simple-td3) is added, run if time allows after the rlfd and se-rfree arms (the queues name
+# those with --arms first: study run alone goes seed by seed, every arm). On Robot-Push-Simple it
 # matched TD3fD+SE (claim 4 failed there), where the 8 demonstrations are unambiguous; this arm
 # asks the same on the ambiguous domain. Nothing else in the plan or the rule changed.
 # Its Robot-Push rows replace claim1's (planned at 1,000 episodes, never run): supersedes.

@@ -243,9 +243,13 @@ def test_baselines_only_no_diagnostics_and_ambiguous_pairs():
     base = synthetic_histories(se_free=("se", "rlfd"))[HISTORY_COLUMNS]
     fig = plot_diagnostics(base)
     assert list(_panels(fig)) == [TITLES["score"], TITLES["rates"]]
-    assert fig._suptitle.get_text().startswith("Training diagnostics:")  # no SE-Net here
+    alone = plot_diagnostics(synthetic_histories(groups=(("rlfd", "rlfd"),)))
+    assert alone._suptitle.get_text().startswith("Training diagnostics:")  # no SE-Net here
     with_se = plot_diagnostics(synthetic_histories())
     assert with_se._suptitle.get_text().startswith("SE-Net diagnostics:")
+    # SA-GAN-GCL logs its discriminator as se_*: still no SE-Net
+    gail = synthetic_histories(groups=(("gan-gcl", "gan-gcl"),), se_free=())
+    assert plot_diagnostics(gail)._suptitle.get_text().startswith("Training diagnostics:")
     assert len(_data_lines(_panels(fig)[TITLES["rates"]])) == 2
     # sparse logging (every 5th episode, NaN between) and a NaN-only series are fine
     sparse = synthetic_histories()

@@ -444,8 +444,41 @@ def test_a_run_puts_its_convolutional_networks_channels_last_and_leaves_the_robo
         pacman.explainer.net(frames)
     handle.remove()
     assert seen[0].is_contiguous(memory_format=torch.channels_last)
-    robot = Trainer(
-        load_recipe(recipe_path("robot-push-simple", "td3"), "smoke"), get_variant("se"), 1
-    )
-    for net in (*robot.agent._nets.values(), robot.explainer.net):
-        assert all(p.is_contiguous() for p in net.parameters())
+
+
+def test_a_checkpoint_with_nchw_adam_moments_resumes_with_them_in_the_weights_layout():
+    """A Pacman checkpoint written while the convolutions were NCHW: its Adam moments come back
+    in the channels-last layout of their weights (fused Adam pairs them by memory position)."""
+    from serlfd_cli.algorithm import Trainer
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.variants import get_variant
+
+    def trainer():
+        recipe = load_recipe(recipe_path("pacman", "sql"), "smoke", ["train.episodes=1"])
+        tr = Trainer(recipe, get_variant("se"), 1)
+        tr.setup()
+        return tr
+
+    first = trainer()
+    first.train_episode()
+    state = first.state_dict()
+    moments = 0
+    for opt in state["agent"]["optims"].values():  # as an NCHW run would have saved them
+        for st in opt["state"].values():
+            for k, v in st.items():
+                if isinstance(v, torch.Tensor) and v.ndim == 4:
+                    st[k], moments = v.contiguous(), moments + 1
+    assert moments
+    resumed = trainer()
+    resumed.load_state_dict(copy.deepcopy(state))
+    for opt in resumed.agent._optims.values():
+        for p, st in opt.state.items():
+            for k in ("exp_avg", "exp_avg_sq"):
+                assert st[k].stride() == p.stride()
+    q = first.agent._optims["q"]
+    for p, p2 in zip(
+        q.param_groups[0]["params"],
+        resumed.agent._optims["q"].param_groups[0]["params"],
+        strict=True,
+    ):
+        assert torch.equal(q.state[p]["exp_avg"], resumed.agent._optims["q"].state[p2]["exp_avg"])

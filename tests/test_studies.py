@@ -469,10 +469,12 @@ def test_a_row_that_a_later_study_settles_moves_below_the_claims_table(tmp_path)
             row("push-simple-td3", "robot-push-simple", n=6),
             row("push-td3-3000", "robot-push"),
             row("bf16-equivalence", "robot-push-simple", claim="precision"),
+            # reuses push-simple-td3's runs but has fewer seeds: settles nothing of it
+            row("claim4-baseline-form", "robot-push-simple", n=3),
         ]
     )
     table["superseded_by"] = superseded_by(table, list_studies(STUDIES_DIR))
-    assert table.superseded_by.tolist() == ["push-simple-td3", "push-td3-3000", "", "", "", ""]
+    assert table.superseded_by.tolist() == ["push-simple-td3", "push-td3-3000", "", "", "", "", ""]
     main = "\n".join(claims_markdown(table))
     earlier = claims_markdown(table, superseded=True)
     assert main.count("[`claim1`]") == 1 and len(earlier) == 2 + 2

@@ -158,3 +158,20 @@ def apply_precision(precision: str, modules: Iterable[nn.Module], device) -> Non
             module.to(memory_format=torch.channels_last)
         if precision != "fp32":
             in_bf16(module, device)
+
+
+def optimizer_state_like_params(optimizers: Iterable[torch.optim.Optimizer]) -> None:
+    """Each optimizer's per-parameter tensors (Adam's moments) in their parameter's memory layout.
+
+    ``Optimizer.load_state_dict`` keeps the strides it was saved with, so a checkpoint written
+    while the convolutions were NCHW holds NCHW moments for what are now channels-last weights;
+    fused Adam pairs a weight and its moments by memory position, and would mix them up."""
+    for opt in optimizers:
+        for param, state in opt.state.items():
+            for key, value in state.items():
+                if (
+                    isinstance(value, torch.Tensor)
+                    and value.shape == param.shape
+                    and value.stride() != param.stride()
+                ):
+                    state[key] = torch.empty_like(param, dtype=value.dtype).copy_(value)

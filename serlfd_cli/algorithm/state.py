@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from serlfd_cli.algorithm.precision import optimizer_state_like_params
+
 
 class TrainerState:
     """``state_dict`` / ``load_state_dict`` of a ``Trainer``."""
@@ -41,3 +43,6 @@ class TrainerState:
             self.discriminator.load_state_dict(state["discriminator"])
         self.buffers.load_state_dict(state["buffers"], state.get("filed", {}))
         self.batches.forget()
+        optimizers = [*self.agent._optims.values()]
+        optimizers += [m.optimizer for m in (self.explainer, self.discriminator) if m is not None]
+        optimizer_state_like_params(optimizers)

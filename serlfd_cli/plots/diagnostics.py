@@ -328,6 +328,16 @@ def _panel_curves(panel: Panel, groups: list[Group], smooth: int) -> list[tuple]
     return curves
 
 
+def _any_outcome_senet(df: pd.DataFrame) -> bool:
+    """Whether a run of ``df`` trains the outcome SE-Net of +SE (by its variant; SA-GAN-GCL logs
+    its discriminator under the same ``se_*`` names)."""
+    from serlfd_cli.variants import VARIANTS
+
+    column = "base_variant" if "base_variant" in df else "variant"
+    names = df[column].dropna().unique()
+    return any(VARIANTS[n].se_mode == "outcome" for n in names if n in VARIANTS)
+
+
 def plot_diagnostics(
     df: pd.DataFrame,
     smooth: int = DEFAULT_SMOOTH,
@@ -411,10 +421,10 @@ def plot_diagnostics(
             handles, labels, loc="outside lower center", ncols=min(4, len(labels)), **legend_kw
         )
     smooth_txt = f"{smooth}-episode moving average" if smooth > 1 else "no smoothing"
-    if title == "SE-Net diagnostics" and not any(
-        c.startswith("se_") and df[c].notna().any() for c in df.columns
-    ):
-        title = "Training diagnostics"  # no run here has an SE-Net (SA-GAN-GCL, TD3fD alone)
+    if title == "SE-Net diagnostics" and not _any_outcome_senet(df):
+        title = (
+            "Training diagnostics"  # TD3fD, SA-GAN-GCL: their se_* metrics are a discriminator's
+        )
     fig.suptitle(
         f"{title}: {panel_title(domain, agent)} (mean ± std over seeds, {smooth_txt})",
         fontsize=12,

@@ -108,8 +108,8 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
         claims = claims[later if superseded else ~later]
     elif superseded:
         claims = claims.iloc[:0]
-    if superseded and not len(claims):
-        return []
+    if not len(claims):
+        return [] if superseded else ["(every row is settled by a later study: see below)"]
     lines = [
         "| claim | panel | a − b | paper (a / b) | ours (a / b) | n | difference [Welch 95% CI] | p | verdict | study |",
         "|---|---|---|--:|--:|--:|--:|--:|---|---|",

@@ -477,25 +477,29 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
 
 
 def superseded_by(table: pd.DataFrame, studies: list[Study]) -> list[str]:
-    """For each claims row, the study that settles the same comparison in its place ("" if none):
-    one that reuses or supersedes the row's study and has a row of the same claim, panel, arms
-    and statistic."""
+    """For each claims row, the studies that settle the same comparison (claim, panel, arms and
+    statistic) in its place, comma-joined ("" if none): one that names the row's study in
+    ``supersedes``, or one that reuses its runs and has at least as many seeds in both arms."""
     key = ["claim", "domain", "agent", "arm_a", "arm_b", "metric"]
     later = {s.name: s for s in studies}
-    rows_of = {
-        name: {tuple(r) for r in group[key].itertuples(index=False)}
+    seeds_of = {  # study -> comparison -> (n_a, n_b)
+        name: {
+            tuple(r[:-2]): tuple(r[-2:])
+            for r in group[[*key, "n_a", "n_b"]].itertuples(index=False)
+        }
         for name, group in table.groupby("study")
     }
     out = []
     for row in table.itertuples(index=False):
         mine = tuple(getattr(row, k) for k in key)
-        by = [
-            name
-            for name, study in later.items()
-            if name != row.study
-            and row.study in (*study.reuse, *study.supersedes)
-            and mine in rows_of.get(name, set())
-        ]
+        by = []
+        for name, study in later.items():
+            theirs = seeds_of.get(name, {}).get(mine)
+            if name == row.study or theirs is None:
+                continue
+            more = theirs[0] >= row.n_a and theirs[1] >= row.n_b
+            if row.study in study.supersedes or (row.study in study.reuse and more):
+                by.append(name)
         out.append(",".join(sorted(by)))
     return out
 
