@@ -111,6 +111,8 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     run_id = None
     while time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
+        if not (killed / "mlflow.db").exists():  # a bare MlflowClient would create it, racing
+            continue
         try:
             runs = MlflowClient(uri).search_runs(
                 [e.experiment_id for e in MlflowClient(uri).search_experiments()]

@@ -917,7 +917,10 @@ def test_second_ctrl_c_exits_at_once(tmp_path):
     proc, err = launch(grid_args(results, "process", 400), ENV)
     family: set[int] = set()
     try:
-        wait_for(training(lambda: MlflowClient(uri), 2, 1), 600, "both cells training", proc)
+        # a bare MlflowClient would create the store itself, racing the grid's own creation
+        db = results / "mlflow.db"
+        client_of = lambda: MlflowClient(uri) if db.exists() else None  # noqa: E731
+        wait_for(training(client_of, 2, 1), 600, "both cells training", proc)
         family = descendants(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
         wait_for(lambda: err.first("stopping the grid"), 30, "the first message", proc, every=0.05)
