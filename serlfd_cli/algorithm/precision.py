@@ -150,7 +150,7 @@ def apply_precision(precision: str, modules: Iterable[nn.Module], device) -> Non
     its encoder), whatever the precision; ``in_bf16`` on each under ``bf16``.
 
     Channels-last is oneDNN's fast layout for Pacman's first convolution (8 x 8, stride 4, over
-    9 channels): 2 to 3 times faster than NCHW at 64 to 320 frames on this AVX2 CPU, in fp32 too.
+    9 channels): 2 to 3 times faster than NCHW at 64 to 320 frames, in fp32 too (an AMD EPYC, AVX2).
     Its sums run in another order, so fp32 Pacman numbers differ in the last bits from NCHW's;
     a network without convolutions (the robot's) is untouched and keeps every bit."""
     for module in modules:
