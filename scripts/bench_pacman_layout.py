@@ -2,8 +2,9 @@
 
 Two trainers from one recipe and seed, each with its replay grown to ``--rows``; then training
 episodes alternate between them (cut to ``--steps`` env steps, as the bf16 benchmark does), one
-thread. Prints the median time per env step of each and the median of their per-round ratios. The NCHW trainer is the same trainer with its convolutional networks put back
-in torch's default layout, which is what every run did before channels-last.
+thread. Prints the median time per env step of each and the median of their per-round ratios.
+The NCHW trainer is the same trainer with its convolutional networks put back in torch's
+default layout, which is what every run did before channels-last.
 
 .venv/bin/python scripts/bench_pacman_layout.py [--rounds 6] [--rows 5000] [--steps 60]
 """
@@ -12,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 
 from serlfd_cli.algorithm import Trainer
 from serlfd_cli.algorithm.precision import has_conv
+from serlfd_cli.bench.precision import time_episode
 from serlfd_cli.grid.estimate import grow_replay
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.variants import get_variant
@@ -43,12 +44,6 @@ def trainer(layout: str, rows: int, steps: int, variant: str) -> Trainer:
     return tr
 
 
-def seconds_per_step(tr: Trainer) -> float:
-    steps0, t0 = tr.env_steps, time.perf_counter()
-    tr.train_episode()
-    return (time.perf_counter() - t0) / max(1, tr.env_steps - steps0)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=6)
@@ -60,11 +55,11 @@ def main() -> None:
     torch.set_flush_denormal(True)
     trainers = {lay: trainer(lay, args.rows, args.steps, args.variant) for lay in ("cl", "nchw")}
     for tr in trainers.values():  # one untimed episode each: caches and allocators warm
-        seconds_per_step(tr)
+        time_episode(tr)
     times: dict[str, list[float]] = {lay: [] for lay in trainers}
     for _ in range(args.rounds):
         for lay, tr in trainers.items():
-            times[lay].append(seconds_per_step(tr))
+            times[lay].append(time_episode(tr))
     ratio = statistics.median(n / c for n, c in zip(times["nchw"], times["cl"], strict=True))
     med = {lay: 1e3 * statistics.median(t) for lay, t in times.items()}
     print(

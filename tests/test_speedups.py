@@ -420,10 +420,10 @@ def test_remembered_utilities_leave_every_metric_of_a_run_unchanged(
     assert histories[0] == histories[1]
 
 
-def test_a_run_puts_its_convolutional_networks_channels_last_and_leaves_the_robot_alone():
+def test_a_run_puts_its_convolutional_networks_channels_last():
     """Pacman's CNNs (the Q-network, its target and the SE-Net) go channels-last, where oneDNN's
     first convolution is fastest (``scripts/bench_pacman_layout.py``), and reorder their frames
-    to match; the robot's MLPs are never touched, so its fp32 bits stay what they were."""
+    to match. (The robot has no convolution: its pinned histories above guard its bits.)"""
     from serlfd_cli.algorithm import Trainer
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.variants import get_variant

@@ -163,12 +163,11 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def in_encoder_layout(frames: torch.Tensor, encoder: nn.Module) -> torch.Tensor:
-    """``frames`` in the memory order of the encoder's first convolution: channels-last when its
-    weights are (``algorithm.precision`` puts every convolutional network there), else as given.
-    Reordering the uint8 frames is a one-byte pass; the float copy made from them keeps it."""
-    first = next(m for m in encoder.modules() if isinstance(m, nn.Conv2d))
-    if first.weight.is_contiguous(memory_format=torch.channels_last):
+def in_encoder_layout(frames: torch.Tensor, encoder: nn.Sequential) -> torch.Tensor:
+    """``frames`` in the memory order of a ``frame_encoder``'s first convolution: channels-last
+    when its weights are (``algorithm.precision`` puts every convolutional network there), else
+    as given. Reordering the uint8 frames is a one-byte pass; their float copy keeps the order."""
+    if encoder[0].weight.is_contiguous(memory_format=torch.channels_last):
         return frames.contiguous(memory_format=torch.channels_last)
     return frames
 
