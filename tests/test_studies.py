@@ -5,6 +5,7 @@ profile."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -479,3 +480,29 @@ def test_a_row_that_a_later_study_settles_moves_below_the_claims_table(tmp_path)
     earlier = claims_markdown(table, superseded=True)
     assert main.count("[`claim1`]") == 1 and len(earlier) == 2 + 2
     assert "(see [`push-simple-td3`](push-simple-td3/README.md))" in earlier[2]
+
+
+def test_a_panel_with_no_runs_yet_shows_its_planned_budget():
+    """Until both arms have runs, a claims row names the study's planned episodes (here the
+    shipped push-td3-3000's 3,000) rather than a dash; with runs, the episode they were read at."""
+    from serlfd_cli.studies.paper import claims_markdown
+    from serlfd_cli.studies.schema import Cell
+
+    study = next(s for s in list_studies(STUDIES_DIR) if s.name == "push-td3-3000")
+    planned = study.recipe(Cell("robot-push/td3", "se-rfree", 0)).train.episodes
+    assert planned == 3000
+
+    def row(episodes, budget):
+        return dict(
+            claim="1", domain="robot-push", agent="td3", arm_a="se-rfree", arm_b="rlfd",
+            metric="final_score", study="push-td3-3000", n_a=0, n_b=0, episodes=episodes,
+            budget=budget, diff=math.nan, ci_low=math.nan, ci_high=math.nan, p=math.nan,
+            verdict="undecided", mean_a=math.nan, mean_b=math.nan, paper_a=29.0, paper_b=0.5,
+        )  # fmt: skip
+
+    lines = claims_markdown(pd.DataFrame([row(math.nan, planned), row(2990.0, planned)]))
+    assert "Robot-Push TD3, 3000 ep. planned |" in lines[2]
+    assert "Robot-Push TD3, 2990 ep. |" in lines[3]
+    # a claims.csv written before the budget column still reads
+    old = pd.DataFrame([row(math.nan, planned)]).drop(columns="budget")
+    assert "Robot-Push TD3, – ep. |" in claims_markdown(old)[2]

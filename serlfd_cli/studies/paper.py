@@ -123,13 +123,21 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
         )
         what = "" if r.metric == "final_score" else f" ({r.metric.replace('_', ' ')})"
         lines.append(
-            f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {int(r.episodes) if not math.isnan(r.episodes) else '–'} ep. | "
+            f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {_budget(r)} | "
             f"{label_a} − {label_b} | {paper} | {ours} | {r.n_a} v {r.n_b} | {diff} | "
             f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md)"
             + (f" (see {_links(r.superseded_by)})" if superseded else "")
             + " |"
         )
     return lines
+
+
+def _budget(row) -> str:
+    """The episode the comparison is read at, or the study's planned budget while it has no runs."""
+    if not math.isnan(row.episodes):
+        return f"{int(row.episodes)} ep."
+    planned = getattr(row, "budget", math.nan)
+    return "– ep." if math.isnan(planned) else f"{int(planned)} ep. planned"
 
 
 def _links(names: str) -> str:

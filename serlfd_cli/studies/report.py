@@ -25,7 +25,7 @@ import pandas as pd
 
 from serlfd_cli.studies import stats
 from serlfd_cli.studies.run import ledger_for
-from serlfd_cli.studies.schema import Study, list_studies
+from serlfd_cli.studies.schema import Cell, Study, list_studies
 
 CLAIM_COLUMNS = [
     "claim",
@@ -50,6 +50,7 @@ CLAIM_COLUMNS = [
     "paper_b",
     "test",
     "superseded_by",
+    "budget",  # the study's planned train.episodes: the panel's label while "episodes" is empty
 ]
 
 
@@ -147,6 +148,7 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
             here = df[(df.domain == domain) & (df.agent == agent)]
             seeds_a = study.arm_seeds(study.arm(comparison.a), panel)
             common = [s for s in seeds_a if s in study.arm_seeds(study.arm(comparison.b), panel)]
+            budget = study.recipe(Cell(panel, comparison.a, 0)).train.episodes
             for which, only in seed_sets:
                 only = common if only is None else only
                 for metric, margin in checks:
@@ -179,6 +181,7 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
                             "n_a": result.n_a,
                             "n_b": result.n_b,
                             "episodes": min(ep_a, ep_b) if a and b else None,
+                            "budget": budget,
                             "mean_a": float(np.mean(list(a.values()))) if a else math.nan,
                             "mean_b": float(np.mean(list(b.values()))) if b else math.nan,
                             "diff": result.diff,
