@@ -506,3 +506,23 @@ def test_a_panel_with_no_runs_yet_shows_its_planned_budget():
     # a claims.csv written before the budget column still reads
     old = pd.DataFrame([row(math.nan, planned)]).drop(columns="budget")
     assert "Robot-Push TD3, – ep. |" in claims_markdown(old)[2]
+
+
+def test_a_fresh_store_with_a_weaker_seed_keeps_the_committed_explanation_figure():
+    """The explanation figure is the best run's: a store that lacks it keeps the committed
+    figure, and only an arm with no figure falls back to the best run the store has."""
+    from serlfd_cli.studies.report import run_to_explain
+
+    best_first = ["seed92", "seed777", "seed450"]
+    store = {"seed450": [999, 1000]}  # a later checkout ran seed 450 alone
+    assert run_to_explain(best_first, lambda e: store.get(e, []), committed=True) is None
+    assert run_to_explain(best_first, lambda e: store.get(e, []), committed=False) == (
+        "seed450",
+        [999, 1000],
+    )
+    store["seed92"] = [1000]
+    assert run_to_explain(best_first, lambda e: store.get(e, []), committed=True) == (
+        "seed92",
+        [1000],
+    )
+    assert run_to_explain([], lambda e: [], committed=False) is None

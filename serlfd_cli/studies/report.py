@@ -371,9 +371,9 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
 
 def explanation_figures(study: Study, results: Path) -> list[str]:
     """``explain_<domain>_<arm>_swapped``: for each panel and arm with an SE-Net, the best ledger
-    run whose recording the MLflow store still has, its closing greedy episode in the colour
-    layout the demonstrations never show. Without a store (a fresh checkout) the committed
-    figures stay as they are."""
+    run's closing greedy episode in the colour layout the demonstrations never show (see
+    ``run_to_explain``). Without a store (a fresh checkout) the committed figures stay as they
+    are."""
     from serlfd_cli.plots.cli import explain_command, recorded_episodes
     from serlfd_cli.tracking.lookup import store_missing
     from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri
@@ -390,24 +390,44 @@ def explanation_figures(study: Study, results: Path) -> list[str]:
             if arm.variant == "rlfd" or panel not in study.arm_panels(arm):
                 continue
             runs = [e for c, e in entries.items() if c.panel == panel and c.arm == arm.label]
-            for entry in sorted(runs, key=lambda e: -_final(ledger_for(study, results), e)):
+            best_first = sorted(runs, key=lambda e: -_final(ledger_for(study, results), e))
+            stem_ = Path(results) / study.name / f"explain_{domain}_{arm.label}_swapped"
+
+            def recorded(entry):
                 try:
-                    episodes = recorded_episodes(client, entry.run_id, swapped=True)
+                    return recorded_episodes(client, entry.run_id, swapped=True)
                 except Exception:  # noqa: BLE001 - a run the store no longer has
-                    episodes = []
-                if episodes:
-                    stem_ = Path(results) / study.name / f"explain_{domain}_{arm.label}_swapped"
-                    explain_command(
-                        run=entry.run_id,
-                        episode=episodes[-1],
-                        swapped=True,
-                        results=results,
-                        out=stem_,
-                        log_to_mlflow=False,
-                    )
-                    drawn.append(stem_.name)
-                    break
+                    return []
+
+            picked = run_to_explain(best_first, recorded, stem_.with_suffix(".png").is_file())
+            if picked is not None:
+                entry, episodes = picked
+                explain_command(
+                    run=entry.run_id,
+                    episode=episodes[-1],
+                    swapped=True,
+                    results=results,
+                    out=stem_,
+                    log_to_mlflow=False,
+                )
+                drawn.append(stem_.name)
     return drawn
+
+
+def run_to_explain(best_first, recorded, committed: bool):
+    """(run, its recorded episodes) to draw, or None to keep what is there.
+
+    The best run (first of ``best_first``) when the store has its recording. When it does not
+    (a later checkout keeps the ledger, not the store), a committed figure stays as it is, so
+    that a fresh store holding only a weaker seed does not replace the best run's figure. Only
+    an arm with no figure yet falls back to the best run the store still has."""
+    for entry in best_first:
+        episodes = recorded(entry)
+        if episodes:
+            return entry, episodes
+        if committed:
+            return None
+    return None
 
 
 def _final(ledger, entry) -> float:
