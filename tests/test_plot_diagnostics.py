@@ -208,6 +208,24 @@ def test_discriminator_panels_show_a_blow_up_on_symmetric_log_axes():
     save_figure(fig, PREVIEW / "discriminator_test")
 
 
+def test_a_symmetric_log_panel_within_a_decade_is_drawn_linear_with_its_ticks():
+    """TD3's log q is one constant and its logits stay within 1 to 7: on a symmetric log axis
+    such a panel had no tick in view, so it is drawn on a linear axis instead."""
+    df = synthetic_histories(groups=(("se", "se"),), se_free=())
+    df["se_log_q_min"] = df["se_log_q_max"] = -2.30259
+    df["se_logit_success"] = 4.0 + np.sin(df["episode"].to_numpy(dtype=float))
+    df["se_logit_failure"] = 1.5
+    fig = plot_diagnostics(df, smooth=1, panels=DISCRIMINATOR_PANELS, title="Discriminator")
+    panels = _panels(fig)
+    titles = {p.key: p.title for p in DISCRIMINATOR_PANELS}
+    for key in ("train_logits", "log_q"):
+        ax = panels[titles[key]]
+        low, high = ax.get_ylim()
+        in_view = [t for t in ax.get_yticks() if low <= t <= high]
+        assert ax.get_yscale() == "linear" and len(in_view) >= 2, key
+        assert "symmetric log" not in ax.get_ylabel()
+
+
 def test_labels_share_a_variant_smoothing_short_seed_and_log_axis():
     # two labels of the se variant: the second gets a tab10 colour; one seed stops at 30
     df = synthetic_histories(groups=(("se", "se"), ("se-frozen", "se")), se_free=(), short=30)

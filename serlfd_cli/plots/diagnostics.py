@@ -493,6 +493,11 @@ def _draw_panel(ax, panel: Panel, curves: list[tuple], seeds: dict) -> None:
     elif panel.symlog_y:
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylabel(panel.ylabel)
+        low, high = ax.get_ylim()
+        ticks = ax.yaxis.get_major_locator().tick_values(low, high)
+        if sum(low <= t <= high for t in ticks) < 2:  # within a decade (TD3's constant log q)
+            ax.set_yscale("linear")  # a symmetric log axis would show no tick at all
+            ax.set_ylabel(panel.ylabel.replace(" (symmetric log scale)", ""))
     else:
         ax.set_ylabel(panel.ylabel.replace(" (log scale)", ""))
     if panel.unit_range:
