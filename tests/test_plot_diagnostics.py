@@ -210,7 +210,8 @@ def test_discriminator_panels_show_a_blow_up_on_symmetric_log_axes():
 
 def test_a_symmetric_log_panel_within_a_decade_is_drawn_linear_with_its_ticks():
     """TD3's log q is one constant and its logits stay within 1 to 7: on a symmetric log axis
-    such a panel had no tick in view, so it is drawn on a linear axis instead."""
+    such a panel had no tick in view, so a panel whose values stay below SYMLOG_FROM in size is
+    drawn on a linear axis (the blow-up test keeps the symmetric log axis)."""
     df = synthetic_histories(groups=(("se", "se"),), se_free=())
     df["se_log_q_min"] = df["se_log_q_max"] = -2.30259
     df["se_logit_success"] = 4.0 + np.sin(df["episode"].to_numpy(dtype=float))

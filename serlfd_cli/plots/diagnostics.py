@@ -184,6 +184,8 @@ PANELS: tuple[Panel, ...] = (
 # The discriminator's training-batch guards (issue 16): what a blown-up discriminator looks like
 # (loss far above chance, logits in the thousands, log q of stored actions running away).
 _PANEL = {p.key: p for p in PANELS}
+# a symmetric-log panel whose values all stay below this in size is drawn on a linear axis
+SYMLOG_FROM = 20.0
 DISCRIMINATOR_PANELS: tuple[Panel, ...] = (
     _PANEL["score"],
     Panel(
@@ -493,10 +495,8 @@ def _draw_panel(ax, panel: Panel, curves: list[tuple], seeds: dict) -> None:
     elif panel.symlog_y:
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylabel(panel.ylabel)
-        low, high = ax.get_ylim()
-        ticks = ax.yaxis.get_major_locator().tick_values(low, high)
-        if sum(low <= t <= high for t in ticks) < 2:  # within a decade (TD3's constant log q)
-            ax.set_yscale("linear")  # a symmetric log axis would show no tick at all
+        if max(abs(v) for v in ax.get_ylim()) < SYMLOG_FROM:  # TD3's constant log q, say
+            ax.set_yscale("linear")  # a symmetric log axis would show one tick, or none
             ax.set_ylabel(panel.ylabel.replace(" (symmetric log scale)", ""))
     else:
         ax.set_ylabel(panel.ylabel.replace(" (log scale)", ""))
