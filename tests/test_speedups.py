@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import io
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -275,7 +276,7 @@ PINNED_HISTORIES = {
 }
 
 
-# The same seeds where torch's CPU kernels are AVX2 (an AMD EPYC without AVX-512), recorded on
+# The same seeds where torch's GEMMs are AVX2 (an AMD EPYC without AVX-512; see gemm_kind), recorded on
 # 2026-12-22 from commit 2a76e24, before that day's changes. Its float rounding differs from the
 # recording machine's in the last bits, and the robot's contacts amplify that by episode 3 (the
 # Push-Simple +SE score: 1.3627 here, 1.3589 there), beyond what the tolerance admits.
@@ -306,9 +307,23 @@ PINNED_BY_CPU = {
 }
 
 
+def gemm_kind() -> str:
+    """The kind of float rounding of torch's GEMMs here: its CPU capability, except on an AMD CPU,
+    where oneMKL runs its AVX2 kernels whatever the capability. Measured 2026-12-24 on an AMD
+    EPYC with AVX-512 (torch reports "AVX512"): every robot run equals the AVX2 table's to the
+    last bit (the Push-Simple +SE score is 1.3626858233786372, not the recording machine's
+    1.3589); Pacman's convolutions, which oneDNN does run in AVX-512 there, move its critic loss
+    in the seventh digit, inside the tolerance."""
+    try:
+        amd = "AuthenticAMD" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        amd = False
+    return "AVX2" if amd else torch.backends.cpu.get_cpu_capability()
+
+
 def pinned_histories() -> dict:
-    """The pinned histories of this CPU's kind of torch kernels (the recording machine's else)."""
-    return PINNED_BY_CPU.get(torch.backends.cpu.get_cpu_capability(), PINNED_HISTORIES)
+    """The pinned histories of this CPU's kind of GEMMs (the recording machine's else)."""
+    return PINNED_BY_CPU.get(gemm_kind(), PINNED_HISTORIES)
 
 
 def test_every_cpu_kind_pins_the_same_runs():
