@@ -245,7 +245,10 @@ def server(_module_server):
 
 @pytest.fixture(autouse=True)
 def _one_thread():
+    # what the CLI sets for its run (grid/runner.py), so that an in-process reference computes the
+    # CLI's bits: without flushing, a smoke run's critic loss first differs at episode 333
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
     yield
     torch.set_flush_denormal(False)
 
