@@ -19,8 +19,11 @@ from serlfd_cli.tracking.mlflow import MlflowTracker
 from serlfd_cli.tracking.rerun import read_recording
 from serlfd_cli.variants import get_variant
 
+# Long enough that the kill lands mid-run on a fast CPU too (14 episodes ran out before the first
+# poll saw 5 on an AVX-512 EPYC): a smoke episode takes 0.05 to 0.2 s.
+EPISODES = 60
 LONG = [
-    "train.episodes=14",
+    f"train.episodes={EPISODES}",
     "tracking.checkpoint_every=2",
     "tracking.log_every=1",
     "tracking.rerun_every=0",
@@ -110,7 +113,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     deadline = time.time() + 240
     run_id = None
     while time.time() < deadline and proc.poll() is None:
-        time.sleep(0.5)
+        time.sleep(0.1)
         if not (killed / "mlflow.db").exists():  # a bare MlflowClient would create it, racing
             continue
         try:
@@ -127,7 +130,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     assert run_id is not None, proc.stderr.read().decode()[-2000:]
     client = MlflowClient(uri)
     before = history(client, run_id)
-    assert 5 <= len(before) < 14, "the kill must land mid-run"
+    assert 5 <= len(before) < EPISODES, "the kill must land mid-run"
 
     resumed = subprocess.run(
         serlfd_command + ["train", "--resume", run_id, "--results", str(killed), "--threads", "1"],
@@ -138,7 +141,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     )
     assert resumed.returncode == 0, resumed.stderr
     after = history(client, run_id)
-    assert [s for s, _ in after] == list(range(1, 15)), "no gaps, no duplicate steps"
+    assert [s for s, _ in after] == list(range(1, EPISODES + 1)), "no gaps, no duplicate steps"
     assert after[: len(before)] == before
     assert client.get_run(run_id).info.status == "FINISHED"
 
@@ -158,6 +161,59 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
     )
     for key in ("score", "critic_loss", "se_loss"):
         assert history(client, run_id, key) == history(ref_client, ref_run.info.run_id, key), key
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="a known defect: pybullet keeps collision state that saveState/restoreState does not "
+    "(a resumed run's env is fresh), and at rare steps it changes the physics in the 7th digit",
+)
+def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history():
+    """A resume rebuilds the env from scratch; an uninterrupted run's env has every earlier episode
+    behind it. ``restoreState`` plus the far-away move of ``PyBulletSim.restore_state`` makes
+    almost every episode independent of that history, but not all: with seed 21 at the smoke
+    profile, episode 249's first step moves the ring 2.6e-5 differently (measured 2026-12-24 with
+    the resume after episode 10, 45 or 109; seeds 22 and 23 were equal to episode 400). Everything
+    the checkpoint holds is equal there (the networks' weights after episode 249 are too). When
+    this passes, the defect is fixed: drop the mark."""
+    import io
+
+    import torch
+
+    from serlfd_cli.algorithm.loop import Trainer
+    from serlfd_cli.grid.checkpoints import plain_state
+    from serlfd_cli.variants import for_variant
+
+    torch.set_flush_denormal(True)  # as the CLI runs (grid/runner.py)
+    variant = get_variant("se")
+    recipe = for_variant(
+        load_recipe(
+            recipe_path("robot-push-simple", "td3"),
+            profile="smoke",
+            overrides=["train.episodes=249", "tracking.rerun_every=0"],
+        ),
+        variant,
+        None,
+    )
+    try:
+        uninterrupted = Trainer(recipe, variant, 21)
+        uninterrupted.setup()
+        while uninterrupted.episode < 240:
+            uninterrupted.train_episode()
+        checkpoint = io.BytesIO()
+        torch.save(plain_state(uninterrupted.state_dict()), checkpoint)
+        checkpoint.seek(0)
+        resumed = Trainer(recipe, variant, 21)
+        resumed.load_state_dict(torch.load(checkpoint, weights_only=True))
+        scores = [
+            (uninterrupted.train_episode()[0]["score"], resumed.train_episode()[0]["score"])
+            for _ in range(9)
+        ]
+    finally:
+        torch.set_flush_denormal(False)
+    assert [a for a, _ in scores] == [b for _, b in scores]
 
 
 def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):

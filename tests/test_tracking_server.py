@@ -46,6 +46,11 @@ for _name in ("MLFLOW_HTTP_REQUEST_TIMEOUT", "MLFLOW_HTTP_REQUEST_MAX_RETRIES"):
     ENV.pop(_name, None)  # the defaults serlfd sets are what is tested
 
 
+# Smoke seeds of robot-push-simple TD3fD+SE whose resumed runs were measured equal to uninterrupted
+# ones for 600 episodes (resumed after episode 10; seed 22 also after 60 and 150, to 450).
+SAME_ON_RESUME = (22, 23, 25)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -383,20 +388,23 @@ def episode_seconds(client: MlflowClient, run_id: str) -> float:
     return max(0.01, (t1 - t0) / 1000 / max(1, s1 - s0))
 
 
-def launch_outlasting(server: Server, results: Path, outlast_s: float, seed: int, first: int):
+def launch_outlasting(
+    server: Server, results: Path, outlast_s: float, seeds: tuple[int, ...], first: int
+):
     """A training run that is still going ``outlast_s`` seconds after its ``first``-th episode is
     in the store, on a slow machine or a fast one: the number of episodes comes from the
     measured pace (a first, short run measures it when it is not known yet, and is killed once
-    it has). Returns (process, stderr reader, episodes, the run once ``first`` episodes are in)."""
+    it has). Each try takes the next of ``seeds`` (one run per seed in the store). Returns
+    (process, stderr reader, episodes, the run once ``first`` episodes are in)."""
     server.spare.ready()  # the restart to come is then immediate, however slow the machine
     env = {**ENV, "MLFLOW_TRACKING_URI": server.uri}
-    for attempt in range(3):
+    for seed in seeds:
         if _PACE:
             episodes = int(outlast_s * 1.5 / _PACE[-1]) + first + 4
         else:
             episodes = first + 8
-        proc, err = launch(train_args(results, episodes, seed=seed + attempt), env)
-        run = wait_for(logged(server, first, seed + attempt), 900, f"{first} episodes", proc)
+        proc, err = launch(train_args(results, episodes, seed=seed), env)
+        run = wait_for(logged(server, first, seed), 900, f"{first} episodes", proc)
         pace = episode_seconds(server.client(), run.info.run_id)
         _PACE.append(pace)
         if (episodes - first) * pace >= outlast_s * 1.2:
@@ -411,6 +419,14 @@ def checkpoint_episode(run_dir: Path) -> int:
 
     state, _ = load_checkpoint(run_dir)
     return int(state["episode"])
+
+
+def run_logs(results: Path) -> str:
+    """The tails of a grid's run logs (each worker's output, tracebacks included), for a message."""
+    return "".join(
+        f"\n--- {log.name}\n" + log.read_text(errors="replace")[-3000:]
+        for log in sorted(results.rglob("*.log"))
+    )
 
 
 def report(what: str, **numbers) -> None:
@@ -480,7 +496,7 @@ def test_server_killed_mid_run_and_restarted_30s_later(tmp_path, server):
     results = tmp_path / "results"
     # Long enough for the outage (30 s), the writer's next try after the restart (it tries at
     # 2, 6, 14, 29 and 44 s of an outage) and a few more episodes.
-    proc, err, episodes, run = launch_outlasting(server, results, 60, seed=5, first=3)
+    proc, err, episodes, run = launch_outlasting(server, results, 60, seeds=(5, 6, 7), first=3)
     try:
         run_dir = Path(run.data.tags[RUN_DIR_TAG])
         at_kill = checkpoint_episode(run_dir)
@@ -597,8 +613,13 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
     from serlfd_cli.variants import get_variant
 
     results = tmp_path / "results"
-    # outlasting: time to see 3 episodes go to the spool before the kill
-    proc, err, episodes, run = launch_outlasting(server, results, 20, seed=21, first=2)
+    # outlasting: time to see 3 episodes go to the spool before the kill. The seeds are ones whose
+    # smoke runs resume exactly for 600 episodes: with others a resumed run can leave the
+    # uninterrupted one at an episode whose physics depend on the env's earlier episodes, which
+    # a resume's fresh env lacks (seed 21 at episode 249, seed 24 at 11: see
+    # test_resume.py::test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history).
+    # What this test is about, the spool and the kill, is the same with any seed.
+    proc, err, episodes, run = launch_outlasting(server, results, 20, seeds=SAME_ON_RESUME, first=2)
     seed = int(run.data.tags[SEED_TAG])
     try:
         run_id, run_dir = run.info.run_id, Path(run.data.tags[RUN_DIR_TAG])
@@ -888,7 +909,7 @@ def test_interrupt_stops_the_grid_cleanly(tmp_path, executor, how):
     runs = seed_runs(client)
     assert len(runs) == 2
     for run in runs:
-        assert run.info.status == "KILLED", run.info.status
+        assert run.info.status == "KILLED", run.info.status + run_logs(results)
         state, _ = load_checkpoint(Path(run.data.tags[RUN_DIR_TAG]))
         assert state["episode"] >= 2, "each worker left its last checkpoint"
         assert state["episode"] < 400

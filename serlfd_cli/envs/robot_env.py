@@ -7,8 +7,10 @@ its own episodes: ``terminated`` on success or failure (``off_table``), ``trunca
 ``max_episode_steps`` (``failure="timeout"``).
 
 Determinism: the world is built once and snapshotted (``saveState``); every reset restores that
-snapshot, so ``reset(seed=s)`` followed by the same actions gives bit-identical observations whatever
-ran before.
+snapshot, so a run is the same whenever its seed is, and ``reset(seed=s)`` followed by the same
+actions gives the same observations after most earlier episodes, but not after all: pybullet keeps
+contact state that ``restoreState`` does not put back (the robot's contact manifolds), so a fresh
+env (a resumed run's) can differ from a used one in the 7th digit (see ``tests/test_resume.py``).
 
 Keyboard: ``ROBOT_KEYMAP`` maps each key to the unit action one key press sends (one env step).
 ``gui=True`` or ``render_mode="human"`` opens the pybullet GUI (keyboard collection only), its camera

@@ -71,19 +71,26 @@ def stop_file(progress_path: str | None) -> Path | None:
 
 def ray_task(job_fn, job, stop: Path | None):
     """A Ray task's side of a grid stop: the first interrupt while the job trains (``stop``
-    appearing, or Ray's own cancel) stops it at its last checkpoint; later ones are ignored so
-    that its clean-up is not cut short. (``ray.cancel`` alone is not enough: a task here trained
-    on for 20 s after it, until the force-cancel killed it mid-run.)"""
+    appearing, Ray's own cancel, or a SIGTERM) stops it at its last checkpoint; later ones are
+    ignored so that its clean-up is not cut short. (``ray.cancel`` alone is not enough: a task
+    here trained on for 20 s after it, until the force-cancel killed it mid-run.) The worker is
+    marked stopping as a pool worker is, so that a stop surfacing as another library's error
+    still ends the run KILLED, and Ray's SIGTERM handler (``SystemExit``, which would end it
+    FAILED) waits until the task is over."""
     if stop is not None and stop.exists():
         return job_fn(job, stopped_before=True)
     taken: list[int] = []
 
     def on_interrupt(signum, frame):
-        if worker.active and not taken:
-            taken.append(signum)
-            raise KeyboardInterrupt
+        if worker.active:
+            if not taken:
+                taken.append(signum)
+                worker.stopping = True
+                raise KeyboardInterrupt
+        elif signum == signal.SIGTERM and callable(previous[signum]):
+            previous[signum](signum, frame)  # no run to end: Ray's own exit
 
-    previous = signal.signal(signal.SIGINT, on_interrupt)
+    previous = {sig: signal.signal(sig, on_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     finished = threading.Event()
 
     def watch() -> None:
@@ -97,7 +104,9 @@ def ray_task(job_fn, job, stop: Path | None):
         return job_fn(job)
     finally:
         finished.set()
-        signal.signal(signal.SIGINT, previous)  # Ray reuses its workers
+        for sig, handler in previous.items():  # Ray reuses its workers
+            signal.signal(sig, handler)
+        worker.stopping = False
 
 
 @contextlib.contextmanager
