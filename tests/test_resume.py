@@ -167,17 +167,20 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="a known defect: pybullet keeps collision state that saveState/restoreState does not "
-    "(a resumed run's env is fresh), and at rare steps it changes the physics in the 7th digit",
+    reason="a known defect: pybullet keeps contact state that restoreState does not put back "
+    "(a resumed run's env is fresh), and after some histories it changes the physics in the 7th digit",
 )
 def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history():
     """A resume rebuilds the env from scratch; an uninterrupted run's env has every earlier episode
-    behind it. ``restoreState`` plus the far-away move of ``PyBulletSim.restore_state`` makes
-    almost every episode independent of that history, but not all: with seed 21 at the smoke
-    profile, episode 249's first step moves the ring 2.6e-5 differently (measured 2026-12-24 with
-    the resume after episode 10, 45 or 109; seeds 22 and 23 were equal to episode 400). Everything
-    the checkpoint holds is equal there (the networks' weights after episode 249 are too). When
-    this passes, the defect is fixed: drop the mark."""
+    behind it. ``restoreState`` plus the far-away move of the objects in
+    ``PyBulletSim.restore_state`` leaves the robot's contact manifolds, whose order then depends
+    on the earlier episodes. Measured 2026-12-24 at the smoke profile, resumed after episode 10:
+    seeds 24 and 25 leave the uninterrupted run at episode 11, seed 21 at 249 (also when resumed
+    after 45 or 109: the first step of episode 249 moves the ring 2.6e-5 differently, with equal
+    weights), seeds 22 and 23 stay equal to 600. Moving every body away before the restore
+    made seed 24 equal to 40 episodes, and changed its uninterrupted run from episode 7 on (so
+    every robot number the studies hold): that fix is a decision of its own. When this test
+    passes, the defect is fixed: drop the mark."""
     import io
 
     import torch

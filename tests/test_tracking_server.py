@@ -48,7 +48,7 @@ for _name in ("MLFLOW_HTTP_REQUEST_TIMEOUT", "MLFLOW_HTTP_REQUEST_MAX_RETRIES"):
 
 # Smoke seeds of robot-push-simple TD3fD+SE whose resumed runs were measured equal to uninterrupted
 # ones for 600 episodes (resumed after episode 10; seed 22 also after 60 and 150, to 450).
-SAME_ON_RESUME = (22, 23, 25)
+SAME_ON_RESUME = (22, 23, 26)
 
 
 def free_port() -> int:
@@ -616,7 +616,7 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
     # outlasting: time to see 3 episodes go to the spool before the kill. The seeds are ones whose
     # smoke runs resume exactly for 600 episodes: with others a resumed run can leave the
     # uninterrupted one at an episode whose physics depend on the env's earlier episodes, which
-    # a resume's fresh env lacks (seed 21 at episode 249, seed 24 at 11: see
+    # a resume's fresh env lacks (seed 21 at episode 249, seeds 24 and 25 at 11: see
     # test_resume.py::test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history).
     # What this test is about, the spool and the kill, is the same with any seed.
     proc, err, episodes, run = launch_outlasting(server, results, 20, seeds=SAME_ON_RESUME, first=2)

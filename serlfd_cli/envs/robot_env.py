@@ -8,7 +8,7 @@ its own episodes: ``terminated`` on success or failure (``off_table``), ``trunca
 
 Determinism: the world is built once and snapshotted (``saveState``); every reset restores that
 snapshot, so a run is the same whenever its seed is, and ``reset(seed=s)`` followed by the same
-actions gives the same observations after most earlier episodes, but not after all: pybullet keeps
+actions gives the same observations after many earlier episodes, but not after all: pybullet keeps
 contact state that ``restoreState`` does not put back (the robot's contact manifolds), so a fresh
 env (a resumed run's) can differ from a used one in the 7th digit (see ``tests/test_resume.py``).
 
