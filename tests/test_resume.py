@@ -163,7 +163,6 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
         assert history(client, run_id, key) == history(ref_client, ref_run.info.run_id, key), key
 
 
-@pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
@@ -175,9 +174,10 @@ def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history()
     behind it. ``restoreState`` plus the far-away move of the objects in
     ``PyBulletSim.restore_state`` leaves the robot's contact manifolds, whose order then depends
     on the earlier episodes. Measured 2026-12-24 at the smoke profile, resumed after episode 10:
-    seeds 24 and 25 leave the uninterrupted run at episode 11, seed 21 at 249 (also when resumed
-    after 45 or 109: the first step of episode 249 moves the ring 2.6e-5 differently, with equal
-    weights), seeds 22 and 23 stay equal to 600. Moving every body away before the restore
+    seeds 24 (this test's) and 25 leave the uninterrupted run at episode 11, seed 21 at 249
+    (also when resumed after 45 or 109: the first step of episode 249 moves the ring 2.6e-5
+    differently, with equal weights), seeds 22, 23, 26 and 27 stay equal to 600. Moving every
+    body away before the restore
     made seed 24 equal to 40 episodes, and changed its uninterrupted run from episode 7 on (so
     every robot number the studies hold): that fix is a decision of its own. When this test
     passes, the defect is fixed: drop the mark."""
@@ -195,24 +195,24 @@ def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history()
         load_recipe(
             recipe_path("robot-push-simple", "td3"),
             profile="smoke",
-            overrides=["train.episodes=249", "tracking.rerun_every=0"],
+            overrides=["train.episodes=15", "tracking.rerun_every=0"],
         ),
         variant,
         None,
     )
     try:
-        uninterrupted = Trainer(recipe, variant, 21)
+        uninterrupted = Trainer(recipe, variant, 24)
         uninterrupted.setup()
-        while uninterrupted.episode < 240:
+        while uninterrupted.episode < 10:
             uninterrupted.train_episode()
         checkpoint = io.BytesIO()
         torch.save(plain_state(uninterrupted.state_dict()), checkpoint)
         checkpoint.seek(0)
-        resumed = Trainer(recipe, variant, 21)
+        resumed = Trainer(recipe, variant, 24)
         resumed.load_state_dict(torch.load(checkpoint, weights_only=True))
         scores = [
             (uninterrupted.train_episode()[0]["score"], resumed.train_episode()[0]["score"])
-            for _ in range(9)
+            for _ in range(5)
         ]
     finally:
         torch.set_flush_denormal(False)
