@@ -712,6 +712,7 @@ register_domain(
         keymap=PACMAN_KEYMAP,
         expert=pacman_expert_key,
         demo_filter=capsule_eaten_with_ghost_near,
+        score_digits=2,  # an episode scores 0 or 1
         paper_panels={"sql": None},  # Fig. 3's last panel; the paper gives no table row
         paper_demos=5,
     )

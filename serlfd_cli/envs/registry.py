@@ -59,6 +59,8 @@ class DomainSpec:
             (rlfd, se, se-nu, se-nrs, gan-gcl; SPEC section 8), or None for a panel without a
             table row. Its order is the figure's reading order within an agent.
         paper_demos: how many demonstrations the paper recorded (``scripts/record_demos.py``).
+        score_digits: the decimals the results tables give this domain's scores (a robot score
+            runs to tens; a Pacman episode scores 0 or 1, so its means need two).
     """
 
     name: str
@@ -80,6 +82,7 @@ class DomainSpec:
     probe_states: Ref = None
     paper_panels: Mapping[str, tuple[float, ...] | None] = field(default_factory=dict)
     paper_demos: int = 0
+    score_digits: int = 1
 
     @property
     def discrete(self) -> bool:

@@ -102,6 +102,7 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
     """The claims table: one row per claim, panel and comparison; ``superseded``: the rows that
     a later study settles instead (``superseded_by``), else the others."""
     from serlfd_cli.plots.data import domain_title, variant_label
+    from serlfd_cli.studies.report import score_digits
 
     if "superseded_by" in claims:
         later = claims.superseded_by.fillna("").astype(str) != ""
@@ -117,10 +118,9 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
     for r in claims.itertuples(index=False):
         label_a, label_b = variant_label(r.arm_a, r.agent), variant_label(r.arm_b, r.agent)
         paper = f"{_num(r.paper_a, '~{:g}')} / {_num(r.paper_b, '~{:g}')}"
-        ours = f"{_num(r.mean_a)} / {_num(r.mean_b)}"
-        diff = (
-            f"{_num(r.diff, '{:+.1f}')} [{_num(r.ci_low, '{:+.1f}')}, {_num(r.ci_high, '{:+.1f}')}]"
-        )
+        plain, signed = f"{{:.{score_digits(r.domain)}f}}", f"{{:+.{score_digits(r.domain)}f}}"
+        ours = f"{_num(r.mean_a, plain)} / {_num(r.mean_b, plain)}"
+        diff = f"{_num(r.diff, signed)} [{_num(r.ci_low, signed)}, {_num(r.ci_high, signed)}]"
         what = "" if r.metric == "final_score" else f" ({r.metric.replace('_', ' ')})"
         lines.append(
             f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {_budget(r)} | "

@@ -267,8 +267,16 @@ def _fmt(value, digits: int = 1) -> str:
     return f"{value:+.{digits}f}" if digits < 0 else f"{value:.{digits}f}"
 
 
-def _signed(value) -> str:
-    return "–" if value is None or math.isnan(value) else f"{value:+.1f}"
+def _signed(value, digits: int = 1) -> str:
+    return "–" if value is None or math.isnan(value) else f"{value:+.{digits}f}"
+
+
+def score_digits(domain: str) -> int:
+    """The decimals a domain's scores get in the tables (its ``DomainSpec.score_digits``)."""
+    from serlfd_cli.envs import DOMAINS
+
+    spec = DOMAINS.get(domain)
+    return 1 if spec is None else spec.score_digits
 
 
 def _p(value) -> str:
@@ -321,9 +329,14 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
     for r in arms.itertuples(index=False):
         panel = f"{domain_title(r.domain)} {r.agent.upper()}"
         n = f"{r.n}" + ("" if r.n == r.planned else f" of {r.planned}")
-        ms = "–" if r.n == 0 else f"{r.mean:.1f}" + ("" if math.isnan(r.std) else f" ± {r.std:.1f}")
-        iqm = "–" if r.n == 0 else f"{r.iqm:.1f} [{r.iqm_low:.1f}, {r.iqm_high:.1f}]"
-        seeds = " / ".join(f"{float(x.split(':')[1]):.1f}" for x in r.seeds.split()) or "–"
+        d = score_digits(r.domain)
+        ms = (
+            "–"
+            if r.n == 0
+            else f"{r.mean:.{d}f}" + ("" if math.isnan(r.std) else f" ± {r.std:.{d}f}")
+        )
+        iqm = "–" if r.n == 0 else f"{r.iqm:.{d}f} [{r.iqm_low:.{d}f}, {r.iqm_high:.{d}f}]"
+        seeds = " / ".join(f"{float(x.split(':')[1]):.{d}f}" for x in r.seeds.split()) or "–"
         paper = "" if math.isnan(r.paper) else f"~{r.paper:g}"
         lines.append(
             f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
@@ -339,7 +352,8 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
         ]
         for r in comps.itertuples(index=False):
             claim = _claim(r.claim)
-            diff = f"{_signed(r.diff)} [{_signed(r.ci_low)}, {_signed(r.ci_high)}]"
+            d = score_digits(r.domain)
+            diff = f"{_signed(r.diff, d)} [{_signed(r.ci_low, d)}, {_signed(r.ci_high, d)}]"
             pi = (
                 "–"
                 if math.isnan(r.p_improvement)
@@ -492,9 +506,11 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
         f"{study.name}: {len(df.groupby(['domain', 'agent', 'variant', 'seed'])) if len(df) else 0} runs -> {out}"
     ]
     for r in comps.itertuples(index=False):
+        d = score_digits(r.domain)
         lines.append(
             f"  {r.domain}/{r.agent} {r.arm_a} - {r.arm_b} ({r.seeds}, n {r.n_a} v {r.n_b}): "
-            f"{_signed(r.diff)} [{_signed(r.ci_low)}, {_signed(r.ci_high)}] p {_p(r.p)}: {r.verdict}"
+            f"{_signed(r.diff, d)} [{_signed(r.ci_low, d)}, {_signed(r.ci_high, d)}] p {_p(r.p)}: "
+            f"{r.verdict}"
         )
     return lines
 
