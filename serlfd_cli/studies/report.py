@@ -330,13 +330,15 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
         panel = f"{domain_title(r.domain)} {r.agent.upper()}"
         n = f"{r.n}" + ("" if r.n == r.planned else f" of {r.planned}")
         d = score_digits(r.domain)
+
+        def score(value: float, d: int = d) -> str:  # as final_scores.csv holds it: claims agree
+            return f"{round(value, 4):.{d}f}"
+
         ms = (
-            "–"
-            if r.n == 0
-            else f"{r.mean:.{d}f}" + ("" if math.isnan(r.std) else f" ± {r.std:.{d}f}")
+            "–" if r.n == 0 else score(r.mean) + ("" if math.isnan(r.std) else f" ± {score(r.std)}")
         )
-        iqm = "–" if r.n == 0 else f"{r.iqm:.{d}f} [{r.iqm_low:.{d}f}, {r.iqm_high:.{d}f}]"
-        seeds = " / ".join(f"{float(x.split(':')[1]):.{d}f}" for x in r.seeds.split()) or "–"
+        iqm = "–" if r.n == 0 else f"{score(r.iqm)} [{score(r.iqm_low)}, {score(r.iqm_high)}]"
+        seeds = " / ".join(score(float(x.split(":")[1])) for x in r.seeds.split()) or "–"
         paper = "" if math.isnan(r.paper) else f"~{r.paper:g}"
         lines.append(
             f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
