@@ -15,7 +15,8 @@ the first message, and what was lost (nothing).
 3. The server down to the end: the run finishes, one line names what is unsent and
    ``serlfd sync``; after a restart ``serlfd sync`` sends it all, once.
 4. SIGKILL of the run while the server is down (the spool holds unsent episodes), then
-   ``--resume``: the history equals an uninterrupted run with the same seed.
+   ``--resume``: every step once, and up to the kill's checkpoint the history equals an
+   uninterrupted run with the same seed (past it, see ``test_resume.py``'s pybullet xfail).
 5. ``serlfd ablate --executor ray`` with its driver SIGKILLed mid-grid: the grid resumes and
    every cell has one run.
 """
@@ -44,11 +45,6 @@ DOMAIN, AGENT = "robot-push-simple", "td3"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MLFLOW_TRACKING_URI": ""}
 for _name in ("MLFLOW_HTTP_REQUEST_TIMEOUT", "MLFLOW_HTTP_REQUEST_MAX_RETRIES"):
     ENV.pop(_name, None)  # the defaults serlfd sets are what is tested
-
-
-# Smoke seeds of robot-push-simple TD3fD+SE whose resumed runs were measured equal to uninterrupted
-# ones for 600 episodes (resumed after episode 10; seed 22 also after 60 and 150, to 450).
-SAME_ON_RESUME = (22, 23, 26)
 
 
 def free_port() -> int:
@@ -613,13 +609,8 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
     from serlfd_cli.variants import get_variant
 
     results = tmp_path / "results"
-    # outlasting: time to see 3 episodes go to the spool before the kill. The seeds are ones whose
-    # smoke runs resume exactly for 600 episodes: with others a resumed run can leave the
-    # uninterrupted one at an episode whose physics depend on the env's earlier episodes, which
-    # a resume's fresh env lacks (seed 21 at episode 249, seeds 24 and 25 at 11: see
-    # test_resume.py::test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history).
-    # What this test is about, the spool and the kill, is the same with any seed.
-    proc, err, episodes, run = launch_outlasting(server, results, 20, seeds=SAME_ON_RESUME, first=2)
+    # outlasting: time to see 3 episodes go to the spool before the kill
+    proc, err, episodes, run = launch_outlasting(server, results, 20, seeds=(21, 22, 23), first=2)
     seed = int(run.data.tags[SEED_TAG])
     try:
         run_id, run_dir = run.info.run_id, Path(run.data.tags[RUN_DIR_TAG])
@@ -691,8 +682,16 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
     )
     ref = MlflowClient(reference.tracking_uri)
     (ref_run,) = ref.search_runs([ref.get_experiment_by_name(f"{DOMAIN}/{AGENT}").experiment_id])
+    # Every episode up to the checkpoint the kill left (the spooled ones among them) reached the
+    # store once and unchanged. After it the resumed run's env is a fresh one, and a robot run can
+    # then leave the uninterrupted one in the 7th digit (a known pybullet defect, measured and
+    # pinned by test_resume.py::test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet
+    # _history; a run of seed 22, 23 or 26 killed around episode 20 left it at episode 25), so
+    # only that part is compared.
     for key in ("score", "critic_loss", "se_loss", "score_100"):
-        assert history(client, run_id, key) == history(ref, ref_run.info.run_id, key), key
+        got = [(step, v) for step, v in history(client, run_id, key) if step <= at_kill]
+        want = [(step, v) for step, v in history(ref, ref_run.info.run_id, key) if step <= at_kill]
+        assert got and got == want, key
     report(
         "SIGKILL while the server is down, then --resume",
         first_message_s=f"{warned - killed_at:.1f}",

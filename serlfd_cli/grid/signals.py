@@ -80,6 +80,7 @@ def ray_task(job_fn, job, stop: Path | None):
     if stop is not None and stop.exists():
         return job_fn(job, stopped_before=True)
     taken: list[int] = []
+    previous: dict[int, Any] = {}
 
     def on_interrupt(signum, frame):
         if worker.active:
@@ -87,10 +88,16 @@ def ray_task(job_fn, job, stop: Path | None):
                 taken.append(signum)
                 worker.stopping = True
                 raise KeyboardInterrupt
-        elif signum == signal.SIGTERM and callable(previous[signum]):
-            previous[signum](signum, frame)  # no run to end: Ray's own exit
+        elif signum == signal.SIGTERM:  # no run to end: Ray's own exit (or the default one)
+            handler = previous.get(signum, signal.SIG_DFL)
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
 
-    previous = {sig: signal.signal(sig, on_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, on_interrupt)
     finished = threading.Event()
 
     def watch() -> None:
