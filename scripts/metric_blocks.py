@@ -33,12 +33,11 @@ def main(
         run_id = json.loads((Path(folder) / "run.json").read_text())["run_id"]
         print(f"{Path(folder).name}  (blocks of {block} episodes)")
         for key in keys.split(","):
-            values = np.array(
-                [
-                    m.value
-                    for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
-                ]
+            # a step logged twice (a resumed run) keeps its latest value, as plots.data.run_history
+            history = sorted(
+                client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp)
             )
+            values = np.array(list({m.step: m.value for m in history}.values()))
             means = [values[i : i + block].mean() for i in range(0, len(values), block)]
             print(f"  {key:14s}" + "".join(f"{m:9.3f}" for m in means))
 
