@@ -163,24 +163,15 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, serlfd_command):
         assert history(client, run_id, key) == history(ref_client, ref_run.info.run_id, key), key
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="a known defect: pybullet keeps contact state that restoreState does not put back "
-    "(a resumed run's env is fresh), and after some histories it changes the physics in the 7th digit",
-)
 def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history():
     """A resume rebuilds the env from scratch; an uninterrupted run's env has every earlier episode
-    behind it. ``restoreState`` plus the far-away move of the objects in
-    ``PyBulletSim.restore_state`` leaves the robot's contact manifolds, whose order then depends
-    on the earlier episodes. Measured 2026-12-24 at the smoke profile, resumed after episode 10:
-    seeds 24 (this test's) and 25 leave the uninterrupted run at episode 11, seed 21 at 249
-    (also when resumed after 45 or 109: the first step of episode 249 moves the ring 2.6e-5
-    differently, with equal weights), seeds 22, 23, 26 and 27 stay equal to 600. Moving every
-    body away before the restore
-    made seed 24 equal to 40 episodes, and changed its uninterrupted run from episode 7 on (so
-    every robot number the studies hold): that fix is a decision of its own. When this test
-    passes, the defect is fixed: drop the mark."""
+    behind it. A reset (``restoreState`` plus the far-away move of the objects in
+    ``PyBulletSim.restore_state``) leaves the robot's contact manifolds, whose order depends on
+    the earlier episodes, so a fresh env differs: measured 2026-12-24 at the smoke profile,
+    resumed after episode 10 without the world in the checkpoint, seeds 24 (this test's) and 25
+    left the uninterrupted run at episode 11 and seed 21 at 249, by 1e-7 in the score. The
+    checkpoint now carries the world as a ``saveBullet`` file (manifolds included), and the
+    resumed run steps on exactly."""
     import io
 
     import torch
@@ -250,6 +241,38 @@ def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
         and "Traceback" not in result.stderr
     )
     assert json.loads((run_dir / "run.json").read_text())["seed"] == 2
+
+
+def test_a_checkpoint_whose_world_pybullet_cannot_restore_is_one_line(tmp_path, serlfd_command):
+    """The checkpoint's pybullet world (a ``saveBullet`` file) damaged in a way its unpickling
+    does not see: ``--resume`` stops with the checkpoint's path and what failed, and the files
+    stay as they were."""
+    import torch
+
+    from serlfd_cli.grid.checkpoints import plain_state
+
+    recipe = load_recipe(
+        recipe_path("robot-push-simple", "td3"),
+        profile="smoke",
+        overrides=["train.episodes=2", "tracking.rerun_every=0"],
+    )
+    run_dir = tmp_path / "run"
+    train(recipe, get_variant("rlfd"), seed=3, run_dir=run_dir)
+    state, _ = load_checkpoint(run_dir)
+    assert state["world"].dtype == torch.uint8 and state["world"].numel() > 1000
+    state["world"] = torch.frombuffer(bytearray(b"not a bullet file" * 8), dtype=torch.uint8)
+    torch.save(plain_state(state), run_dir / CHECKPOINT)
+    before = (run_dir / CHECKPOINT).read_bytes()
+    result = subprocess.run(
+        serlfd_command + ["train", "--resume", str(run_dir), "--no-track"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    last = result.stderr.strip().splitlines()[-1]
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert str(run_dir / CHECKPOINT) in last and "could not restore the world" in last, last
+    assert (run_dir / CHECKPOINT).read_bytes() == before
 
 
 @pytest.mark.parametrize("how", ["sigint", "interrupt_main", "sigterm"])

@@ -530,24 +530,35 @@ def test_a_fresh_store_with_a_weaker_seed_keeps_the_committed_explanation_figure
 
 def test_pacman_scores_get_two_decimals_and_robot_scores_one():
     """A Pacman episode scores 0 or 1, so its means (0.16 against 0.11) need two decimals where a
-    robot score's tens need one: the claims table and the study screen lines follow the domain."""
+    robot score's tens need one: the claims table and the study screen lines follow the domain.
+    An AUC or a share gets three whatever the domain."""
     from serlfd_cli.studies.paper import claims_markdown
-    from serlfd_cli.studies.report import score_digits
+    from serlfd_cli.studies.report import metric_digits, score_digits
 
     assert score_digits("pacman") == 2 and score_digits("robot-push") == 1
     assert score_digits("a-domain-nobody-registered") == 1
 
-    def row(domain, mean_a, mean_b):
+    assert metric_digits("robot-push", "final_score") == 1
+    assert metric_digits("robot-push", "se_heldout_auc") == metric_digits("pacman", "x") == 3
+
+    def row(domain, mean_a, mean_b, metric="final_score"):
         return dict(
             claim="5", domain=domain, agent="sql", arm_a="se-rfree", arm_b="rlfd",
-            metric="final_score", study="claim5-pacman", n_a=3, n_b=3, episodes=300.0,
+            metric=metric, study="claim5-pacman", n_a=3, n_b=3, episodes=300.0,
             budget=300, diff=mean_a - mean_b, ci_low=-0.21, ci_high=0.104, p=0.5,
             verdict="undecided", mean_a=mean_a, mean_b=mean_b, paper_a=math.nan,
             paper_b=math.nan,
         )  # fmt: skip
 
-    pacman, robot = claims_markdown(
-        pd.DataFrame([row("pacman", 0.113, 0.16), row("robot-push", 52.53, 51.0)])
+    pacman, robot, auc = claims_markdown(
+        pd.DataFrame(
+            [
+                row("pacman", 0.113, 0.16),
+                row("robot-push", 52.53, 51.0),
+                row("robot-push", 0.7, 0.727, "se_heldout_auc"),
+            ]
+        )
     )[2:]
     assert "| 0.11 / 0.16 |" in pacman and "-0.05 [-0.21, +0.10]" in pacman
     assert "| 52.5 / 51.0 |" in robot and "+1.5 [-0.2, +0.1]" in robot
+    assert "| 0.700 / 0.727 |" in auc and "-0.027 [-0.210, +0.104]" in auc

@@ -15,8 +15,7 @@ the first message, and what was lost (nothing).
 3. The server down to the end: the run finishes, one line names what is unsent and
    ``serlfd sync``; after a restart ``serlfd sync`` sends it all, once.
 4. SIGKILL of the run while the server is down (the spool holds unsent episodes), then
-   ``--resume``: every step once, and up to the kill's checkpoint the history equals an
-   uninterrupted run with the same seed (past it, see ``test_resume.py``'s pybullet xfail).
+   ``--resume``: every step once, and the history equals an uninterrupted run with the same seed.
 5. ``serlfd ablate --executor ray`` with its driver SIGKILLed mid-grid: the grid resumes and
    every cell has one run.
 """
@@ -682,16 +681,11 @@ def test_sigkill_while_server_down_then_resume_equals_uninterrupted(tmp_path, se
     )
     ref = MlflowClient(reference.tracking_uri)
     (ref_run,) = ref.search_runs([ref.get_experiment_by_name(f"{DOMAIN}/{AGENT}").experiment_id])
-    # Every episode up to the checkpoint the kill left (the spooled ones among them) reached the
-    # store once and unchanged. After it the resumed run's env is a fresh one, and a robot run can
-    # then leave the uninterrupted one in the 7th digit (a known pybullet defect, measured and
-    # pinned by test_resume.py::test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet
-    # _history; a run of seed 22, 23 or 26 killed around episode 20 left it at episode 25), so
-    # only that part is compared.
+    # The whole history equals the uninterrupted run: every spooled episode reached the store once
+    # and unchanged, and the resumed run went on from its checkpoint exactly (the checkpoint holds
+    # the pybullet world, contact manifolds included: test_resume.py).
     for key in ("score", "critic_loss", "se_loss", "score_100"):
-        got = [(step, v) for step, v in history(client, run_id, key) if step <= at_kill]
-        want = [(step, v) for step, v in history(ref, ref_run.info.run_id, key) if step <= at_kill]
-        assert got and got == want, key
+        assert history(client, run_id, key) == history(ref, ref_run.info.run_id, key), key
     report(
         "SIGKILL while the server is down, then --resume",
         first_message_s=f"{warned - killed_at:.1f}",

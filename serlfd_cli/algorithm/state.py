@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from serlfd_cli.algorithm.precision import optimizer_state_like_params
 
 
@@ -27,6 +29,7 @@ class TrainerState:
             if self.discriminator is None
             else self.discriminator.state_dict(),
             "buffers": self.buffers.state_dict(),
+            "world": self._world_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -42,7 +45,15 @@ class TrainerState:
         if self.discriminator is not None:
             self.discriminator.load_state_dict(state["discriminator"])
         self.buffers.load_state_dict(state["buffers"], state.get("filed", {}))
+        if state.get("world") is not None:  # a checkpoint from before 2026-12-24 has none
+            self.env.unwrapped.load_world_state(np.asarray(state["world"]))
         self.batches.forget()
         optimizers = [*self.agent._optims.values()]
         optimizers += [m.optimizer for m in (self.explainer, self.discriminator) if m is not None]
         optimizer_state_like_params(optimizers)
+
+    def _world_state(self) -> np.ndarray | None:
+        """The env's simulator state beyond what its seed decides (pybullet's contact manifolds),
+        or None for an env whose reset(seed) decides everything (Pacman)."""
+        world_state = getattr(self.env.unwrapped, "world_state", None)
+        return None if world_state is None else world_state()

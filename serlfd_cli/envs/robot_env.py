@@ -7,10 +7,10 @@ its own episodes: ``terminated`` on success or failure (``off_table``), ``trunca
 ``max_episode_steps`` (``failure="timeout"``).
 
 Determinism: the world is built once and snapshotted (``saveState``); every reset restores that
-snapshot, so a run is the same whenever its seed is, and ``reset(seed=s)`` followed by the same
-actions gives the same observations after many earlier episodes, but not after all: pybullet keeps
-contact state that ``restoreState`` does not put back (the robot's contact manifolds), so a fresh
-env (a resumed run's) can differ from a used one in the 7th digit (see ``tests/test_resume.py``).
+snapshot, so a run is the same whenever its seed is. A reset does not put back all of pybullet's
+contact state (the robot's contact manifolds, whose order depends on the earlier episodes), so a
+fresh env is not a used one: ``world_state``/``load_world_state`` carry the live world, manifolds
+included, and a resumed run loads its checkpoint's (``tests/test_resume.py``).
 
 Keyboard: ``ROBOT_KEYMAP`` maps each key to the unit action one key press sends (one env step).
 ``gui=True`` or ``render_mode="human"`` opens the pybullet GUI (keyboard collection only), its camera
@@ -169,6 +169,14 @@ class RobotEnv(gym.Env):
             truncated, failure = True, "timeout"
         self._done = terminated or truncated
         return obs, float(reward), terminated, truncated, self._info(preds, success, failure)
+
+    def world_state(self) -> np.ndarray:
+        """The live physics world (contact state included) as bytes, for a checkpoint."""
+        return np.frombuffer(self.sim.world_bytes(), dtype=np.uint8).copy()
+
+    def load_world_state(self, state: np.ndarray) -> None:
+        """Put back a ``world_state`` of an env built from the same recipe."""
+        self.sim.load_world_bytes(np.asarray(state, dtype=np.uint8).tobytes())
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array":

@@ -5,14 +5,20 @@ next to a training env). The connection is DIRECT (headless) unless ``gui=True``
 keyboard collection. ``render()`` always uses the TinyRenderer (CPU, no display needed), so
 ``render_mode="rgb_array"`` works on a headless machine.
 
-World state is reset exactly with ``saveState``/``restoreState``: restoring an in-memory snapshot puts
-back positions, velocities and the solver's contact cache, so an episode after ``restore_state`` does
-not depend on what ran before it (much faster than ``resetSimulation`` + reloading the Panda).
+World state is reset with ``saveState``/``restoreState`` (much faster than ``resetSimulation`` +
+reloading the Panda): restoring an in-memory snapshot puts back positions, velocities and the
+solver's contact cache, but the order of the robot's surviving contact manifolds still follows the
+earlier episodes, so a fresh world and a used one can step apart in the 7th digit.
+``world_bytes``/``load_world_bytes`` carry the whole live world, manifolds included, across
+processes (a checkpoint) as pybullet's ``saveBullet`` file, so a resumed run steps on as the
+uninterrupted one.
 """
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
@@ -93,6 +99,27 @@ class PyBulletSim:
         if dynamic_bodies:
             pb.performCollisionDetection(physicsClientId=cid)
         pb.restoreState(stateId=state_id, physicsClientId=cid)
+
+    def world_bytes(self) -> bytes:
+        """The live world as the bytes of a ``saveBullet`` file. Unlike ``saveState`` (in memory,
+        this connection only) it outlives the process, and it holds the contact manifolds, whose
+        order the solver follows: a fresh world given these bytes steps on as this one would."""
+        with tempfile.TemporaryDirectory(prefix="serlfd-world-") as tmp:
+            path = Path(tmp) / "world.bullet"
+            pb.saveBullet(str(path), physicsClientId=self.cid)
+            return path.read_bytes()
+
+    def load_world_bytes(self, data: bytes) -> None:
+        """Put back a world ``world_bytes`` gave, into a world built the same way (same bodies)."""
+        with tempfile.TemporaryDirectory(prefix="serlfd-world-") as tmp:
+            path = Path(tmp) / "world.bullet"
+            path.write_bytes(data)
+            try:
+                pb.restoreState(fileName=str(path), physicsClientId=self.cid)
+            except pb.error:
+                raise ValueError(
+                    f"pybullet could not restore the world from its {len(data):,} bytes"
+                ) from None
 
     # --- bodies ---------------------------------------------------------------------------
     def load_urdf(

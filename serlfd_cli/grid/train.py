@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from serlfd_cli.algorithm import NonFinite, Trainer
+from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid import signals as grid_signals
 from serlfd_cli.grid.checkpoints import (
     RUN_INFO,
@@ -126,8 +127,11 @@ def _resume(recipe, variant, seed, run_dir, device, tracker) -> tuple[Trainer, i
     """The trainer as its checkpoint left it, and the last episode its tracked run holds."""
     info = json.loads((run_dir / RUN_INFO).read_text())
     trainer = Trainer(recipe, variant, seed, device=device, demos=info.get("demos"))
-    state, _ = load_checkpoint(run_dir)
-    trainer.load_state_dict(state)
+    state, path = load_checkpoint(run_dir)
+    try:
+        trainer.load_state_dict(state)
+    except (KeyError, ValueError) as exc:
+        raise SerlfdError(f"cannot resume from it: {exc}", path=path) from None
     return trainer, 0 if tracker is None else tracker.resume(info["run_id"], spool_dir=run_dir)
 
 

@@ -102,7 +102,7 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
     """The claims table: one row per claim, panel and comparison; ``superseded``: the rows that
     a later study settles instead (``superseded_by``), else the others."""
     from serlfd_cli.plots.data import domain_title, variant_label
-    from serlfd_cli.studies.report import score_digits
+    from serlfd_cli.studies.report import metric_digits
 
     if "superseded_by" in claims:
         later = claims.superseded_by.fillna("").astype(str) != ""
@@ -118,7 +118,8 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
     for r in claims.itertuples(index=False):
         label_a, label_b = variant_label(r.arm_a, r.agent), variant_label(r.arm_b, r.agent)
         paper = f"{_num(r.paper_a, '~{:g}')} / {_num(r.paper_b, '~{:g}')}"
-        plain, signed = f"{{:.{score_digits(r.domain)}f}}", f"{{:+.{score_digits(r.domain)}f}}"
+        d = metric_digits(r.domain, r.metric)
+        plain, signed = f"{{:.{d}f}}", f"{{:+.{d}f}}"
         ours = f"{_num(r.mean_a, plain)} / {_num(r.mean_b, plain)}"
         diff = f"{_num(r.diff, signed)} [{_num(r.ci_low, signed)}, {_num(r.ci_high, signed)}]"
         what = "" if r.metric == "final_score" else f" ({r.metric.replace('_', ' ')})"

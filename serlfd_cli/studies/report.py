@@ -279,6 +279,12 @@ def score_digits(domain: str) -> int:
     return 1 if spec is None else spec.score_digits
 
 
+def metric_digits(domain: str, metric: str = "final_score") -> int:
+    """The decimals a comparison's numbers get: the domain's for a score, three for a share, an
+    AUC or an accuracy (0.727 is not 0.7)."""
+    return score_digits(domain) if metric == "final_score" else 3
+
+
 def _p(value) -> str:
     return "–" if value is None or math.isnan(value) else f"{value:.3f}"
 
@@ -354,7 +360,7 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
         ]
         for r in comps.itertuples(index=False):
             claim = _claim(r.claim)
-            d = score_digits(r.domain)
+            d = metric_digits(r.domain, r.metric)
             diff = f"{_signed(r.diff, d)} [{_signed(r.ci_low, d)}, {_signed(r.ci_high, d)}]"
             pi = (
                 "–"
@@ -508,7 +514,7 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
         f"{study.name}: {len(df.groupby(['domain', 'agent', 'variant', 'seed'])) if len(df) else 0} runs -> {out}"
     ]
     for r in comps.itertuples(index=False):
-        d = score_digits(r.domain)
+        d = metric_digits(r.domain, r.metric)
         lines.append(
             f"  {r.domain}/{r.agent} {r.arm_a} - {r.arm_b} ({r.seeds}, n {r.n_a} v {r.n_b}): "
             f"{_signed(r.diff, d)} [{_signed(r.ci_low, d)}, {_signed(r.ci_high, d)}] p {_p(r.p)}: "
