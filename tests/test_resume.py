@@ -210,14 +210,20 @@ def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history()
     assert [a for a, _ in scores] == [b for _, b in scores]
 
 
-def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
+def smoke_run(tmp_path, episodes: int, seed: int):
+    """A finished TD3fD smoke run of Push-Simple, untracked: its folder."""
     recipe = load_recipe(
         recipe_path("robot-push-simple", "td3"),
         profile="smoke",
-        overrides=["train.episodes=3", "tracking.rerun_every=0"],
+        overrides=[f"train.episodes={episodes}", "tracking.rerun_every=0"],
     )
     run_dir = tmp_path / "run"
-    train(recipe, get_variant("rlfd"), seed=2, run_dir=run_dir)
+    train(recipe, get_variant("rlfd"), seed=seed, run_dir=run_dir)
+    return run_dir
+
+
+def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
+    run_dir = smoke_run(tmp_path, episodes=3, seed=2)
     good, _ = load_checkpoint(run_dir)
     assert good["episode"] == 3
     (run_dir / CHECKPOINT).write_bytes(b"\x00garbage")
@@ -251,13 +257,7 @@ def test_a_checkpoint_whose_world_pybullet_cannot_restore_is_one_line(tmp_path, 
 
     from serlfd_cli.grid.checkpoints import plain_state
 
-    recipe = load_recipe(
-        recipe_path("robot-push-simple", "td3"),
-        profile="smoke",
-        overrides=["train.episodes=2", "tracking.rerun_every=0"],
-    )
-    run_dir = tmp_path / "run"
-    train(recipe, get_variant("rlfd"), seed=3, run_dir=run_dir)
+    run_dir = smoke_run(tmp_path, episodes=2, seed=3)
     state, _ = load_checkpoint(run_dir)
     assert state["world"].dtype == torch.uint8 and state["world"].numel() > 1000
     state["world"] = torch.frombuffer(bytearray(b"not a bullet file" * 8), dtype=torch.uint8)
