@@ -261,14 +261,14 @@ def discriminator_table(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _fmt(value, digits: int = 1) -> str:
+def _fmt(value, digits: int = 1, sign: str = "") -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
-    return f"{value:+.{digits}f}" if digits < 0 else f"{value:.{digits}f}"
+    return f"{value:{sign}.{digits}f}"
 
 
 def _signed(value, digits: int = 1) -> str:
-    return "–" if value is None or math.isnan(value) else f"{value:+.{digits}f}"
+    return _fmt(value, digits, "+")
 
 
 def score_digits(domain: str) -> int:
