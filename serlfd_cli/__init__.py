@@ -9,4 +9,9 @@ torch are loaded when an env or an agent is made).
 
 __version__ = "0.1.0"
 
+# First of all, before numpy, torch or numba load: the kernels a run's numbers come from.
+from serlfd_cli import numerics as _numerics  # noqa: E402
+
+_numerics.apply()
+
 from serlfd_cli import envs as _envs  # noqa: E402, F401  (registers the envs)

@@ -54,6 +54,54 @@ app = typer.Typer(
 )
 
 
+NUMERICS_HELP = (
+    "Kernels: portable (the default: the same bits on any x86-64 CPU with AVX2 and FMA, one "
+    "thread per run) or native (the CPU's fastest kernels, and bf16's matrix units). Also "
+    "$SERLFD_NUMERICS."
+)
+
+
+@app.callback()
+def _root(
+    numerics: str = typer.Option(
+        "portable", "--numerics", help=NUMERICS_HELP, metavar="portable|native"
+    ),
+) -> None:
+    """Reproduce SERLfD (AAAI 2024): collect demonstrations, train, ablate and plot, every seed
+    tracked."""
+    # main() has already started the command again under $SERLFD_NUMERICS when it differed.
+
+
+def _numerics_from_argv(argv: list[str]) -> str | None:
+    """The value of a ``--numerics`` given before the command, checked; None when not given."""
+    from serlfd_cli.numerics import check_mode
+
+    for i, arg in enumerate(argv):
+        if not arg.startswith("-"):
+            return None  # the command's own arguments follow
+        if arg == "--numerics":
+            if i + 1 >= len(argv):
+                raise SerlfdError("needs a value: portable or native", field="--numerics")
+            return check_mode(argv[i + 1])
+        if arg.startswith("--numerics="):
+            return check_mode(arg.partition("=")[2])
+    return None
+
+
+def _apply_numerics_flag() -> None:
+    """``serlfd --numerics M ...``: the libraries read their settings when they load, so a mode
+    other than the one this process started with starts the command again with
+    ``$SERLFD_NUMERICS`` set (the argument stays, and then agrees)."""
+    from serlfd_cli import numerics
+
+    wanted = _numerics_from_argv(sys.argv[1:])
+    if wanted is None or wanted == numerics.mode():
+        return
+    os.environ[numerics.MODE_ENV] = wanted
+    sys.stdout.flush()
+    os.execv(sys.executable, [sys.executable, sys.argv[0], *sys.argv[1:]])
+
+
 def _register() -> None:
     from serlfd_cli.demos.collect import check_demos, collect_demos
     from serlfd_cli.demos.collector import KEYMAP_HELP
@@ -423,6 +471,7 @@ def main() -> None:
     (creating a store's tables) stay off the terminal unless MLFLOW_LOGGING_LEVEL asks for them."""
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # read when mlflow is imported
     try:
+        _apply_numerics_flag()
         app(standalone_mode=False)
     except SerlfdError as err:
         typer.echo(f"error: {err.line()}", err=True)

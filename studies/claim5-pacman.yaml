@@ -13,6 +13,10 @@
 # to 150 steps would take up to 2 to 3.3 hours. The CNNs now run channels-last: 102.3 ms idle,
 # 168 ms beside two trainings (scripts/bench_pacman_layout.py), so 0.6 to 2.1 hours a run. The
 # budget stays 300 episodes.
+# 2026-12-25, issue 39, before any of these runs: rlfd and se-rfree gain seeds 164, 41 and 786
+# (six a side; at 3 v 3 the r-free difference is +0.11 [-0.43, +0.66], undecided). They run in
+# portable numerics (the first three ran native, on an AMD EPYC). Recipe, comparisons and rule
+# unchanged.
 name: claim5-pacman
 claim: 5
 question: >-
@@ -24,8 +28,8 @@ episodes: 300
 seeds: [777, 92, 450]
 panels: [pacman/sql]
 arms:
-  - {label: rlfd, variant: rlfd, about: "SQLfD"}
-  - {label: se-rfree, variant: se-rfree, about: "SQLfD+SE (r-free logit)"}
+  - {label: rlfd, variant: rlfd, about: "SQLfD", seeds: [777, 92, 450, 164, 41, 786]}
+  - {label: se-rfree, variant: se-rfree, about: "SQLfD+SE (r-free logit)", seeds: [777, 92, 450, 164, 41, 786]}
   - {label: se, variant: se, about: "SQLfD+SE (paper logit)"}
 comparisons:
   - {a: se-rfree, b: rlfd}

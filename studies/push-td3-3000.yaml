@@ -7,6 +7,11 @@
 # matched TD3fD+SE (claim 4 failed there), where the 8 demonstrations are unambiguous; this arm
 # asks the same on the ambiguous domain. Nothing else in the plan or the rule changed.
 # Its Robot-Push rows replace claim1's (planned at 1,000 episodes, never run): supersedes.
+# 2026-12-25, issue 39, before any of these runs: rlfd and se-rfree gain seeds 164, 41 and 786
+# (six a side: at 3 v 3 the difference is +1.6 [-10.7, +13.9], undecided), and gan-gcl runs on all
+# six. The new seeds run in portable numerics (the first three ran native, on an AMD EPYC); the
+# recipe, the comparisons and the rule are unchanged. Order: rlfd and se-rfree seed by seed,
+# then gan-gcl.
 name: push-td3-3000
 claim: 1
 question: >-
@@ -21,10 +26,10 @@ supersedes: [claim1]
 paper:
   robot-push/td3: {rlfd: 0.5, se: 29, se-rfree: 29, gan-gcl: 3}
 arms:
-  - {label: rlfd, variant: rlfd, about: "TD3fD"}
-  - {label: se-rfree, variant: se-rfree, about: "TD3fD+SE with the r-free logit"}
+  - {label: rlfd, variant: rlfd, about: "TD3fD", seeds: [777, 92, 450, 164, 41, 786]}
+  - {label: se-rfree, variant: se-rfree, about: "TD3fD+SE with the r-free logit", seeds: [777, 92, 450, 164, 41, 786]}
   - {label: se, variant: se, about: "TD3fD+SE with the paper's logit (if time allows)"}
-  - {label: gan-gcl, variant: gan-gcl, about: "SA-GAN-GCL as the paper's Eq. 2 (if time allows)"}
+  - {label: gan-gcl, variant: gan-gcl, about: "SA-GAN-GCL as the paper's Eq. 2 (if time allows)", seeds: [777, 92, 450, 164, 41, 786]}
 comparisons:
   - {a: se-rfree, b: rlfd, claim: 1}
   - {a: se, b: rlfd, claim: 1}

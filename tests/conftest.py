@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import serlfd_cli  # noqa: F401  (first: its numerics settings are read when numpy and torch load)
 import pytest
 import torch
 from typer.testing import CliRunner

@@ -28,14 +28,13 @@ refused before it trains (``check_bf16``).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable
-from pathlib import Path
 
 import torch
 from torch import nn
 
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.numerics import CPU_FLAGS_ENV, cpu_flags  # noqa: F401  (the guard's CPU)
 
 PRECISIONS = ("fp32", "bf16")
 BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
@@ -45,24 +44,6 @@ BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
 # Pacman CNN 0.24x at 1, 0.88x at 4, 1.13x at 16, 1.29x at 64, 1.61x at 256.
 MIN_ROWS_MLP = 128
 MIN_ROWS_CONV = 16
-# A test (or a user checking the guard) can pretend to be another CPU: a space-separated list
-# of /proc/cpuinfo flags.
-CPU_FLAGS_ENV = "SERLFD_CPU_FLAGS"
-
-
-def cpu_flags() -> set[str]:
-    """The CPU's feature flags (``/proc/cpuinfo``), or ``$SERLFD_CPU_FLAGS`` when set."""
-    forced = os.environ.get(CPU_FLAGS_ENV)
-    if forced is not None:
-        return set(forced.split())
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            return set(line.partition(":")[2].split())
-    return set()
 
 
 def check_bf16(precision: str, device: str | torch.device) -> None:

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from serlfd_cli import numerics
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid import signals as grid_signals
 from serlfd_cli.grid.signals import GridInterrupted
@@ -329,7 +330,12 @@ def execute(
                 stop_path = grid_signals.stop_file(jobs[0].progress_path)
                 if stop_path is not None:
                     stop_path.unlink(missing_ok=True)  # left by an earlier stop of this grid
-                task = ray.remote(num_cpus=jobs[0].threads, max_retries=0)(grid_signals.ray_task)
+                # a cluster's workers did not inherit this process's environment: the mode goes
+                # with each task, and the package's import applies it before numpy and torch load
+                numerics_env = {"env_vars": {numerics.MODE_ENV: numerics.mode()}}
+                task = ray.remote(
+                    num_cpus=jobs[0].threads, max_retries=0, runtime_env=numerics_env
+                )(grid_signals.ray_task)
                 refs = {task.remote(run_job, job, stop_path): job for job in jobs}
                 pending = list(refs)
                 while pending:

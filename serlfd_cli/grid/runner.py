@@ -17,6 +17,7 @@ import torch
 from rich.console import Console
 from rich.progress import Progress
 
+from serlfd_cli import numerics
 from serlfd_cli.algorithm.precision import check_bf16
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe
@@ -180,6 +181,9 @@ def run_training(
         check_seed(seed)
         recipe = for_variant(recipe, variant, label)
         check_bf16(recipe.train.precision, device)
+        if torch.device(device).type == "cpu":  # bf16 on the CPU needs native numerics
+            numerics.check(recipe.train.precision)
+    numerics.check()
     # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (SPEC section 10).
     torch.set_flush_denormal(True)
     if threads:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from serlfd_cli import numerics
 from serlfd_cli.algorithm import NonFinite, Trainer
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid import signals as grid_signals
@@ -117,6 +118,11 @@ def train(
     }
 
 
+def machine_tag() -> str:
+    """The machine and numerics this process trains with (``numerics.record``), as a tag."""
+    return json.dumps(numerics.record(), sort_keys=True)
+
+
 def _checkpoint(trainer: Trainer, run_dir: Path, observers) -> None:
     for observer in observers:
         observer.before_checkpoint()  # the metrics first: a resumed run never has a gap
@@ -132,14 +138,20 @@ def _resume(recipe, variant, seed, run_dir, device, tracker) -> tuple[Trainer, i
         trainer.load_state_dict(state)
     except (KeyError, ValueError) as exc:
         raise SerlfdError(f"cannot resume from it: {exc}", path=path) from None
-    return trainer, 0 if tracker is None else tracker.resume(info["run_id"], spool_dir=run_dir)
+    if tracker is None:
+        return trainer, 0
+    from serlfd_cli.tracking import MACHINE_RESUMED_TAG
+
+    logged = tracker.resume(info["run_id"], spool_dir=run_dir)
+    tracker.set_tags({MACHINE_RESUMED_TAG: machine_tag()})
+    return trainer, logged
 
 
 def _start(
     recipe, variant, seed, run_dir, device, tracker, profile, parent_run_id, demos, label
 ) -> tuple[Trainer, int]:
     """A new run: its tracked run and ``run.json``, steps 2 and 3 of Algorithm 1, a checkpoint."""
-    from serlfd_cli.tracking import RECIPE_DIGEST_TAG, RUN_DIR_TAG
+    from serlfd_cli.tracking import MACHINE_TAG, RECIPE_DIGEST_TAG, RUN_DIR_TAG
 
     trainer = Trainer(recipe, variant, seed, device=device, demos=demos)
     run_id = None
@@ -153,7 +165,13 @@ def _start(
             label=label,
             spool_dir=run_dir,
         )
-        tracker.set_tags({RUN_DIR_TAG: str(run_dir.resolve()), RECIPE_DIGEST_TAG: recipe.digest()})
+        tracker.set_tags(
+            {
+                RUN_DIR_TAG: str(run_dir.resolve()),
+                RECIPE_DIGEST_TAG: recipe.digest(),
+                MACHINE_TAG: machine_tag(),
+            }
+        )
     info = {
         "run_id": run_id,
         "variant": variant.name,

@@ -76,7 +76,20 @@ DIAGNOSTIC_METRICS: tuple[str, ...] = (
     "se_explanation_accuracy_abs",
     *DISCRIMINATOR_METRICS,
 )
-ALL_METRICS: tuple[str, ...] = METRICS + DIAGNOSTIC_METRICS
+# The agent's own learning (the means of an episode's updates) and the episode's length: what
+# `serlfd study verify` compares besides the score, so that a TD3fD arm is checked too.
+AGENT_METRICS: tuple[str, ...] = (
+    "length",
+    "env_steps",
+    "critic_loss",
+    "actor_loss",
+    "q",
+    "q1",
+    "margin_loss",
+    "entropy",
+    "alpha",
+)
+ALL_METRICS: tuple[str, ...] = METRICS + DIAGNOSTIC_METRICS + AGENT_METRICS
 HISTORY_COLUMNS: list[str] = [
     "domain",
     "agent",

@@ -4,9 +4,14 @@
 (``<domain>__<agent>__<arm>__seed<seed>``):
 
 - ``.csv.gz``: the run's history, one row per episode (``score``, ``score_100``, the SE-Net's
-  diagnostics, ...; every float at 6 significant digits), gzip with mtime 0;
+  diagnostics, the agent's losses, ...), gzip with mtime 0. Every float is written exactly (the
+  shortest text that reads back to the same double), so that ``serlfd study verify`` compares a
+  rerun bit for bit; entries made before that (``history_format`` ``%.6g``) hold 6 significant
+  digits;
 - ``.json``: the entry: panel, arm, variant, seed, the recipe's digest and every resolved field,
-  the commit that trained it, its wall time, its MLflow run id, and the SHA-256 of the history.
+  the commit that trained it, its wall time, its MLflow run id, the SHA-256 of the history, and
+  the machine it ran on (``serlfd_cli.numerics.record``: CPU, ISA flags, numerics mode and
+  settings, threads, library versions; none for entries made before it was recorded).
 
 The JSON is written last, each file through a temporary name and an atomic rename, so a kill
 mid-write leaves the ledger as it was (at most an orphan history that the next write replaces);
@@ -32,7 +37,8 @@ import pandas as pd
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.studies.schema import Cell
 
-FLOAT_FORMAT = "%.6g"
+FLOAT_FORMAT = "%.6g"  # the entries made before exact histories
+EXACT = "exact"
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,8 @@ class Entry:
     run_id: str | None = None
     source: str = "serlfd study run"
     extra: dict[str, Any] = field(default_factory=dict)
+    machine: dict[str, Any] | None = None  # numerics.record() of the process that trained it
+    history_format: str = FLOAT_FORMAT  # EXACT, or the printf format of an older entry
 
     @property
     def cell(self) -> Cell:
@@ -63,12 +71,17 @@ def stem(cell: Cell) -> str:
     return f"{domain}__{agent}__{cell.arm}__seed{cell.seed}"
 
 
-def history_bytes(history: pd.DataFrame) -> bytes:
-    """The history as gzip'd CSV, byte-stable: episode first, columns sorted, all-NaN ones out."""
+def history_bytes(history: pd.DataFrame, float_format: str = FLOAT_FORMAT) -> bytes:
+    """The history as gzip'd CSV, byte-stable: episode first, columns sorted, all-NaN ones out;
+    floats exact (``EXACT``) or in ``float_format``."""
     frame = history.dropna(axis=1, how="all")
     columns = ["episode"] + sorted(c for c in frame.columns if c != "episode")
     frame = frame[columns].sort_values("episode")
-    text = frame.to_csv(index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+    text = frame.to_csv(
+        index=False,
+        float_format=None if float_format == EXACT else float_format,
+        lineterminator="\n",
+    )
     out = io.BytesIO()
     with gzip.GzipFile(fileobj=out, mode="wb", mtime=0, filename="") as gz:
         gz.write(text.encode())
@@ -165,7 +178,9 @@ class Ledger:
         """Write one run; True when written, False when the ledger already holds these bytes.
 
         A second run of the same cell (a different history) or a different digest is refused."""
-        data = history if isinstance(history, bytes) else history_bytes(history)
+        data = (
+            history if isinstance(history, bytes) else history_bytes(history, entry.history_format)
+        )
         sha = hashlib.sha256(data).hexdigest()
         entry = Entry(**(asdict(entry) | {"history_sha256": sha}))
         have = self.entries().get(entry.cell)

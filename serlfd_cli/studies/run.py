@@ -140,6 +140,7 @@ def bring_in(
     seconds (else the run's start to end in the store)."""
     from serlfd_cli.plots.data import ALL_METRICS, run_history
     from serlfd_cli.tracking import GIT_COMMIT_TAG, GIT_DIRTY_TAG
+    from serlfd_cli.studies.ledger import EXACT
 
     history = run_history(client, run)
     if history is None:
@@ -156,8 +157,35 @@ def bring_in(
     commit = run.data.tags.get(GIT_COMMIT_TAG, "unknown")
     if run.data.tags.get(GIT_DIRTY_TAG) in ("true", "True", "1"):
         commit += "+dirty"
-    entry = entry_for(study, cell, recipe, commit=commit, wall_seconds=wall, run_id=run.info.run_id)
+    entry = entry_for(
+        study,
+        cell,
+        recipe,
+        commit=commit,
+        wall_seconds=wall,
+        run_id=run.info.run_id,
+        machine=machine_of(run),
+        history_format=EXACT,
+    )
     return ledger.add(entry, history)
+
+
+def machine_of(run) -> dict[str, Any] | None:
+    """The machine record a run's tags hold (``numerics.record``), with the one it was last
+    resumed on where that differs; None for a run that recorded none."""
+    from serlfd_cli.tracking import MACHINE_RESUMED_TAG, MACHINE_TAG
+
+    def read(key: str) -> dict[str, Any] | None:
+        try:
+            value = json.loads(run.data.tags.get(key, "null"))
+        except ValueError:
+            return None
+        return value if isinstance(value, dict) else None
+
+    started, resumed = read(MACHINE_TAG), read(MACHINE_RESUMED_TAG)
+    if started is not None and resumed is not None and resumed != started:
+        started = started | {"resumed_on": resumed}
+    return started
 
 
 def job_key(job) -> tuple[str, str, str, int]:

@@ -122,6 +122,8 @@ GIT_DIRTY_TAG = "serlfd.git_dirty"
 RESUMED_TAG = "serlfd.resumed_from_episode"
 RERUN_PATH_TAG = "serlfd.rerun_path"
 RUN_DIR_TAG = "serlfd.run_dir"
+MACHINE_TAG = "serlfd.machine"  # numerics.record() where the run started, as JSON
+MACHINE_RESUMED_TAG = "serlfd.machine_resumed"  # and where it was last resumed
 RECIPE_DIGEST_TAG = "serlfd.recipe_digest"  # Recipe.digest(): runs are reused only when it matches  # the run folder: checkpoints, recordings, run.json
 
 # MLflow's own tag names (the UI understands them).
@@ -140,6 +142,8 @@ __all__ = [
     "KIND_SEED",
     "KIND_TAG",
     "LABEL_TAG",
+    "MACHINE_RESUMED_TAG",
+    "MACHINE_TAG",
     "MLFLOW_GIT_COMMIT_TAG",
     "MLFLOW_PARENT_TAG",
     "PROFILE_TAG",
