@@ -41,6 +41,9 @@ in words. The targets of 1, 2, 3 (late) and 5 are issue 26's, re-based on the me
    is ``rerun_every`` episodes, so each holds one recording. Also printed: the cost of one
    recording and of MLflow per episode, and the overhead they project at the recipe's own
    ``rerun_every``.
+8. numerics: TD3fD+SE (r-free) in portable numerics against native, each mode in a child process
+   of its own (the mode is fixed when numpy and torch load), handed a baton chunk by chunk.
+   Informative: what the same bits on every x86-64 CPU cost on this one.
 6. memory: peak resident memory (``ru_maxrss``) of a fresh process holding one paper-setting
    TD3fD+SE run whose replay, success and failure buffers are filled to 200,000 transitions each,
    after updates and a checkpoint. Target <= 2 GiB. It runs first: a child's ``ru_maxrss`` starts
@@ -73,6 +76,7 @@ from serlfd_cli.bench.demos import find_or_make_demos
 from serlfd_cli.bench.env import run_env
 from serlfd_cli.bench.machine import git_state, machine_info
 from serlfd_cli.bench.memory import memory_child, run_memory
+from serlfd_cli.bench.numerics import run_numerics
 from serlfd_cli.bench.settings import (
     DOMAIN,
     SEED,
@@ -85,7 +89,7 @@ from serlfd_cli.bench.throughput import run_throughput
 from serlfd_cli.bench.tracking import run_tracking
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16")
+SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16", "numerics")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -186,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
             checks.append(run_tracking(s, tmp, log, every, verdict=True))
             log(f"[5] tracking on vs off, recording every {s.rerun_every} episodes")
             checks.append(run_tracking(s, tmp, log, s.rerun_every, verdict=False))
+        if "numerics" in want:
+            log("[8] portable against native numerics, a child process each, interleaved chunks")
+            checks.append(run_numerics(s, log))
 
     bf16_rows = []
     if "bf16" in want:  # train.precision: fp32 against bf16, interleaved episodes, in this process

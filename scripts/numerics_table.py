@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from serlfd_cli import numerics  # noqa: E402
+from serlfd_cli.system import numerics  # noqa: E402
 
 RUNS = {
     "robot": (
@@ -40,7 +40,7 @@ WALL_CLOCK = ("steps_per_second", "seconds")
 CHILD = """
 import json, sys
 import serlfd_cli
-from serlfd_cli import numerics
+from serlfd_cli.system import numerics
 numerics.check()
 import torch
 torch.set_num_threads(1)

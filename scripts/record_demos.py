@@ -11,8 +11,10 @@ Seeds run 0, 1, 2, ... per domain; robot demos are all recorded in the ``blue_on
 (SPEC section 5: one layout only, so colour and location predicates explain them equally well).
 Each domain is recorded into a staging folder and swapped in only when complete.
 
-``demos/<domain>`` is also where ``serlfd collect`` saves by default, so the folder is replaced
-only when it holds nothing but what this script writes: episode files that say
+The folder it replaces is kept under a new dated name (``demos/.<domain>.old-<time>``): no
+earlier folder is deleted, whatever it holds. ``demos/<domain>`` is also where ``serlfd collect``
+saves with ``--into-shipped``, so the folder is replaced only when it holds nothing but what this
+script writes: episode files that say
 ``collected_by: "scripted-keys"``. Anything else there (a person's episodes, any other file or
 folder) stops the script with one line naming it, before any recording, and nothing is deleted;
 record elsewhere with ``--out``, or move those files first.
@@ -77,11 +79,23 @@ def refuse_foreign(folder: Path, domain: str) -> None:
         )
 
 
+def kept_name(root: Path, domain: str) -> Path:
+    """A new dated name for the folder being replaced: ``.<domain>.old-<UTC time>[-n]``; a name
+    that exists (an earlier folder, a person's) is never reused."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    for n in range(1000):
+        candidate = root / f".{domain}.old-{stamp}{f'-{n}' if n else ''}"
+        if not candidate.exists() and not candidate.is_symlink():
+            return candidate
+    raise SystemExit(f"{root}: no free name for the earlier demos of {domain}")
+
+
 def record(domain: str, root: Path, first_seed: int = 0) -> dict:
     n = COUNTS[domain]
     final = root / domain
     refuse_foreign(final, domain)  # before anything is recorded or moved
     staging = root / f".{domain}.recording"
+    refuse_foreign(staging, domain)  # a leftover of this script's, or refused
     shutil.rmtree(staging, ignore_errors=True)
     spec = DOMAINS[domain]
     env = make_env(domain)
@@ -113,19 +127,19 @@ def record(domain: str, root: Path, first_seed: int = 0) -> dict:
     trajs = load_demos(staging, expected_domain=domain)  # validate what was written
     if final.exists():
         refuse_foreign(final, domain)  # (again: a collect session may have saved meanwhile)
-        old = root / f".{domain}.old"
-        shutil.rmtree(old, ignore_errors=True)
-        final.rename(old)
+        old = kept_name(root, domain)
+        final.rename(old)  # the earlier demos stay, under a dated name; nothing is deleted
         staging.rename(final)
         late = foreign(old, domain)
-        if late:  # saved between the check and the swap: kept, never deleted
-            print(
-                f"{old}: kept, it holds {', '.join(p.name for p in late)}, which "
-                "record_demos.py did not write",
-                file=sys.stderr,
-            )
-        else:
-            shutil.rmtree(old)
+        print(
+            f"{final}: the earlier demos are kept in {old}"
+            + (
+                f" (it holds {', '.join(p.name for p in late)}, which record_demos.py did not write)"
+                if late
+                else ""
+            ),
+            file=sys.stderr,
+        )
     else:
         staging.rename(final)
     lengths = [len(t) for t in trajs]

@@ -10,7 +10,7 @@ torch are loaded when an env or an agent is made).
 __version__ = "0.1.0"
 
 # First of all, before numpy, torch or numba load: the kernels a run's numbers come from.
-from serlfd_cli import numerics as _numerics  # noqa: E402
+from serlfd_cli.system import numerics as _numerics  # noqa: E402
 
 _numerics.apply()
 

@@ -20,6 +20,7 @@ from serlfd_cli.completion import (
 )
 from serlfd_cli.envs.registry import DOMAINS, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
+from serlfd_cli.studies.cli import EPISODES_HELP
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS
 
 DEFAULT_PROFILE = "quick"  # train's and ablate's: a 2-core CPU budget (paper: the paper's)
@@ -74,7 +75,7 @@ def _root(
 
 def _numerics_from_argv(argv: list[str]) -> str | None:
     """The value of a ``--numerics`` given before the command, checked; None when not given."""
-    from serlfd_cli.numerics import check_mode
+    from serlfd_cli.system.numerics import check_mode
 
     for i, arg in enumerate(argv):
         if not arg.startswith("-"):
@@ -92,14 +93,14 @@ def _apply_numerics_flag() -> None:
     """``serlfd --numerics M ...``: the libraries read their settings when they load, so a mode
     other than the one this process started with starts the command again with
     ``$SERLFD_NUMERICS`` set (the argument stays, and then agrees)."""
-    from serlfd_cli import numerics
+    from serlfd_cli.system import numerics
 
     wanted = _numerics_from_argv(sys.argv[1:])
     if wanted is None or wanted == numerics.mode():
         return
     os.environ[numerics.MODE_ENV] = wanted
     sys.stdout.flush()
-    os.execv(sys.executable, [sys.executable, sys.argv[0], *sys.argv[1:]])
+    os.execv(sys.executable, [sys.executable, "-m", "serlfd_cli.cli", *sys.argv[1:]])
 
 
 def _register() -> None:
@@ -291,6 +292,110 @@ _register_studies()
 
 
 @app.command()
+def prune(
+    results: Path = typer.Option(Path("results"), help="Results folder (its runs/ and mlflow.db)."),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be freed."),
+    keep_final: bool = typer.Option(
+        False, "--keep-final", help="Keep each run's last checkpoint; remove only its fallback."
+    ),
+) -> None:
+    """Free the disk that finished runs' checkpoints take, once each run is FINISHED in the
+    store (and in its study's ledger); a run in progress, unfinished or unrecorded is kept."""
+    from serlfd_cli.grid.prune import plan, prune, size_text
+
+    folders = plan(results, tracking_uri, keep_final)
+    for folder in folders:
+        if folder.files:
+            files = ", ".join(f"{p.name} {size_text(p.stat().st_size)}" for p in folder.files)
+            typer.echo(f"{'would free' if dry_run else 'freeing'} {folder.run_dir}: {files}")
+        else:
+            typer.echo(f"kept {folder.run_dir}: {folder.kept}")
+    total = sum(f.size for f in folders)
+    if dry_run:
+        typer.echo(
+            f"{size_text(total)} in {sum(bool(f.files) for f in folders)} runs would be freed"
+        )
+    else:
+        typer.echo(f"freed {size_text(prune(folders))}")
+
+
+@app.command("eval")
+def eval_command(
+    run: Path = typer.Argument(
+        ..., help="A finished run folder (results/runs/...).", metavar="RUN"
+    ),
+    episodes: int = typer.Option(10, help="Episodes of the deterministic policy."),
+    seed: int | None = typer.Option(
+        None, help="Seed of the episodes' starts (default: the run's seed + 100,000: unseen)."
+    ),
+    record: bool = typer.Option(
+        False, "--record", help="Also write a Rerun recording of every step (serlfd view FILE)."
+    ),
+    results: Path = typer.Option(Path("results"), help="Results folder (its mlflow.db)."),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI."),
+    track: bool = typer.Option(True, help="Log the eval_* metrics to the run in MLflow."),
+) -> None:
+    """Evaluate a trained agent: its greedy policy (with the SE-Net's u in the state for +SE)
+    for N episodes on fresh seeds; prints mean ± std score and success rate, and logs them."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from serlfd_cli.grid.evaluate import evaluate, log_evaluation
+
+    if seed is not None:
+        from serlfd_cli.seeding import check_seed  # (torch: loaded only when a command needs it)
+
+        check_seed(seed)
+    console = Console(stderr=True)
+    console.print(f"evaluating {run}: {episodes} episodes, greedy policy", highlight=False)
+    columns = [
+        TextColumn("eval"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[s]}"),
+    ]
+    with Progress(*columns, console=console, transient=True) as bar:
+        task = bar.add_task("eval", total=episodes, s="")
+        result = evaluate(
+            run,
+            episodes,
+            seed,
+            record,
+            progress=lambda i, score: bar.update(task, completed=i, s=f"score {score:.1f}"),
+        )
+    where = log_evaluation(result, results, tracking_uri) if track else None
+    n = result.episodes
+    typer.echo(
+        f"{result.panel} {result.label}, trained on seed {result.run_seed}, evaluated on seed "
+        f"{result.seed}: {n} episode{'s' if n != 1 else ''}, score {result.mean:.2f} ± "
+        f"{result.std:.2f}, success rate {result.success_rate:.0%}"
+    )
+    if where:
+        typer.echo(f"logged as eval_score_mean, eval_score_std, eval_success_rate to {where}")
+    if result.recording is not None:
+        typer.echo(f"recording: {result.recording} (serlfd view {result.recording})")
+
+
+@app.command()
+def verify(
+    run: Path = typer.Argument(..., help="A run folder (results/runs/...).", metavar="RUN"),
+    episodes: str = typer.Option("10", help=EPISODES_HELP, metavar="K|all"),
+    results: Path = typer.Option(Path("results"), help="Results folder (its mlflow.db)."),
+    tracking_uri: str | None = typer.Option(None, help="MLflow tracking URI."),
+) -> None:
+    """Rerun one tracked run's seed (its first K episodes, in a temporary folder) and compare its
+    history with the MLflow store's bit for bit: exit 0 only when identical. For a study's
+    ledger: serlfd study verify."""
+    from serlfd_cli.studies.verify import parse_episodes, say_verdict, verify_run
+
+    verdict = verify_run(run, results, tracking_uri, parse_episodes(episodes))
+    say_verdict(verdict, typer.echo)
+    if not verdict.identical:
+        raise typer.Exit(1)
+
+
+@app.command()
 def ablate(
     domain: str = typer.Option(..., help=_domains_help(), autocompletion=complete_domain),
     agent: str | None = typer.Option(
@@ -472,13 +577,27 @@ def main() -> None:
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # read when mlflow is imported
     try:
         _apply_numerics_flag()
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # a typer.Exit(n) comes back as n here
+        if isinstance(code, int) and not isinstance(code, bool) and code:
+            sys.exit(code)
     except SerlfdError as err:
         typer.echo(f"error: {err.line()}", err=True)
         sys.exit(err.exit_code)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    except OSError as exc:  # a full disk anywhere (a spool, a recording): one line, never a trace
+        import errno
+
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        typer.echo(
+            f"error: {where}no space left on the device; what was written before is kept: free "
+            "space and run the command again to resume",
+            err=True,
+        )
+        sys.exit(2)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.Abort:
@@ -503,3 +622,7 @@ def main() -> None:
 
         typer.echo(f"error: the MLflow tracking store failed ({one_line(reason(exc))})", err=True)
         sys.exit(2)
+
+
+if __name__ == "__main__":  # `python -m serlfd_cli.cli`: how --numerics starts the command again
+    main()

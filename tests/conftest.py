@@ -3,13 +3,15 @@ recipe, and one torch thread per test (the tests run on 2 cores; one thread is t
 and keeps CPU results independent of the machine's thread count); and the session-wide report of
 how many fuzz examples ran, and with what outcome (see fuzzing.py)."""
 
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001  (serlfd_cli first, see below)
+
+# First of all: serlfd's numerics settings are read when numpy and torch load.
+import serlfd_cli  # noqa: F401
 
 import subprocess
 import sys
 from pathlib import Path
 
-import serlfd_cli  # noqa: F401  (first: its numerics settings are read when numpy and torch load)
 import pytest
 import torch
 from typer.testing import CliRunner

@@ -28,8 +28,10 @@ ANY = "anything"
 # serlfd_cli). A wing is a package of serlfd_cli (demos.views counts as one of its own); each root
 # module is its own, and "serlfd_cli" is the package's __init__.
 ALLOWED: dict[str, set[str] | str] = {
-    "serlfd_cli": {"envs"},  # the package's __init__: its version, the envs' registration
+    # the package's __init__: its version, the numerics mode (first), the envs' registration
+    "serlfd_cli": {"envs", "system"},
     "errors": set(),
+    "system": {"errors"},
     "seeding": {"errors"},
     "envs": {"errors"},
     "agents": {"envs", "errors"},
@@ -38,10 +40,20 @@ ALLOWED: dict[str, set[str] | str] = {
     "completion": {"agents", "envs", "variants"},
     # the recipe is every part's config: the replay's is the one module of the algorithm it reads
     "recipes": {"agents", "envs", "errors", "explain", "algorithm.replay"},
-    "tracking": {"serlfd_cli", "envs", "errors"},
+    "tracking": {"serlfd_cli", "envs", "errors", "system"},
     "demos": {"serlfd_cli", "demos.views", "envs", "errors", "tracking.rerun"},
     "demos.views": {"demos", "envs", "errors", "tracking.rerun"},
-    "algorithm": {"agents", "demos", "envs", "errors", "explain", "recipes", "seeding", "variants"},
+    "algorithm": {
+        "agents",
+        "demos",
+        "envs",
+        "errors",
+        "explain",
+        "recipes",
+        "seeding",
+        "system",
+        "variants",
+    },
     "grid": {
         "agents",
         "algorithm",
@@ -51,12 +63,23 @@ ALLOWED: dict[str, set[str] | str] = {
         "explain",
         "recipes",
         "seeding",
+        "system",
         "tracking",
         "variants",
     },
     # the results table's IQM and interval are the studies' per-arm statistics
     "plots": {"agents", "envs", "errors", "tracking", "variants", "studies.stats"},
-    "studies": {"agents", "envs", "errors", "grid", "plots", "recipes", "tracking", "variants"},
+    "studies": {
+        "agents",
+        "envs",
+        "errors",
+        "grid",
+        "plots",
+        "recipes",
+        "system",
+        "tracking",
+        "variants",
+    },
     "bench": ANY,
     "cli": ANY,
 }

@@ -222,14 +222,43 @@ def smoke_run(tmp_path, episodes: int, seed: int):
     return run_dir
 
 
+def killed_run(tmp_path, episodes: int, stop_at: int, seed: int):
+    """A TD3fD smoke run of Push-Simple, untracked, checkpointed every episode and killed after
+    episode ``stop_at``: a run in progress, with its checkpoint and the previous one."""
+    recipe = load_recipe(
+        recipe_path("robot-push-simple", "td3"),
+        profile="smoke",
+        overrides=[
+            f"train.episodes={episodes}",
+            "tracking.rerun_every=0",
+            "tracking.checkpoint_every=1",
+        ],
+    )
+
+    def stop(episode, metrics):
+        if episode == stop_at:
+            raise KeyboardInterrupt
+
+    run_dir = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(recipe, get_variant("rlfd"), seed=seed, run_dir=run_dir, progress=stop)
+    return run_dir
+
+
+def test_a_finished_run_keeps_one_checkpoint_once_it_reads_back(tmp_path):
+    run_dir = smoke_run(tmp_path, episodes=2, seed=2)
+    assert (run_dir / CHECKPOINT).is_file() and not (run_dir / PREVIOUS_CHECKPOINT).exists()
+    assert load_checkpoint(run_dir)[0]["episode"] == 2
+
+
 def test_corrupt_checkpoint_falls_back_or_refuses(tmp_path, serlfd_command):
-    run_dir = smoke_run(tmp_path, episodes=3, seed=2)
+    run_dir = killed_run(tmp_path, episodes=5, stop_at=3, seed=2)
     good, _ = load_checkpoint(run_dir)
     assert good["episode"] == 3
     (run_dir / CHECKPOINT).write_bytes(b"\x00garbage")
     with pytest.warns(UserWarning, match="unusable"):
         state, path = load_checkpoint(run_dir)
-    assert path.name == PREVIOUS_CHECKPOINT and state["episode"] == 3
+    assert path.name == PREVIOUS_CHECKPOINT and state["episode"] == 2
     (run_dir / PREVIOUS_CHECKPOINT).unlink()
     with pytest.raises(SerlfdError) as info:
         load_checkpoint(run_dir)

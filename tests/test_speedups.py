@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import io
-from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -247,96 +246,49 @@ def test_outcome_state_dict_is_tensors_and_round_trips():
 
 
 # --- the whole loop: a seed's metric history, pinned ----------------------------------------------
-# Recorded before the domain / agent registries and the transition fields were introduced (issue
-# 13), which had to leave every number of a seed unchanged; they were bit-identical on the machine
-# that recorded them. The tolerance only admits another CPU's float rounding in the torch kernels:
-# any change in what is drawn, computed or fed back moves these numbers far more.
+# Three smoke episodes of seed 5, in portable numerics (serlfd_cli.system.numerics), one thread, compared
+# bit for bit: any CPU with AVX2 and FMA must give these very numbers with the same torch and MKL.
+# Re-pinned once for issue 38 (portable mode moves every fp32 number once); each later CI run on
+# another CPU is the cross-machine check. The machine that made them:
+PINNED_ON = (
+    "AMD EPYC (AuthenticAMD; avx2 fma f16c, no AVX-512), portable numerics, 1 thread, "
+    "torch 2.13.0+cpu, oneMKL 2024.2 (MKL_CBWR=AVX2,STRICT), numpy 2.4.6, pybullet 3.2.7; "
+    "2026-12-25"
+)
 PINNED_HISTORIES = {
     ("robot-push-simple", "td3", "se"): {
-        "score": (3.2131710611671416e-05, 0.4701318696300222, 1.358888374172773),
-        "critic_loss": (3020.7059692382813, 2623.8036865234376, 2195.5772201538084),
+        "score": (3.2131710611671416e-05, 0.47013919760513223, 1.3627842980789509),
+        "critic_loss": (3020.706018066406, 2623.8036865234376, 2195.5771926879884),
         "se_loss": (2.429429769515991, 2.4739396572113037, 2.444060802459717),
         "env_steps": (30.0, 40.0, 50.0),
     },
     ("robot-push-simple", "td3", "gan-gcl-potential"): {
         "score": (-6.284643646603527e-05, 0.00015835684067377898, -0.0001258890880984076),
-        "critic_loss": (164.51311187744142, 137.72412109375, 98.47634887695312),
+        "critic_loss": (164.51311187744142, 137.7241226196289, 98.47634658813476),
         "se_loss": (2.4873757362365723, 2.4988605976104736, 2.454246759414673),
     },
     ("robot-push-simple", "sac", "se-nrs"): {
         "score": (0.34859348949690117, 0.00017983202889038097, -9.096684035203584e-05),
-        "critic_loss": (2941.5226348876954, 4155.367114257812, 3971.608251953125),
-        "se_loss": (3.088043689727783, 2.8855276107788086, 2.77640962600708),
+        "critic_loss": (2941.5226348876954, 4155.367041015625, 3971.59423828125),
+        "se_loss": (3.088043689727783, 2.8855271339416504, 2.7764127254486084),
     },
     ("pacman", "sql", "se"): {
-        "critic_loss": (0.09314494108160337, 0.04384571245561043, 0.026590051936606567),
-        "se_loss": (1.9220391511917114, 1.9365335702896118, 2.291553258895874),
+        "critic_loss": (0.09314494738355279, 0.04384574609187742, 0.026590053706119457),
+        "se_loss": (1.922039270401001, 1.9365335702896118, 2.291553258895874),
         "env_steps": (43.0, 58.0, 73.0),
     },
 }
 
 
-# The same seeds where torch's GEMMs are AVX2 (an AMD EPYC without AVX-512; see gemm_kind), recorded on
-# 2026-12-22 from commit 2a76e24, before that day's changes. Its float rounding differs from the
-# recording machine's in the last bits, and the robot's contacts amplify that by episode 3 (the
-# Push-Simple +SE score: 1.3627 here, 1.3589 there), beyond what the tolerance admits.
-PINNED_BY_CPU = {
-    "AVX2": {
-        ("robot-push-simple", "td3", "se"): {
-            "score": (3.2131710611671416e-05, 0.4701311514641926, 1.3626858233786372),
-            "critic_loss": (3020.7059692382813, 2623.8036865234376, 2195.5772048950193),
-            "se_loss": (2.429429769515991, 2.4739396572113037, 2.444060802459717),
-            "env_steps": (30.0, 40.0, 50.0),
-        },
-        ("robot-push-simple", "td3", "gan-gcl-potential"): {
-            "score": (-6.284643646603527e-05, 0.00015835684067377898, -0.0001258890880984076),
-            "critic_loss": (164.51311187744142, 137.72412109375, 98.47634048461914),
-            "se_loss": (2.4873757362365723, 2.4988605976104736, 2.454246759414673),
-        },
-        ("robot-push-simple", "sac", "se-nrs"): {
-            "score": (0.34859348672298673, 0.00017983202889038097, -9.096684035203584e-05),
-            "critic_loss": (2941.5226348876954, 4155.367041015625, 3971.5942626953124),
-            "se_loss": (3.088043689727783, 2.8855271339416504, 2.7764127254486084),
-        },
-        ("pacman", "sql", "se"): {
-            "critic_loss": (0.09314494847009579, 0.04384574640231828, 0.026590054171780744),
-            "se_loss": (1.922039270401001, 1.9365335702896118, 2.291553258895874),
-            "env_steps": (43.0, 58.0, 73.0),
-        },
-    }
-}
+def test_the_tests_run_in_portable_numerics():
+    from serlfd_cli.system import numerics
 
-
-def gemm_kind() -> str:
-    """The kind of float rounding of torch's GEMMs here: its CPU capability, except on an AMD CPU,
-    where oneMKL runs its AVX2 kernels whatever the capability. Measured 2026-12-24 on an AMD
-    EPYC with AVX-512 (torch reports "AVX512"): every robot run equals the AVX2 table's to the
-    last bit (the Push-Simple +SE score is 1.3626858233786372, not the recording machine's
-    1.3589); Pacman's convolutions, which oneDNN does run in AVX-512 there, move its critic loss
-    in the seventh digit, inside the tolerance."""
-    try:
-        amd = "AuthenticAMD" in Path("/proc/cpuinfo").read_text()
-    except OSError:
-        amd = False
-    return "AVX2" if amd else torch.backends.cpu.get_cpu_capability()
-
-
-def pinned_histories() -> dict:
-    """The pinned histories of this CPU's kind of GEMMs (the recording machine's else)."""
-    return PINNED_BY_CPU.get(gemm_kind(), PINNED_HISTORIES)
-
-
-def test_every_cpu_kind_pins_the_same_runs():
-    for table in PINNED_BY_CPU.values():
-        assert {k: set(v) for k, v in table.items()} == {
-            k: set(v) for k, v in PINNED_HISTORIES.items()
-        }
+    assert numerics.mode() == "portable" and numerics.effective() == []
+    assert torch.backends.cpu.get_cpu_capability() == "AVX2"
 
 
 @pytest.mark.parametrize("domain, agent, variant", sorted(PINNED_HISTORIES))
-def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
-    tmp_path, domain, agent, variant
-):
+def test_a_seed_gives_the_pinned_metric_history_bit_for_bit(tmp_path, domain, agent, variant):
     from serlfd_cli.grid.train import train
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.variants import get_variant
@@ -345,10 +297,15 @@ def test_a_seed_gives_the_metric_history_pinned_before_the_refactor(
         recipe_path(domain, agent), profile="smoke", overrides=["train.episodes=3"]
     )
     rows = []
-    train(recipe, get_variant(variant), 5, tmp_path, progress=lambda ep, m: rows.append(m))
-    for key, pinned in pinned_histories()[(domain, agent, variant)].items():
+    flush = torch.set_flush_denormal(True)  # as every run does (grid/runner.py)
+    try:
+        train(recipe, get_variant(variant), 5, tmp_path, progress=lambda ep, m: rows.append(m))
+    finally:
+        torch.set_flush_denormal(False)
+    assert flush
+    for key, pinned in PINNED_HISTORIES[(domain, agent, variant)].items():
         got = tuple(row[key] for row in rows)
-        assert got == pytest.approx(pinned, rel=1e-4, abs=1e-9), key
+        assert got == pinned, f"{key}: {got} here, {pinned} on {PINNED_ON}"
 
 
 # --- the SE-Net's utilities of replay rows, remembered within an episode ----------------------------

@@ -794,3 +794,19 @@ def test_printed_hints_are_quoted(tmp_path):
     hint = text.splitlines()[-1].removeprefix("load it: ")
     assert shlex.split(hint)[0] == f"MINARI_DATASETS_PATH={root}"
     assert shlex.split(hint)[1:3] == ["python", "-c"]
+
+
+def test_make_demos_keeps_every_earlier_folder_and_a_persons_episode_in_old(tmp_path):
+    import shutil
+
+    root = tmp_path / "demos"
+    shutil.copytree(DEMOS_ROOT / DOMAIN, root / DOMAIN)
+    old = root / f".{DOMAIN}.old"  # where an earlier make demos said it "kept" the demos
+    save_next_episode(person_episode(), old)
+    before = {p.name: p.read_bytes() for p in old.iterdir()}
+    shipped = {p.name: p.read_bytes() for p in (root / DOMAIN).iterdir()}
+    record_demos().record(DOMAIN, root)
+    assert {p.name: p.read_bytes() for p in old.iterdir()} == before  # untouched
+    (kept,) = [p for p in root.iterdir() if p.name.startswith(f".{DOMAIN}.old-")]
+    assert {p.name: p.read_bytes() for p in kept.iterdir()} == shipped  # the replaced folder
+    assert sorted(p.name for p in (root / DOMAIN).iterdir()) == sorted(shipped)

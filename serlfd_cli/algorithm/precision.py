@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.numerics import CPU_FLAGS_ENV, cpu_flags  # noqa: F401  (the guard's CPU)
+from serlfd_cli.system.numerics import CPU_FLAGS_ENV, cpu_flags  # noqa: F401  (the guard's CPU)
 
 PRECISIONS = ("fp32", "bf16")
 BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")

@@ -117,6 +117,27 @@ def _check_rerun(rerun_url: str | None) -> None:
         )
 
 
+def _demos_folder(domain: str, out: Path | None, into_shipped: bool) -> Path:
+    """Where a person's episodes go: ``my-demos/<domain>`` (or ``--out``), never the shipped
+    ``demos/`` without ``--into-shipped`` (train reads those by default)."""
+    from serlfd_cli.demos.format import DEMOS_ROOT
+
+    shipped = DEMOS_ROOT / domain
+    if into_shipped:
+        if out is not None:
+            raise SerlfdError("give --out or --into-shipped, not both", field="--into-shipped")
+        return shipped
+    out = Path("my-demos") / domain if out is None else out
+    if out.resolve().is_relative_to(DEMOS_ROOT.resolve()):
+        raise SerlfdError(
+            "is inside the shipped demonstrations, which every train uses by default: "
+            "record there only with --into-shipped",
+            path=out,
+            field="--out",
+        )
+    return out
+
+
 def collect_demos(
     domain: str = typer.Option(
         ..., "--domain", "-d", help=f"What to demonstrate: {domain_names_help()}."
@@ -125,7 +146,14 @@ def collect_demos(
         None,
         "--out",
         "-o",
-        help="Folder the episodes are saved in, one ep_NNN.npz file each. Default: demos/<domain>.",
+        help="Folder the episodes are saved in, one ep_NNN.npz file each. Default: "
+        "my-demos/<domain> in this folder (train with --demos my-demos/<domain>).",
+    ),
+    into_shipped: bool = typer.Option(
+        False,
+        "--into-shipped",
+        help="Save into the shipped demonstrations (demos/<domain> of the repository, which "
+        "every train uses by default) instead.",
     ),
     frontend: str = typer.Option(
         "terminal",
@@ -191,7 +219,7 @@ def collect_demos(
         raise SerlfdError(
             f"unknown layout {layout!r} (known: {', '.join(layouts)})", field="--layout"
         )
-    out = Path("demos") / domain if out is None else out
+    out = _demos_folder(domain, out, into_shipped)
     if out.exists() and not out.is_dir():
         raise SerlfdError("is not a folder", path=out, field="--out")
     if view == "rerun":

@@ -16,12 +16,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from serlfd_cli import numerics
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid import signals as grid_signals
 from serlfd_cli.grid.signals import GridInterrupted
 from serlfd_cli.recipes import Recipe, load_recipe, recipe_path
 from serlfd_cli.seeding import check_seed
+from serlfd_cli.system import numerics
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS, for_variant, get_variant
 
 ABLATION_TAG = "serlfd.ablation"  # on the parent run: the digest of the grid's recipe

@@ -13,10 +13,12 @@ is refused with one line, and nothing of it runs. It is not tried as a fallback 
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 import re
-import threading
+import shutil
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ import torch
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid.signals import interrupts_held
+from serlfd_cli.system.files import DiskFull, probe_writable, refuse_link
 
 CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt", "run.json"
 
@@ -33,20 +36,44 @@ CHECKPOINT, PREVIOUS_CHECKPOINT, RUN_INFO = "checkpoint.pt", "checkpoint.prev.pt
 def save_checkpoint(trainer, run_dir: Path) -> Path:
     """Write the trainer's state atomically; the previous checkpoint is kept as a fallback. An
     interrupt that comes during the write is handled once the new file is complete."""
-    path, previous, tmp = (
-        run_dir / CHECKPOINT,
-        run_dir / PREVIOUS_CHECKPOINT,
-        run_dir / (CHECKPOINT + ".tmp"),
-    )
+    path, previous = refuse_link(run_dir / CHECKPOINT), refuse_link(run_dir / PREVIOUS_CHECKPOINT)
     with interrupts_held():
-        with tmp.open("wb") as fh:
-            torch.save(plain_state(trainer.state_dict()), fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+        # a private temporary name (a link planted at a fixed one would be written through)
+        fd, tmp = tempfile.mkstemp(dir=run_dir, prefix=f".{CHECKPOINT}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                torch.save(plain_state(trainer.state_dict()), fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except (OSError, RuntimeError) as exc:  # torch's zip writer says ENOSPC as a RuntimeError
+            written = Path(tmp).stat().st_size if Path(tmp).exists() else 0
+            Path(tmp).unlink(missing_ok=True)
+            needed = max(written, path.stat().st_size if path.exists() else 0)
+            full = getattr(exc, "errno", None) in (errno.ENOSPC, errno.EDQUOT)
+            if full or shutil.disk_usage(run_dir).free < needed:
+                raise DiskFull(path, needed) from None
+            raise
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         if path.exists():
             os.replace(path, previous)
         os.replace(tmp, path)
     return path
+
+
+def drop_fallback(run_dir: Path) -> bool:
+    """A finished run's previous checkpoint, removed once its last one reads back whole (the
+    fallback is for a kill mid-write, which a finished run is past); True when removed."""
+    path, previous = run_dir / CHECKPOINT, refuse_link(run_dir / PREVIOUS_CHECKPOINT)
+    if not previous.exists():
+        return False
+    try:  # memory-mapped: every tensor's bytes are checked to be there without reading them in
+        torch.load(refuse_link(path), map_location="cpu", weights_only=True, mmap=True)
+    except Exception:  # noqa: BLE001  (any failure to read it back keeps the fallback)
+        return False
+    previous.unlink()
+    return True
 
 
 def plain_state(value: Any) -> Any:
@@ -106,7 +133,7 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, Any], Path]:
     """
     problems = []
     for name in (CHECKPOINT, PREVIOUS_CHECKPOINT):
-        path = run_dir / name
+        path = refuse_link(run_dir / name)
         if not path.exists():
             problems.append(f"{name}: missing")
             continue
@@ -157,11 +184,7 @@ def check_writable(folder: Path) -> None:
     """Fail before training when the results folder cannot be written."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = (
-            folder / f".write-probe-{os.getpid()}-{threading.get_ident()}"
-        )  # grids probe at once
-        probe.write_bytes(b"0" * 4096)
-        probe.unlink()
+        probe_writable(folder)
     except OSError as exc:
         raise SerlfdError(
             f"cannot write the results folder ({exc.strerror or exc})", path=folder

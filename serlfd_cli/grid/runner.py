@@ -17,11 +17,12 @@ import torch
 from rich.console import Console
 from rich.progress import Progress
 
-from serlfd_cli import numerics
 from serlfd_cli.algorithm.precision import check_bf16
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
+from serlfd_cli.system import numerics
+from serlfd_cli.system.files import refuse_link
 from serlfd_cli.variants import Variant, check_label, for_variant, get_variant
 
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
@@ -94,10 +95,36 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
     return Path(folder)
 
 
+def _finished(tracker, info: dict) -> bool:
+    """Whether a run folder's tracked run has already ended as FINISHED (untracked: unknown)."""
+    if tracker is None or not info.get("run_id"):
+        return False
+    from serlfd_cli.tracking.mlflow import with_retry
+
+    try:
+        run = with_retry(tracker.client.get_run, info["run_id"])
+    except Exception:  # noqa: BLE001  (a run the store no longer has: resume says it)
+        return False
+    return run.info.status == "FINISHED"
+
+
+def demos_line(domain: str, folder: str | Path | None) -> str:
+    """Which demonstrations a run learns from: ``demonstrations: <folder>, N episodes (K
+    successful)``."""
+    from serlfd_cli.demos.format import demo_folder, load_demos
+
+    path, _ = demo_folder(folder if folder is not None else domain)
+    trajectories = load_demos(path, expected_domain=domain)
+    wins = sum(t.success for t in trajectories)
+    n = len(trajectories)
+    return f"demonstrations: {path}, {n} episode{'s' if n != 1 else ''} ({wins} successful)"
+
+
 def read_run_info(run_dir: Path) -> tuple[Recipe, dict]:
     """The recipe and the ``run.json`` record of a run folder; SerlfdError when it is not one."""
     from serlfd_cli.grid.checkpoints import RUN_INFO
 
+    refuse_link(run_dir / RUN_INFO)
     try:
         info = json.loads((run_dir / RUN_INFO).read_text())
         recipe = Recipe.model_validate(info["recipe"])
@@ -216,8 +243,18 @@ def run_training(
                 run_dir
             )  # killed before its first checkpoint: the one-line refusal, now
         refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
+        run_demos_folder = info.get("demos")
+        if _finished(tracker, info):
+            Console(stderr=True, quiet=quiet).print(
+                f"{run_dir}: the run is finished ({recipe.train.episodes} episodes): nothing to "
+                "resume",
+                highlight=False,
+                soft_wrap=True,
+            )
+            return {"run_dir": str(run_dir), "episodes": recipe.train.episodes, "finished": True}
     else:
         run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
+        run_demos_folder = demos
 
     from serlfd_cli.grid.progress import (
         ProgressFile,
@@ -230,10 +267,12 @@ def run_training(
     console = Console(stderr=True, quiet=quiet)
     console.print(
         f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/], seed {seed}, "
-        f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resume else ''}",
+        f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resume else ''}, "
+        f"{numerics.mode()} numerics",
         highlight=False,
     )
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
+    console.print(demos_line(recipe.domain, run_demos_folder), highlight=False, soft_wrap=True)
     if progress_path is None:  # (a grid worker's banner goes to its log, with its other output)
         import_quietly("pybullet")  # its banner would split the live bar
     columns = train_bar_columns(console.width, recipe.train.episodes)

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from serlfd_cli import numerics
 from serlfd_cli.algorithm import NonFinite, Trainer
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.grid import signals as grid_signals
@@ -24,11 +23,14 @@ from serlfd_cli.grid.checkpoints import (
     RUN_INFO,
     check_finite,
     check_writable,
+    drop_fallback,
     load_checkpoint,
     save_checkpoint,
     stopped_error,
 )
 from serlfd_cli.recipes import Recipe
+from serlfd_cli.system import numerics
+from serlfd_cli.system.files import write_atomic
 from serlfd_cli.variants import Variant
 
 
@@ -95,6 +97,7 @@ def train(
         _checkpoint(trainer, run_dir, observers)
         for observer in observers:
             observer.finished(trainer)
+        drop_fallback(run_dir)
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
@@ -181,7 +184,7 @@ def _start(
         "demos": None if demos is None else str(Path(demos).resolve()),
         "recipe": recipe.model_dump(mode="json"),
     }
-    (run_dir / RUN_INFO).write_text(json.dumps(info, indent=2))
+    write_atomic(run_dir / RUN_INFO, json.dumps(info, indent=2))
     try:
         try:
             trainer.setup()

@@ -9,6 +9,11 @@ from pathlib import Path
 import typer
 
 RESULTS_HELP = "Results folder (ledgers in <results>/<study>/ledger)."
+# the text of a module that imports nothing heavy (the help is built when the CLI starts)
+EPISODES_HELP = (
+    "Rerun the first K episodes (the default is past the random rollouts and 10 episodes in which "
+    "the policy acts and learns), or all."
+)
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -21,26 +26,36 @@ def _seeds(text: str | None) -> list[int] | None:
     return None if not text else parse_seeds(text)
 
 
-def list_command() -> None:
+def list_command(
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+) -> None:
     """Every study file: name, claim, panels, arms, seeds, runs in the ledger."""
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     from serlfd_cli.studies.run import ledger_for
-    from serlfd_cli.studies.schema import list_studies
+    from serlfd_cli.studies.schema import STUDIES_DIR, list_studies
 
-    table = Table("study", "claim", "panels", "arms", "seeds", "runs in ledger")
+    table = Table(box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
+    table.add_column("study", no_wrap=True)  # names are copied: never cut
+    table.add_column("claim", no_wrap=True)
+    table.add_column("panels", no_wrap=True)
+    for name in ("arms", "seeds", "runs"):
+        table.add_column(name, justify="right", no_wrap=True)
     for study in list_studies():
-        have = len(ledger_for(study, Path("results")).entries())
+        have = len(ledger_for(study, results).entries())
         table.add_row(
             study.name,
             "-" if study.claim is None else str(study.claim),
-            ", ".join(study.panels),
+            "\n".join(study.panels),
             str(len(study.arms)),
             str(len(study.seeds)),
             f"{have}/{len(study.cells)}",
         )
-    Console().print(table)
+    console = Console()
+    console.print(f"studies in {STUDIES_DIR}, ledgers in {results}/<study>/ledger", soft_wrap=True)
+    console.print(table)
 
 
 def run_command(
@@ -104,11 +119,12 @@ def status_command(
     from serlfd_cli.studies.run import status
 
     out = status(name, results, workers)
-    table = Table("panel", "arm", "seed", "state", "")
+    table = Table("panel", "arm", "seed", "state", "detail")
     for row in out["rows"]:
         cell = row["cell"]
         table.add_row(cell.panel, cell.arm, str(cell.seed), row["state"], row["note"])
     console = Console()
+    console.print(f"{name}: the ledger in {results / name / 'ledger'}", soft_wrap=True)
     console.print(table)
     counts = {s: sum(r["state"] == s for r in out["rows"]) for s in ("done", "running", "missing")}
     left = duration(out["seconds_left"]) if out["seconds_left"] else "0s"
@@ -117,6 +133,39 @@ def status_command(
         f"{name}: {counts['done']} done, {counts['running']} running, {counts['missing']} "
         f"missing; about {left} left at {workers} at a time{more}"
     )
+    for line in out["machines"]:
+        console.print(f"  ran on {line}")
+
+
+def verify_command(
+    name: str = typer.Argument(..., help="The study."),
+    arms: str | None = typer.Option(None, help="Only these arms (comma list of labels)."),
+    seeds: str | None = typer.Option(None, help="Only these seeds (comma list)."),
+    episodes: str = typer.Option("10", help=EPISODES_HELP, metavar="K|all"),
+    results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
+) -> None:
+    """Rerun the ledger's runs (their first K episodes) and compare each history with the
+    ledger's bit for bit: exit 0 only when every one is identical. Writes nothing to the ledger."""
+    from serlfd_cli.errors import SerlfdError
+    from serlfd_cli.studies.verify import verify_study
+
+    if episodes.strip().lower() == "all":
+        count = None
+    else:
+        try:
+            count = int(episodes)
+        except ValueError:
+            count = 0
+        if count < 1:
+            raise SerlfdError(
+                f"give a positive number or all, got {episodes!r}", field="--episodes"
+            )
+    typer.echo(f"{name}: verifying the ledger in {results / name / 'ledger'}")
+    verdicts = verify_study(name, results, _names(arms), _seeds(seeds), count, say=typer.echo)
+    same = sum(v.identical for v in verdicts)
+    typer.echo(f"{name}: {same} of {len(verdicts)} runs identical")
+    if same != len(verdicts):
+        raise typer.Exit(1)
 
 
 def report_command(
@@ -177,6 +226,7 @@ def register(app: typer.Typer) -> None:
     study.command("list")(list_command)
     study.command("run")(run_command)
     study.command("status")(status_command)
+    study.command("verify")(verify_command)
     study.command("report")(report_command)
     study.command("merge")(merge_command)
     study.command("import")(import_command)

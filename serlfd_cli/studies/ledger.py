@@ -10,7 +10,7 @@
   digits;
 - ``.json``: the entry: panel, arm, variant, seed, the recipe's digest and every resolved field,
   the commit that trained it, its wall time, its MLflow run id, the SHA-256 of the history, and
-  the machine it ran on (``serlfd_cli.numerics.record``: CPU, ISA flags, numerics mode and
+  the machine it ran on (``serlfd_cli.system.numerics.record``: CPU, ISA flags, numerics mode and
   settings, threads, library versions; none for entries made before it was recorded).
 
 The JSON is written last, each file through a temporary name and an atomic rename, so a kill
@@ -27,15 +27,17 @@ import gzip
 import hashlib
 import io
 import json
-import os
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from serlfd_cli.errors import SerlfdError
 from serlfd_cli.studies.schema import Cell
+from serlfd_cli.system.files import write_atomic
 
 FLOAT_FORMAT = "%.6g"  # the entries made before exact histories
 EXACT = "exact"
@@ -94,36 +96,77 @@ def changed_fields(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    write_atomic(path, data)
+
+
+PANEL = re.compile(r"[a-z0-9][a-z0-9-]*/[a-z0-9][a-z0-9-]*")
+ARM = re.compile(r"[a-z0-9][a-z0-9-]*")
+MAX_SEED = 2**32 - 1
+# The columns the statistics read: never NaN or infinite in an entry's history.
+SCORE_COLUMNS = ("score", "score_100")
+
+
+def check_entry(entry: Entry, path: Path, study=None) -> None:
+    """An entry is data from someone else (a merged ledger): its panel, arm and seed must match
+    a strict pattern (they build file names) and the study (when given), and its file must be
+    named after its cell. One line naming the file and the field otherwise."""
+    if not isinstance(entry.panel, str) or not PANEL.fullmatch(entry.panel):
+        raise SerlfdError(f"not a panel: {entry.panel!r}", path=path, field="panel")
+    if not isinstance(entry.arm, str) or not ARM.fullmatch(entry.arm):
+        raise SerlfdError(f"not an arm label: {entry.arm!r}", path=path, field="arm")
+    seed = entry.seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        shown = repr(seed) if len(repr(seed)) < 40 else repr(seed)[:37] + "..."
+        raise SerlfdError(f"not a seed (0 to 2**32-1): {shown}", path=path, field="seed")
+    if path.name != f"{stem(entry.cell)}.json":
+        raise SerlfdError(f"the file is not named after its cell ({stem(entry.cell)})", path=path)
+    if study is not None:
+        if entry.panel not in study.panels:
+            raise SerlfdError(
+                f"{study.name} has no panel {entry.panel!r}", path=path, field="panel"
+            )
+        labels = [a.label for a in study.arms]
+        if entry.arm not in labels:
+            raise SerlfdError(f"{study.name} has no arm {entry.arm!r}", path=path, field="arm")
+
+
+def check_history(data: bytes, path: Path) -> None:
+    """A history's score columns hold finite numbers only."""
     try:
-        with open(tmp, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        frame = pd.read_csv(io.BytesIO(data), compression="gzip")
+    except (ValueError, OSError, EOFError) as exc:
+        raise SerlfdError(f"not a readable history ({exc})", path=path) from None
+    for column in SCORE_COLUMNS:
+        if column in frame and not np.isfinite(frame[column].to_numpy(dtype=float)).all():
+            raise SerlfdError("a NaN or infinite value in the history", path=path, field=column)
 
 
 class Ledger:
-    """The ledger folder of one study (see the module docstring)."""
+    """The ledger folder of one study (see the module docstring); ``study``: the study it
+    belongs to, against which every entry is checked."""
 
-    def __init__(self, folder: str | Path):
+    def __init__(self, folder: str | Path, study=None):
         self.folder = Path(folder)
+        self.study = study
 
     def entries(self) -> dict[Cell, Entry]:
-        """Every complete entry, by cell; a JSON whose history is missing or has another hash is
-        refused with one line naming the file."""
+        """Every complete entry, by cell; a JSON whose history is missing or has another hash, a
+        field that does not fit (``check_entry``) or a second entry of one cell is refused with
+        one line naming the file."""
         out: dict[Cell, Entry] = {}
         for path in sorted(self.folder.glob("*.json")):
             try:
                 entry = Entry(**json.loads(path.read_text(encoding="utf-8")))
             except (OSError, ValueError, TypeError) as exc:
                 raise SerlfdError(f"not a ledger entry ({exc})", path=path) from None
+            check_entry(entry, path, self.study)
+            if entry.cell in out:
+                raise SerlfdError(f"a second entry of {entry.cell}", path=path)
             history = path.with_suffix(".csv.gz")
-            if not history.is_file():
+            if not history.is_file() or history.is_symlink():
                 raise SerlfdError("the entry's history is missing", path=history)
-            if hashlib.sha256(history.read_bytes()).hexdigest() != entry.history_sha256:
+            data = history.read_bytes()
+            if hashlib.sha256(data).hexdigest() != entry.history_sha256:
                 raise SerlfdError(
                     "the history's SHA-256 is not the one its entry names", path=history
                 )
@@ -208,7 +251,7 @@ class Ledger:
     def merge(self, other: str | Path) -> tuple[int, int]:
         """Union with another ledger folder (another machine's): (added, already here). Every
         entry is checked first, so a clash refuses the whole merge before anything is written."""
-        theirs = Ledger(other)
+        theirs = Ledger(other, self.study)
         incoming = theirs.entries()
         if not incoming and not Path(other).is_dir():
             raise SerlfdError("no ledger folder here", path=other)
@@ -223,8 +266,15 @@ class Ledger:
                     f"{kind} for {cell}: this ledger's run differs from the one in {other}",
                     path=self.folder / f"{stem(cell)}.json",
                 )
+        histories = {}
+        for cell, entry in sorted(incoming.items()):  # every check before anything is written
+            path = theirs.folder / f"{stem(cell)}.csv.gz"
+            data = path.read_bytes()  # the very bytes whose SHA-256 is checked, then written
+            if hashlib.sha256(data).hexdigest() != entry.history_sha256:
+                raise SerlfdError("the history's SHA-256 is not the one its entry names", path=path)
+            check_history(data, path)
+            histories[cell] = data
         added = 0
         for cell, entry in sorted(incoming.items()):
-            data = (theirs.folder / f"{stem(cell)}.csv.gz").read_bytes()
-            added += self.add(entry, data)
+            added += self.add(entry, histories[cell])
         return added, len(incoming) - added

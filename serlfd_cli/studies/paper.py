@@ -84,6 +84,9 @@ def reproduce(
         for line in report(name, results):
             say(line)
     write_claims(results)
+    from serlfd_cli.studies.fig3 import write_fig3
+
+    say(f"Fig. 3: {write_fig3(results)}")
     wall = time.perf_counter() - t0
     path = write_readme(results, profile, command, wall)
     say(f"reproduce-paper done in {wall / 60:.1f} min; see {path}")

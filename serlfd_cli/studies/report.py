@@ -40,6 +40,8 @@ CLAIM_COLUMNS = [
     "ci_low",
     "ci_high",
     "p",
+    "p_holm",
+    "p_rank",
     "verdict",
     "study",
     "metric",
@@ -190,6 +192,9 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
                             "p": result.p(rule),
                             "p_welch": result.p_welch,
                             "p_permutation": result.p_permutation,
+                            "p_rank": stats.rank_p(
+                                np.array(list(a.values())), np.array(list(b.values()))
+                            ),
                             "p_improvement": result.p_improvement,
                             "pi_low": result.pi_low,
                             "pi_high": result.pi_high,
@@ -199,7 +204,12 @@ def comparison_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
                             "paper_b": study.paper.get(panel, {}).get(comparison.b, math.nan),
                         }
                     )
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    if len(table):  # Holm over the family: the study's planned comparisons of its statistic
+        family = (table.seed_set == "planned") & (table.metric == rule.statistic)
+        table["p_holm"] = math.nan
+        table.loc[family, "p_holm"] = stats.holm(list(table.loc[family, "p"]))
+    return table
 
 
 def screen_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
@@ -303,7 +313,14 @@ def _percent(value: float) -> str:
     return "–" if math.isnan(value) else f"{value:.0%}"
 
 
-def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> str:
+def markdown(
+    study: Study,
+    arms: pd.DataFrame,
+    comps: pd.DataFrame,
+    screen,
+    machines: list[str] = (),
+    prereg: str | None = None,
+) -> str:
     from serlfd_cli.plots.data import domain_title
 
     lines = [f"# Study {study.name}", "", f"**Question.** {study.question}", ""]
@@ -314,19 +331,30 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
         + (f" (unseen: {', '.join(map(str, study.unseen_seeds))})" if study.unseen_seeds else "")
         + ".",
         "",
-        f"**Rule**, fixed before the runs: {RULE_STATISTIC_WORDS[study.rule.statistic][0]}; "
+        f"**Rule**: {RULE_STATISTIC_WORDS[study.rule.statistic][0]}; "
         f"{study.rule.test} test at level {study.rule.level:g}; a comparison "
         f"**holds** when both arms have at least {study.rule.min_seeds} seeds and the "
         f"{1 - study.rule.level:.0%} interval of the difference lies above 0, **fails** when it "
         f"lies below {study.rule.min_effect:g}{RULE_STATISTIC_WORDS[study.rule.statistic][1]} "
         "(the smallest gain that counts), and is **undecided** otherwise.",
         "",
+        *([prereg, ""] if prereg else []),
         "Statistics: mean ± std over seeds; IQM with a 95% stratified bootstrap interval "
         "(rliable; with 3 seeds the IQM is the mean and the interval lies within the seeds' "
-        "range); Welch's 95% interval and p; the exact permutation p (scipy; with 3 against 3 "
-        "it cannot go below 0.1); the probability of improvement P(a > b) with its bootstrap "
-        "interval.",
+        "range); Welch's 95% interval and p; beside them, for robustness only (the verdict is "
+        "the rule's), Holm's adjustment of the rule's p over this study's planned comparisons "
+        "(its family), the exact two-sided Mann-Whitney rank p, and the exact permutation p "
+        "(scipy; with 3 against 3 neither rank nor permutation p can go below 0.1); the "
+        "probability of improvement P(a > b) with its bootstrap interval.",
         "",
+    ]
+    if machines:
+        lines += [
+            "**Machines** (the ledger's records; `serlfd study verify` reruns a run and compares "
+            "it bit for bit): " + "; ".join(machines) + ".",
+            "",
+        ]
+    lines += [
         "## Final scores",
         "",
         "| panel | arm | what | n | mean ± std | IQM [95% CI] | seeds | success | one object | paper |",
@@ -355,8 +383,8 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
             "",
             "## Comparisons",
             "",
-            "| claim | panel | a − b | of | seeds | n | difference [Welch 95% CI] | p (Welch) | p (perm.) | P(a > b) [95% CI] | verdict |",
-            "|---|---|---|---|---|--:|--:|--:|--:|--:|---|",
+            "| claim | panel | a − b | of | seeds | n | difference [Welch 95% CI] | p (Welch) | p (Holm) | p (rank) | p (perm.) | P(a > b) [95% CI] | verdict |",
+            "|---|---|---|---|---|--:|--:|--:|--:|--:|--:|--:|---|",
         ]
         for r in comps.itertuples(index=False):
             claim = _claim(r.claim)
@@ -369,7 +397,7 @@ def markdown(study: Study, arms: pd.DataFrame, comps: pd.DataFrame, screen) -> s
             )
             lines.append(
                 f"| {claim} | {domain_title(r.domain)} {r.agent.upper()} | `{r.arm_a}` − `{r.arm_b}` | "
-                f"{r.metric.replace('_', ' ')} | {r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_permutation)} | "
+                f"{r.metric.replace('_', ' ')} | {r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_holm)} | {_p(r.p_rank)} | {_p(r.p_permutation)} | "
                 f"{pi} | **{r.verdict}** |"
             )
     if screen is not None and len(screen):
@@ -498,7 +526,13 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
                 )
                 save_figure(fig, out / f"discriminator_{domain}")
                 figures.append(f"discriminator_{domain}")
-    text = markdown(study, arms, comps, screen)
+    from serlfd_cli.studies.provenance import preregistration
+    from serlfd_cli.studies.run import machines
+
+    entries = ledger_for(study, results).entries()
+    text = markdown(
+        study, arms, comps, screen, machines(entries), preregistration(study.name, entries)
+    )
     if figures:
         text += "\n## Figures\n\n" + "".join(f"![{f}]({f}.png)\n\n" for f in figures)
     explanation_figures(study, results)
@@ -567,8 +601,10 @@ def write_claims(results: Path = Path("results")) -> Path:
         comps = comps[comps.claim.notna()].copy()
         comps["study"] = study.name
         frames.append(comps)
-    table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CLAIM_COLUMNS)
-    if len(table):
+    table = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    if not len(table):  # no study here with a claim row (only the smoke study, say)
+        table = pd.DataFrame(columns=CLAIM_COLUMNS)
+    else:
         table["claim"] = table.claim.map(_claim)
         table["superseded_by"] = superseded_by(table, list_studies())
         # the paper's claims in order, then claims of ours (precision); a stable sort

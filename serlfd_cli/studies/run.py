@@ -24,13 +24,13 @@ from typing import Any
 import pandas as pd
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.studies.ledger import Entry, Ledger, stem
+from serlfd_cli.studies.ledger import EXACT, Entry, Ledger, stem
 from serlfd_cli.studies.schema import Cell, Study, load_study, study_path
 
 
 def ledger_for(study: Study | str, results: Path) -> Ledger:
     name = study if isinstance(study, str) else study.name
-    return Ledger(Path(results) / name / "ledger")
+    return Ledger(Path(results) / name / "ledger", None if isinstance(study, str) else study)
 
 
 @dataclass
@@ -140,7 +140,6 @@ def bring_in(
     seconds (else the run's start to end in the store)."""
     from serlfd_cli.plots.data import ALL_METRICS, run_history
     from serlfd_cli.tracking import GIT_COMMIT_TAG, GIT_DIRTY_TAG
-    from serlfd_cli.studies.ledger import EXACT
 
     history = run_history(client, run)
     if history is None:
@@ -372,10 +371,25 @@ def status(name: str, results: Path = Path("results"), workers: int = 2) -> dict
         rows.append({"cell": cell, "state": state, "note": note})
     return {
         "study": study,
+        "machines": machines(entries),
         "rows": rows,
         "seconds_left": left / max(1, workers),
         "unknown": unknown,
     }
+
+
+def machines(entries: dict[Cell, Entry]) -> list[str]:
+    """Which machines and numerics modes a ledger's runs came from: ``<machine>: N runs``, the
+    most runs first (an entry made before machines were recorded ran in native mode)."""
+    from collections import Counter
+
+    from serlfd_cli.system.numerics import summary
+
+    counts = Counter(summary(e.machine) for e in entries.values())
+    return [
+        f"{what}: {n} run{'s' if n != 1 else ''}"
+        for what, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    ]
 
 
 def _alive(record: dict[str, Any]) -> bool:

@@ -141,6 +141,27 @@ def permutation_p(a: np.ndarray, b: np.ndarray) -> float:
     return float(result.pvalue)
 
 
+def rank_p(a: np.ndarray, b: np.ndarray) -> float:
+    """The exact two-sided Mann-Whitney U p (scipy; ties would make it approximate, and the
+    final scores of different seeds do not tie): a rank test that assumes no normality. NaN
+    below 2 per arm."""
+    if a.size < 2 or b.size < 2:
+        return math.nan
+    method = "exact" if len(np.unique(np.concatenate([a, b]))) == a.size + b.size else "asymptotic"
+    return float(sps.mannwhitneyu(a, b, alternative="two-sided", method=method).pvalue)
+
+
+def holm(ps: list[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p values (NaN ones stay NaN, outside it):
+    the i-th smallest of m becomes max over j <= i of min(1, (m - j + 1) p_(j))."""
+    ranked = sorted((p, i) for i, p in enumerate(ps) if not math.isnan(p))
+    m, out, running = len(ranked), [math.nan] * len(ps), 0.0
+    for j, (p, i) in enumerate(ranked):
+        running = max(running, min(1.0, (m - j) * p))
+        out[i] = running
+    return out
+
+
 def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     """P(a > b) with its stratified bootstrap interval (rliable)."""
     from rliable import library as rly

@@ -68,10 +68,33 @@ def _password_span(rest: str) -> tuple[int, int] | None:
     return colon + 1, end
 
 
+# The passwords of the URIs this process was given (``masked_uri``), parsed whole by urllib:
+# a quote, a space or a backtick in one would end a URI for the scanner below, so every
+# remembered password is also replaced wherever it appears.
+_PASSWORDS: set[str] = set()
+
+
+def remember_password(uri: str) -> None:
+    """Parse ``uri``'s user info (``urllib.parse``) and remember its password, as written and
+    percent-decoded, for ``mask_secrets``."""
+    from urllib.parse import unquote, urlsplit
+
+    try:
+        netloc = urlsplit(str(uri)).netloc
+    except ValueError:
+        return
+    userinfo, at, _ = netloc.rpartition("@")
+    _, colon, password = userinfo.partition(":")
+    if at and colon and password and password != MASK:
+        _PASSWORDS.update(p for p in (password, unquote(password)) if len(p) >= 2)
+
+
 def mask_secrets(text: str) -> str:
     """``text`` with the password of every URI in it (and every ``password=``/``token=`` query
     parameter) replaced by ``***``: ``http://alice:S3cret@host`` -> ``http://alice:***@host``."""
     text = str(text)
+    for password in sorted(_PASSWORDS, key=len, reverse=True):
+        text = text.replace(password, MASK)
     out, pos = [], 0
     for start in _URI_START.finditer(text):
         if start.start() < pos:
@@ -91,7 +114,10 @@ def mask_secrets(text: str) -> str:
 
 def masked_uri(uri: str | None) -> str | None:
     """A tracking URI as it may be shown or stored: its password (if any) replaced by ``***``."""
-    return None if uri is None else mask_secrets(uri)
+    if uri is None:
+        return None
+    remember_password(uri)
+    return mask_secrets(uri)
 
 
 def without_masked_password(uri: str) -> str:

@@ -30,7 +30,6 @@ The record is data, not a figure: the run's ``ExplanationObserver`` writes it wi
 
 from __future__ import annotations
 
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.system.files import atomic_file
 
 SCHEMA_VERSION = 1
 ARTIFACT_DIR = "explain"
@@ -216,11 +216,6 @@ def save_explanation(
         arrays[key] = np.asarray(value, dtype=np.int64 if key in _META_INT else str)
     _validate(arrays, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_file(path, fsync=False) as fh:
+        np.savez_compressed(fh, **arrays)
     return path

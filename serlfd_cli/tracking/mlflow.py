@@ -63,6 +63,7 @@ from mlflow.exceptions import MlflowException
 import serlfd_cli
 from serlfd_cli.envs.user_cache import cache_folder, read_own
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.system.files import NOFOLLOW, open_nofollow, write_atomic
 from serlfd_cli.tracking import (
     AGENT_TAG,
     DOMAIN_TAG,
@@ -75,12 +76,16 @@ from serlfd_cli.tracking import (
     MLFLOW_GIT_COMMIT_TAG,
     MLFLOW_PARENT_TAG,
     PROFILE_TAG,
+    RERUN_PATH_TAG,
     RESUMED_TAG,
+    RUN_DIR_TAG,
     SEED_TAG,
+    TAG_PREFIX,
     VARIANT_TAG,
     VERSION_TAG,
     mask_secrets,
     masked_uri,
+    remember_password,
 )
 from serlfd_cli.tracking.spool import describe
 
@@ -179,11 +184,42 @@ def resolve_tracking_uri(results: Path | str, explicit: str | None = None) -> st
     (SQLAlchemy and :func:`sqlite_path` read the rest as a query), so the store would land in
     another folder."""
     if explicit is not None and explicit.strip():
-        return explicit.strip()
+        remember_password(explicit.strip())  # masked wherever it is printed or stored
+        return check_uri_form(explicit.strip(), "--tracking-uri")
     env = os.environ.get("MLFLOW_TRACKING_URI", "").strip()
     if env:
-        return env
+        remember_password(env)
+        return check_uri_form(env, "MLFLOW_TRACKING_URI")
     return sqlite_uri(Path(results).expanduser().resolve() / DB_FILENAME)
+
+
+# The schemes MLflow's tracking client opens (its REST, database and file stores).
+URI_SCHEMES = ("http", "https", "sqlite", "postgresql", "mysql", "mssql", "file", "databricks")
+
+
+def check_uri_form(uri: str, field: str) -> str:
+    """``uri`` when it has a scheme MLflow's tracking client takes; a one-line refusal naming
+    the URI to write instead for a plain path (``/data/m.db`` -> ``sqlite:////data/m.db``), and
+    the schemes for an unknown one (``htp://x``)."""
+    import re
+
+    scheme = re.match(r"([A-Za-z][A-Za-z0-9+.\-]*):", uri)
+    if scheme is None or len(scheme.group(1)) == 1:  # none, or a Windows drive letter
+        path = Path(uri).expanduser().resolve()
+        target = path if path.suffix else path / DB_FILENAME
+        raise SerlfdError(
+            f"{masked_uri(uri)} is a path, not a tracking URI: for a SQLite store there, write "
+            f"{sqlite_uri(target)}",
+            field=field,
+        )
+    name = scheme.group(1).lower().split("+")[0]
+    if name not in URI_SCHEMES:
+        raise SerlfdError(
+            f"unknown URI scheme {scheme.group(1)!r} in {masked_uri(uri)}; use one of "
+            + ", ".join(f"{s}://" for s in URI_SCHEMES),
+            field=field,
+        )
+    return uri
 
 
 def sqlite_uri(db: Path | str) -> str:
@@ -321,14 +357,16 @@ def _create_sqlite_store(db: Path) -> None:
         # migrations left tables that the next one would find ("table ... already exists")
         for leftover in (tmp, tmp.with_name(tmp.name + "-journal")):
             leftover.unlink(missing_ok=True)
-        if empty is not None:
-            tmp.write_bytes(empty)
+        # made here, new and never through a link (O_EXCL), before SQLite opens it
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW, 0o644)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(empty or b"")
         return MlflowClient(tracking_uri=sqlite_uri(tmp))
 
     with_retry(create)
     if empty is None and template is not None:
         _save_empty_store(tmp, template)
-    with tmp.open("rb+") as fh:
+    with open_nofollow(tmp, "r+b") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, db)
 
@@ -814,7 +852,7 @@ class MlflowTracker:
             if spool_dir is not None:
                 self._open_writer(Path(spool_dir), run_id)
                 recipe_file = Path(spool_dir) / "recipe.yaml"
-                recipe_file.write_text(text)
+                write_atomic(recipe_file, text)
                 entities = [[k, _param_value(v)] for k, v in params.items()]
                 self._writer.submit(
                     [
@@ -1083,6 +1121,24 @@ def _check_inside(path: Path, folder: Path) -> None:
                 raise PermanentError(f"{below} is not inside the run folder {root}: not sent")
 
 
+# The tags serlfd itself writes through a spool; a run folder's spool may carry no other.
+SPOOL_TAGS_MLFLOW = (MLFLOW_PARENT_TAG, MLFLOW_GIT_COMMIT_TAG)
+
+
+def _check_tags(tags: Sequence[RunTag], folder: Path) -> None:
+    """A foreign spool's tags: only serlfd's own, and a path tag names this very folder (the
+    run folder) or a file inside it (a recording), since ``--resume <id>`` trusts them."""
+    from serlfd_cli.tracking.spool import PermanentError
+
+    for tag in tags:
+        if not (tag.key.startswith(TAG_PREFIX) or tag.key in SPOOL_TAGS_MLFLOW):
+            raise PermanentError(f"tag {tag.key!r} is not one serlfd writes")
+        if tag.key == RUN_DIR_TAG and Path(tag.value).resolve() != folder.resolve():
+            raise PermanentError(f"tag {RUN_DIR_TAG} names another folder than {folder}")
+        if tag.key == RERUN_PATH_TAG:
+            _check_inside(Path(tag.value), folder)
+
+
 def _check_artifact_dest(dest: Any) -> None:
     from serlfd_cli.tracking.spool import PermanentError
 
@@ -1168,6 +1224,8 @@ def send_record(
     elif op == "params":
         with_retry(client.log_batch, run_id, params=params, synchronous=True)
     elif op == "tags":
+        if folder is not None:
+            _check_tags(tags, Path(folder))
         with_retry(client.log_batch, run_id, tags=tags, synchronous=True)
     elif op == "artifact":
         if not path.exists():

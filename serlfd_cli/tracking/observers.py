@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from serlfd_cli.system.files import atomic_file
 from serlfd_cli.tracking import RERUN_PATH_TAG
 
 # The metrics the Rerun recording gets every episode: outcomes and the SE-Net's diagnostics.
@@ -69,7 +70,8 @@ class MlflowObserver(Observer):
     def finished(self, trainer) -> None:
         weights = self.run_dir / "weights.pt"
         explainer = None if trainer.explainer is None else trainer.explainer.state_dict()
-        torch.save({"agent": trainer.agent.state_dict(), "explainer": explainer}, weights)
+        with atomic_file(weights) as fh:  # never through a link planted at weights.pt
+            torch.save({"agent": trainer.agent.state_dict(), "explainer": explainer}, fh)
         self.tracker.log_artifact(weights, "checkpoints")
 
     def close(self, status: str) -> None:

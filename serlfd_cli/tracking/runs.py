@@ -428,7 +428,10 @@ def recording_path(client: MlflowClient, run: Run, results: Path) -> Path:
 
 def view_command(
     run: Annotated[
-        str, typer.Argument(help="Run id, unique id prefix or run name (see `serlfd runs`).")
+        str,
+        typer.Argument(
+            help="Run id, unique id prefix or run name (see `serlfd runs`), or a .rrd file."
+        ),
     ],
     tracking_uri: TrackingUriOption = None,
     results: ResultsOption = Path("results"),
@@ -439,6 +442,9 @@ def view_command(
     from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri
     from serlfd_cli.tracking.rerun import open_viewer
 
+    if run.endswith(".rrd") and Path(run).is_file():  # a recording file (serlfd eval --record)
+        Console().print(open_viewer(Path(run)), highlight=False, soft_wrap=True)
+        return
     uri = resolve_tracking_uri(results, tracking_uri)
     if store_missing(uri):
         raise SerlfdError(

@@ -48,6 +48,7 @@ from typing import Any
 
 from serlfd_cli.envs.user_cache import private_folder
 from serlfd_cli.errors import SerlfdError, one_line
+from serlfd_cli.system.files import open_nofollow
 from serlfd_cli.tracking import masked_uri
 
 SPOOL_NAME, SENT_NAME, LOCK_NAME = "tracking.spool", "tracking.sent", "tracking.lock"
@@ -152,7 +153,7 @@ class Spool:
         import fcntl
 
         self.folder.mkdir(parents=True, exist_ok=True)
-        fh = open(self.folder / LOCK_NAME, "a+")  # noqa: SIM115 - held for the spool's life
+        fh = open_nofollow(self.folder / LOCK_NAME, "a+")  # held for the spool's life
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -166,7 +167,8 @@ class Spool:
 
     def _read_state(self) -> dict[str, Any]:
         try:
-            state = json.loads(self.sent_path.read_text())
+            with open_nofollow(self.sent_path, "r") as fh:
+                state = json.loads(fh.read())
             return state if isinstance(state, dict) else {}
         except (OSError, ValueError):
             return {}
@@ -195,9 +197,10 @@ class Spool:
 
     def _read_records(self) -> list[dict[str, Any]]:
         """Every complete record of the spool file; a torn tail is cut off the file."""
-        if not self.path.exists():
+        if not self.path.exists() and not self.path.is_symlink():
             return []
-        raw = self.path.read_bytes()
+        with open_nofollow(self.path, "rb") as fh:
+            raw = fh.read()
         records, good = [], 0
         for line in raw.splitlines(keepends=True):
             if not line.endswith(b"\n"):
@@ -210,7 +213,7 @@ class Spool:
             records.append(record)
             good += len(line)
         if good != len(raw):
-            with self.path.open("r+b") as fh:
+            with open_nofollow(self.path, "r+b") as fh:
                 fh.truncate(good)
                 os.fsync(fh.fileno())
         return records
@@ -232,7 +235,7 @@ class Spool:
                 return records
             text = "".join(json.dumps(r, allow_nan=True) + "\n" for r in records)
             new = not self.path.exists()
-            with self.path.open("a") as fh:
+            with open_nofollow(self.path, "a") as fh:
                 fh.write(text)
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -250,7 +253,7 @@ class Spool:
             self.acked = seq
             if self.records and self.records[-1]["seq"] <= seq:
                 # Every record is sent: truncate (a kill mid-way leaves only sent records).
-                with self.path.open("r+b") as fh:
+                with open_nofollow(self.path, "r+b") as fh:
                     fh.truncate(0)
                     os.fsync(fh.fileno())
                 self.records = []
@@ -260,7 +263,7 @@ class Spool:
     def reject(self, record: dict[str, Any], why: str) -> Path:
         """Keep a record the store refused in ``tracking.rejected`` (then it can be acked)."""
         path = self.folder / REJECTED_NAME
-        with self._lock, path.open("a") as fh:
+        with self._lock, open_nofollow(path, "a") as fh:
             fh.write(json.dumps({**record, "why": why}, allow_nan=True) + "\n")
             fh.flush()
             os.fsync(fh.fileno())

@@ -36,10 +36,14 @@ RECORDED_FLAGS = ("avx2", "fma", "f16c", "avx512f", "avx512_bf16", "amx_bf16", "
 PORTABLE: dict[str, str] = {
     # torch's own vectorised kernels (elementwise, reductions, fused Adam): 256-bit everywhere.
     "ATEN_CPU_CAPABILITY": "avx2",
-    # oneMKL's GEMMs. It picks kernels by vendor and model, and its AVX2 branch is reproducible
-    # on Intel CPUs only (on others it falls back to AUTO): COMPATIBLE is the one branch whose
-    # results its documentation promises on every x86-64 CPU.
-    "MKL_CBWR": "COMPATIBLE",
+    # oneMKL's GEMMs, which it picks by vendor and model: its conditional numerical
+    # reproducibility on the AVX2 branch, strict (the same bits whatever the threads). Its
+    # documentation promises that branch on Intel CPUs with AVX2; on an AMD CPU oneMKL runs its
+    # AUTO branch under the same rules, which measures equal to its AVX2 kernels here. The one
+    # branch promised on every vendor's CPU, COMPATIBLE (SSE2), measured 1.9x slower GEMMs and
+    # gives a row other bits in another batch, which the SE-Net's utility cache relies on
+    # (results/numerics/README.md).
+    "MKL_CBWR": "AVX2,STRICT",
     # oneDNN's convolutions (Pacman's networks): its AVX2 JIT kernels, never AVX-512 or AMX.
     "ONEDNN_MAX_CPU_ISA": "AVX2",
     "DNNL_MAX_CPU_ISA": "AVX2",
@@ -54,9 +58,9 @@ PORTABLE: dict[str, str] = {
 READERS = ("numpy", "torch", "numba", "scipy")
 
 
-def mode() -> str:
+def mode(environ=os.environ) -> str:
     """The mode asked for: ``$SERLFD_NUMERICS``, portable when unset."""
-    return os.environ.get(MODE_ENV, "").strip().lower() or "portable"
+    return environ.get(MODE_ENV, "").strip().lower() or "portable"
 
 
 def check_mode(value: str, field: str = "--numerics") -> str:
@@ -69,7 +73,7 @@ def apply(environ: os._Environ | dict[str, str] = os.environ) -> str:
     """Set (portable) or clear (native) the libraries' settings; returns the mode. An unknown
     ``$SERLFD_NUMERICS`` is left for ``check`` to refuse, with nothing set."""
     global _late
-    wanted = mode()
+    wanted = mode(environ)
     if wanted == "portable":
         if any(environ.get(k) != v for k, v in PORTABLE.items()):
             _late = [f"{name} loaded first" for name in READERS if name in sys.modules]
