@@ -1,4 +1,4 @@
-# SQLfD on Pacman: soft Q-learning with the DQfD margin loss (SPEC section 6).
+# SQLfD on Pacman: soft Q-learning with the DQfD margin loss (the paper's Sec. 4.2 and its hyperparameter table).
 domain: pacman
 agent: sql
 train:

@@ -1,4 +1,4 @@
-# SACfD on robot-push-simple: the paper's table (SPEC section 6) and the authors' SAC settings.
+# SACfD on robot-push-simple: the paper's hyperparameter table (its appendix) and the authors' SAC settings.
 domain: robot-push-simple
 agent: sac
 train:

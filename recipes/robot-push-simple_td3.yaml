@@ -1,4 +1,4 @@
-# TD3fD on robot-push-simple: the paper's table (SPEC section 6) and, where it is silent, the authors' code.
+# TD3fD on robot-push-simple: the paper's hyperparameter table (its appendix) and, where it is silent, the authors' code.
 domain: robot-push-simple
 agent: td3
 train:

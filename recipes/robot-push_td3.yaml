@@ -1,4 +1,4 @@
-# TD3fD on robot-push: the paper's table (SPEC section 6) and, where it is silent, the authors' code.
+# TD3fD on robot-push: the paper's hyperparameter table (its appendix) and, where it is silent, the authors' code.
 domain: robot-push
 agent: td3
 train:

@@ -25,8 +25,9 @@ class SerlfdError(Exception):
         parts = []
         if self.path:
             parts.append(f"{self.path}:")
-        if self.field:
-            parts.append(f"field '{self.field}':")
+        if self.field:  # a flag or an argument as the user typed it; a recipe or file field quoted
+            bare = self.field.startswith("-") or self.field.isupper()
+            parts.append(f"{self.field}:" if bare else f"field '{self.field}':")
         parts.append(self.message)
         return one_line(" ".join(parts))
 

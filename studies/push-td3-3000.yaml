@@ -12,6 +12,10 @@
 # six. The new seeds run in portable numerics (the first three ran native, on an AMD EPYC); the
 # recipe, the comparisons and the rule are unchanged. Order: rlfd and se-rfree seed by seed,
 # then gan-gcl.
+# 2026-12-25, a correction of the line above: claim1's Robot-Push arms did run at 1,000 episodes,
+# on 2026-12-15 (r-free -4.8 [-14.0, 2.4], paper logit +4.5 [-5.2, 19.2], percentile bootstrap,
+# n 3 v 3), but their MLflow store was lost: those runs survive only in
+# results/claim1/notes.md, not in claim1's ledger.
 name: push-td3-3000
 claim: 1
 question: >-

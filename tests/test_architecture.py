@@ -283,3 +283,16 @@ def test_every_module_imports():
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip() == "", proc.stdout
+
+
+def test_the_package_and_the_recipes_cite_the_paper_never_the_spec():
+    """What the project prints or ships cites the paper (a section, figure or table), or the
+    authors' code; the developers' notes are not part of it."""
+    cite = re.compile(r"\bSPEC\b(?! ?=)")  # (SPEC as a name of its own: the module pattern)
+    found = [
+        f"{path.relative_to(ROOT)}:{n}"
+        for path in [*PACKAGE.rglob("*.py"), *(ROOT / "recipes").glob("*.yaml")]
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if cite.search(line) and "SPEC.fullmatch" not in line
+    ]
+    assert not found, found

@@ -77,7 +77,7 @@ def test_a_bad_set_names_the_flag_and_its_value_not_the_shipped_recipe():
     line = error_line(
         run("train", "--domain", "robot-push-simple", "--set", "train.batch_size=abc")
     )
-    assert line.startswith("error: field '--set': train.batch_size=abc: ")
+    assert line.startswith("error: --set: train.batch_size=abc: ")
     assert "yaml" not in line  # the shipped recipe is fine: it is not blamed
     both = error_line(
         run(
@@ -101,12 +101,12 @@ def test_train_takes_every_name_serlfd_runs_prints(name):
     spec = DOMAINS[name]
     for given in (RUNS_NAMES[name], spec.name, spec.env_id):
         line = error_line(run("train", "--domain", given, "--set", "train.batch_size=abc"))
-        assert "field '--set'" in line, (given, line)
+        assert "--set" in line, (given, line)
 
 
 def test_pacman_gets_its_own_agent_and_the_wordings_agree():
     line = error_line(run("train", "--domain", "pacman", "--set", "train.batch_size=abc"))
-    assert "no recipe" not in line and "field '--set'" in line
+    assert "no recipe" not in line and "--set" in line
     assert recipe_path("pacman") == RECIPES_DIR / "pacman_sql.yaml"
     # an unknown domain: the same line from train, ablate and collect
     lines = {
@@ -114,7 +114,7 @@ def test_pacman_gets_its_own_agent_and_the_wordings_agree():
         for cmd in ("train", "ablate", "collect")
     }
     assert len(set(lines.values())) == 1, lines
-    assert lines["train"].startswith("field '--domain': unknown domain 'atari'; choose from ")
+    assert lines["train"].startswith("--domain: unknown domain 'atari'; choose from ")
     assert "robot-push-simple" in lines["train"]
 
 

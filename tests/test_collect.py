@@ -249,7 +249,7 @@ def test_terminal_session_pacman_ctrl_c_keeps_saved_episodes(tmp_path):
         (["--domain", "robot-pull"], "unknown domain 'robot-pull'"),
         (["--domain", "pacman"], "standard input is not a terminal"),
         (["--domain", "pacman", "--frontend", "gui"], "Pacman is terminal only"),
-        (["--domain", "robot-push", "--layout", "red_on_L1"], "field '--layout': unknown layout"),
+        (["--domain", "robot-push", "--layout", "red_on_L1"], "--layout: unknown layout"),
         ([], "Missing option '--domain'"),
     ],
 )
@@ -283,8 +283,8 @@ def test_scripted_keys_quit_after_max_attempts(tmp_path):
 def test_rerun_view_options_are_checked_before_anything_starts(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     cases = [
-        (["--view", "rerun"], "field '--view': no display here to open the Rerun viewer on"),
-        (["--view", "movie"], "field '--view': unknown view 'movie'"),
+        (["--view", "rerun"], "--view: no display here to open the Rerun viewer on"),
+        (["--view", "movie"], "--view: unknown view 'movie'"),
         (["--rerun-url", "rerun+http://127.0.0.1:9876/proxy"], "only used with --view rerun"),
         (["--view", "rerun", "--rerun-url", "http://x"], "is not a Rerun address"),
     ]
@@ -347,3 +347,18 @@ def test_help_texts_speak_to_the_user():
             assert word not in text, (where, text)
     collect = next(text for where, text in texts if where == "serlfd collect")
     assert "Record demonstrations by keyboard" in collect and "Alias" not in collect
+
+
+def test_collect_never_writes_into_the_shipped_demos_without_the_flag(serlfd, tmp_path):
+    from pathlib import Path
+
+    from serlfd_cli.demos.collect import _demos_folder
+    from serlfd_cli.demos.format import DEMOS_ROOT
+
+    before = sorted(p.name for p in (DEMOS_ROOT / "robot-push").iterdir())
+    out = serlfd("collect", "--domain", "robot-push", "--out", DEMOS_ROOT / "robot-push")
+    assert out.returncode == 2 and "--into-shipped" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in (DEMOS_ROOT / "robot-push").iterdir()) == before
+    assert _demos_folder("robot-push", None, False) == Path("my-demos") / "robot-push"
+    assert _demos_folder("robot-push", None, True) == DEMOS_ROOT / "robot-push"

@@ -1246,11 +1246,11 @@ def test_bad_input_through_real_processes(tmp_path):
     cases = [
         (
             ["train", "--domain", DOMAIN, "--seed=-4", "--results", str(tmp_path / "r1")],
-            "field '--seed'",
+            "--seed",
         ),
         (
             ["ablate", "--domain", DOMAIN, "--executor", "dask", "--results", str(tmp_path / "r2")],
-            "field '--executor'",
+            "--executor",
         ),
     ]
     procs = [

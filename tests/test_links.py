@@ -71,7 +71,9 @@ def test_resume_refuses_a_link_where_its_files_are(run_folder, precious, name, s
     target.symlink_to(precious)
     out = serlfd(*smoke_train[:-1], "--resume", folder, "--results", results)
     assert out.returncode == 2, out.stdout + out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and name in out.stderr, out.stderr
+    errors = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and name in errors[0] and "link" in errors[0], out.stderr
+    assert "Traceback" not in out.stderr
     assert precious.read_text() == "a person's file\n"
 
 

@@ -797,7 +797,7 @@ def test_explain_on_a_run_without_an_se_net_blames_the_run_not_episode(store):
         env=env,
     )
     (line,) = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2 and line.startswith("error: field 'RUN': run ")
+    assert proc.returncode == 2 and line.startswith("error: RUN: run ")
     assert "--episode" not in line and "no explain/ records" in line
 
 

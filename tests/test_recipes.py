@@ -132,4 +132,4 @@ def test_every_profile_is_checked_and_an_error_names_where_the_value_was_written
     with pytest.raises(SerlfdError) as info:
         load_recipe(recipe_path("push"), profile="smoke", overrides=["train.batch_size=x"])
     assert info.value.field == "--set" and info.value.path is None
-    assert info.value.line().startswith("field '--set': train.batch_size=x: ")
+    assert info.value.line().startswith("--set: train.batch_size=x: ")

@@ -378,9 +378,9 @@ def test_study_run_resumes_from_the_ledger_and_reports_without_a_store(tmp_path)
     scores = pd.read_csv(results / "tiny" / "final_scores.csv")
     assert scores.n.tolist() == [1, 1]
     claims = pd.read_csv(results / "claims.csv")
-    assert list(claims.columns[:13]) == [
+    assert list(claims.columns[:15]) == [
         "claim", "domain", "agent", "arm_a", "arm_b", "n_a", "n_b", "episodes",
-        "diff", "ci_low", "ci_high", "p", "verdict",
+        "diff", "ci_low", "ci_high", "p", "p_holm", "p_rank", "verdict",
     ]  # fmt: skip
     assert claims.verdict.tolist() == ["undecided"]  # one seed: no interval
     assert (results / "tiny" / "curves.png").is_file()
@@ -562,3 +562,36 @@ def test_pacman_scores_get_two_decimals_and_robot_scores_one():
     assert "| 0.11 / 0.16 |" in pacman and "-0.05 [-0.21, +0.10]" in pacman
     assert "| 52.5 / 51.0 |" in robot and "+1.5 [-0.2, +0.1]" in robot
     assert "| 0.700 / 0.727 |" in auc and "-0.027 [-0.210, +0.104]" in auc
+
+
+def test_the_smoke_pipeline_runs_into_a_new_folder_and_reports(tmp_path):
+    """`make reproduce-paper PROFILE=smoke RESULTS=<new folder>` (the README's minute) ends with
+    exit 0, the smoke study's page, a claims table with no claim rows and Fig. 3 (all "not run"),
+    and `serlfd study report smoke --results` the same folder exits 0 too."""
+    import subprocess
+    import sys
+
+    from conftest import SERLFD
+
+    root = Path(__file__).resolve().parents[1]
+    results = tmp_path / "fresh"
+    out = subprocess.run(
+        [
+            sys.executable,
+            root / "scripts/reproduce_paper.py",
+            "--profile",
+            "smoke",
+            "--results",
+            results,
+        ],  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (results / "smoke" / "README.md").is_file() and (results / "fig3.png").is_file()
+    assert (results / "claims.csv").read_text().startswith("claim,domain,agent")
+    again = subprocess.run(
+        [*SERLFD, "study", "report", "smoke", "--results", results], capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr

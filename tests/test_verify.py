@@ -126,9 +126,9 @@ def test_the_numerics_flag_starts_the_command_in_that_mode(serlfd, smoke_train, 
     args += ["--set", "train.episodes=1"]
     out = serlfd("--numerics", "native", *args)
     assert out.returncode == 0, out.stderr
-    assert "native numerics" in out.stderr.splitlines()[0]
+    assert "native numerics" in " ".join(out.stderr.splitlines()[:2])  # (the banner may wrap)
     out = serlfd(*args)
-    assert out.returncode == 0 and "portable numerics" in out.stderr.splitlines()[0]
+    assert out.returncode == 0 and "portable numerics" in " ".join(out.stderr.splitlines()[:2])
 
 
 def test_native_mode_takes_out_what_a_portable_parent_set():

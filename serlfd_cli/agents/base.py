@@ -1,6 +1,6 @@
 """The agent contract the trainer relies on: ``AgentBatch`` in, metrics and PER priorities out.
 
-Speed notes (SPEC section 10): the trainer, not the agent, should call
+Speed notes (measured on this project's machines, results/BENCH.md): the trainer, not the agent, should call
 ``torch.set_flush_denormal(True)`` once where a run starts (a third to a half of Adam's moments go
 subnormal after a few thousand updates, and CPU arithmetic on them is slow). The agents use
 ``torch.optim.Adam(fused=True)`` where the build supports it (about 10% faster on CPU), else the

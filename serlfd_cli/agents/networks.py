@@ -1,9 +1,9 @@
-"""Networks shared by the three agents: MLP, the SPEC CNN, and the (x, z) input composition.
+"""Networks shared by the three agents: MLP, the Pacman CNN, and the (x, z) input composition.
 
 An agent's input is a pair ``(x, z)`` (docs/ARCHITECTURE.md, "Agents see (x, z)"): ``x`` the raw
 state, a float vector ``(B, d)`` or uint8 frames ``(B, 9, 36, 100)``, and ``z`` a float vector
 ``(B, k)`` (``p`` or ``[p, u]``). A vector ``x`` is concatenated with ``z``; frames go through the
-CNN first and ``z`` is concatenated after it (SPEC section 6).
+CNN first and ``z`` is concatenated after it (the authors' code).
 
 Parameters are initialised from an explicit ``torch.Generator`` (``init_from_generator``), never
 from torch's global RNG, so the same generator state gives the same networks. The scheme is
@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-# SPEC section 6: the Pacman CNN (the authors' DQN-style encoder).
+# The Pacman CNN (the authors' DQN-style encoder).
 CNN_CHANNELS = (32, 64, 64)
 CNN_KERNELS = (8, 4, 3)
 CNN_STRIDES = (4, 2, 1)
@@ -70,7 +70,7 @@ class MLP(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """The SPEC CNN over stacked frames: conv 32/64/64, kernels 8/4/3, strides 4/2/1, ReLU, flatten.
+    """The Pacman CNN over stacked frames: conv 32/64/64, kernels 8/4/3, strides 4/2/1, ReLU, flatten.
 
     Input: frames ``(B, C, H, W)`` on the 0..255 scale (uint8, divided by 255 inside; a float input
     is taken on the same scale). ``out_dim`` is found by a dummy forward, so any frame size the

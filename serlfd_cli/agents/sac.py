@@ -2,13 +2,13 @@
 
 The update follows SAC as in the paper and Stable-Baselines3's ``sac.py`` ``train()``: twin Q
 critics with Polyak-averaged targets, a squashed-Gaussian actor, the entropy coefficient alpha
-tuned towards the target entropy -|A|. From the authors' SACfD (SPEC section 6): a 1-step and an
+tuned towards the target entropy -|A|. From the authors' SACfD: a 1-step and an
 n-step soft TD loss (weight ``lambda_nstep``), PER importance weights, Adam weight decay, delayed
 actor / target updates; new priorities are the 1-step TD errors.
 
 ``log_q`` is the log-density of the *stored* action under the current policy, with the tanh (and
 action-scale) change of variables; the authors' code evaluated a freshly sampled action instead
-(SPEC section 7), which this does not copy. The squashed Gaussian has no density *at* the bounds
+(a bug of the authors' code), which this does not copy. The squashed Gaussian has no density *at* the bounds
 (atanh(+-1) is infinite) and keyboard demonstrations are exactly +-1, so a stored action is first
 clipped ``log_q_epsilon`` inside them, then evaluated in float64 in the stable form
 
@@ -62,7 +62,7 @@ def squashed_gaussian_log_prob(
 
 
 class SACConfig(AgentConfig):
-    """SACfD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
+    """SACfD hyperparameters; defaults are the paper's hyperparameter table, else the authors' code."""
 
     default_overrides = {"tau": 5e-3}
 

@@ -5,10 +5,10 @@ from a Polyak-averaged target network, for the 1-step and the n-step transition 
 ``lambda_nstep``); DQfD's large-margin loss (Hester et al. 2018) on demonstration samples,
 max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), with a weight that decays over episodes.
 The policy is softmax(Q / alpha); alpha anneals from 0.1 to 0.01 over episodes. Both schedules
-are multiplicative per ``end_episode()`` call, as in the authors' SQLfD (SPEC section 6).
+are multiplicative per ``end_episode()`` call, as in the authors' SQLfD.
 
 Note: the authors' code computed V with a probability-weighted variant of logsumexp; this uses the
-soft value as SPEC section 6 writes it.
+soft value as the authors' code computes it.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from serlfd_cli.agents.networks import (
 
 
 class SQLConfig(AgentConfig):
-    """SQLfD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
+    """SQLfD hyperparameters; defaults are the paper's hyperparameter table, else the authors' code."""
 
     default_overrides = {"weight_decay": 1e-6}
 

@@ -2,7 +2,7 @@
 
 The update follows TD3 as written in the paper and Stable-Baselines3's ``td3.py`` ``train()``
 (clipped double-Q targets with target policy smoothing, delayed actor and target updates, Polyak
-averaging), plus what SPEC section 6 takes from the authors' TD3fD: a 1-step and an n-step TD
+averaging), plus what the authors' TD3fD adds: a 1-step and an n-step TD
 loss (weight ``lambda_nstep``), PER importance weights on every loss, Adam weight decay, and new
 priorities |TD error| + lambda3 * (actor loss)^2. No behaviour-cloning loss.
 """
@@ -35,7 +35,7 @@ from serlfd_cli.agents.networks import DeterministicActor, TwinCritic, init_from
 
 
 class TD3Config(AgentConfig):
-    """TD3fD hyperparameters; defaults are the paper's / the authors' values (SPEC section 6)."""
+    """TD3fD hyperparameters; defaults are the paper's hyperparameter table, else the authors' code."""
 
     lr_actor: float = Field(3e-4, gt=0, description="Adam learning rate of the actor.")
     lr_critic: float = Field(3e-4, gt=0, description="Adam learning rate of the twin critics.")

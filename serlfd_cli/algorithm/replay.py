@@ -148,7 +148,7 @@ class SumTree:
 
 
 class ReplayConfig(BaseModel):
-    """Prioritized replay D_RL (paper table and the authors' code; SPEC section 6)."""
+    """Prioritized replay D_RL (the paper's hyperparameter table and the authors' code)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -2,7 +2,7 @@
 
 Every arm loads the paper profile of ``recipes/robot-push_{td3,sac}.yaml`` through ``load`` with
 the run's overrides (``--tiny``: small budgets and buffers) and runs with one torch thread and
-subnormals flushed (SPEC section 10), so that no arm is favoured by its settings.
+subnormals flushed, so that no arm is favoured by its settings.
 """
 
 from __future__ import annotations

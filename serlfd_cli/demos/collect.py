@@ -263,8 +263,7 @@ def check_demos(
         None, help="Episode files, folders or domain names (default: every demos/<domain> folder)."
     ),
 ) -> None:
-    """Check demonstration files and print, for each folder, how many episodes it holds, their
-    mean length and how many of them succeeded."""
+    """Check demonstration files and print, for each folder, how many episodes it holds, their mean length and how many of them succeeded."""  # noqa: E501  (one line: the help keeps line breaks)
     from serlfd_cli.demos.format import DEMOS_ROOT, load_demos, load_trajectory
 
     targets = (

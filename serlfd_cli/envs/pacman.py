@@ -688,7 +688,7 @@ def find_expert_seeds(
 
 def capsule_eaten_with_ghost_near(collector) -> bool:
     """Which scripted Pacman episodes become demonstrations: a success in which the capsule was
-    eaten while the ghost was near (SPEC 5: the demonstrator eats it hastily because the ghost
+    eaten while the ghost was near (the paper's Sec. 4.2: the demonstrator eats it hastily because the ghost
     happens to be near). An episode where the expert ran out of patience and ate it with the
     ghost far away is skipped like a failure."""
     if not collector.success:

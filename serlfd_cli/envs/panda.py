@@ -1,7 +1,7 @@
 """PandaRobot: the Franka Panda of ``pybullet_data`` as a Cartesian pusher.
 
 The paper used a Fetch (7-DoF arm, base fixed); no Fetch model ships with pybullet, the Franka Panda
-(``franka_panda/panda.urdf``, also 7-DoF) does, so we use it with a fixed base (README and SPEC section 5).
+(``franka_panda/panda.urdf``, also 7-DoF) does, so we use it with a fixed base (README; the paper's Sec. 4.1).
 
 Action: ``[dx, dy, dz, dyaw]`` in [-1, 1], world frame, scaled by ``ee_step`` (metres) and ``yaw_step``
 (radians) per env step. The target is the *measured* end-effector pose plus the scaled action (as in

@@ -56,7 +56,7 @@ class DomainSpec:
         probe_states: ``probe_states(name) -> (x, p)``, the fixed states the explanation accuracy
             is measured on (used where ``explanation_keys`` is set).
         paper_panels: agent -> the final scores the paper's Fig. 3 shows for it on this domain
-            (rlfd, se, se-nu, se-nrs, gan-gcl; SPEC section 8), or None for a panel without a
+            (rlfd, se, se-nu, se-nrs, gan-gcl; read off the paper's Fig. 3), or None for a panel without a
             table row. Its order is the figure's reading order within an agent.
         paper_demos: how many demonstrations the paper recorded (``scripts/record_demos.py``).
         score_digits: the decimals the results tables give this domain's scores (a robot score

@@ -1,4 +1,4 @@
-"""The paper's three robot domains (SPEC sections 5 and 8), registered in one loop.
+"""The paper's three robot domains (the paper's Sec. 4.1 and its appendix C), registered in one loop.
 
 This module stays light (no pybullet): the env, its key map and its scripted demonstrator are named
 as ``"module:attribute"`` and imported when first used. Per task: its env id, figure title,

@@ -12,7 +12,7 @@ choice for a deterministic policy; SAC: the log-density of the stored action; SQ
 evaluated without gradient and only the SE-Net is updated.
 
 Two modes, one formula for ``f`` each, both with the shaping's sign ``+h(s') - h(s)`` (the authors'
-code used opposite signs in the discriminator and the shaping, SPEC section 7):
+code used opposite signs in the discriminator and the shaping):
 
 * ``"outcome"`` (SERLfD, every +SE variant): success transitions (label 1) against failure
   transitions (label 0), and ``f`` is Eq. 5 itself, unscaled and unclipped, lambda = 1:

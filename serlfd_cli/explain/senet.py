@@ -4,7 +4,7 @@
 
     u = \\langle u_1, \\dots, u_N \\rangle = \\text{SE-Net}(x)
 
-``x`` is the raw state only; the predicate values ``p`` are *not* an input (SPEC section 6): the net
+``x`` is the raw state only; the predicate values ``p`` are *not* an input (the authors' code): the net
 says how much each predicate matters in this state, and ``p`` says whether it holds. The output is
 linear (no squashing), one utility per predicate.
 
@@ -138,8 +138,8 @@ class SENetConfig(
     LogitConfig,
     UtilityStateConfig,
 ):
-    """The recipe's ``senet:`` section: its parts above, one flat section in the YAML (SPEC
-    section 6, from the authors' code). Each reader takes the part it uses."""
+    """The recipe's ``senet:`` section: its parts above, one flat section in the YAML (the
+    paper's hyperparameter table, else the authors' code). Each reader takes the part it uses."""
 
     model_config = ConfigDict(extra="forbid")
 

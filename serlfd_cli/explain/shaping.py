@@ -23,7 +23,7 @@ where the agent's term is the authors' bounded version, every part a recipe fiel
 Eq. 5 with the same sign, ``+h(s') - h(s)`` (see ``discriminator.py``).
 
 ``u'`` must come from ``SE-Net(s')``: reusing the current state's utilities for the next state is one
-of the authors' bugs (SPEC section 7). Turning shaping off during pretraining is the trainer's job.
+of the authors' code's bugs. Turning shaping off during pretraining is the trainer's job.
 
 All functions take torch tensors or numpy arrays (the same type comes back).
 """
@@ -38,7 +38,7 @@ Array = torch.Tensor | np.ndarray
 
 
 class ShapingConfig(BaseModel):
-    """How the agent's shaping term is bounded (SPEC section 6, the authors' code)."""
+    """How the agent's shaping term is bounded (the authors' code)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -62,7 +62,7 @@ def n_utilities(n_predicates: int, encoding: str) -> int:
 
 def encode(p: torch.Tensor, encoding: str) -> torch.Tensor:
     """The predicate vector h is taken over: ``p`` itself (signed, {-1,+1}), or, one-hot,
-    ``[p_1 false .. p_N false, p_1 true .. p_N true, 1]`` (the authors' code, SPEC section 11)."""
+    ``[p_1 false .. p_N false, p_1 true .. p_N true, 1]`` (the authors' code)."""
     if encoding == "signed":
         return p
     true = (p > 0).to(p.dtype)

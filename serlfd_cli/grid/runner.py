@@ -95,6 +95,11 @@ def resolve_resume(ref: str, results: Path, tracker) -> Path:
     return Path(folder)
 
 
+def _count(n: int, what: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
 def _finished(tracker, info: dict) -> bool:
     """Whether a run folder's tracked run has already ended as FINISHED (untracked: unknown)."""
     if tracker is None or not info.get("run_id"):
@@ -211,7 +216,7 @@ def run_training(
         if torch.device(device).type == "cpu":  # bf16 on the CPU needs native numerics
             numerics.check(recipe.train.precision)
     numerics.check()
-    # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (SPEC section 10).
+    # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
     torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(threads)
@@ -293,7 +298,7 @@ def run_training(
             bar.update(
                 task,
                 completed=episode,
-                score=metrics["score_100"],
+                score=round(metrics["score_100"], 2) + 0.0,  # never "-0.00"
                 success=metrics["success_rate_100"],
                 sps=metrics["steps_per_second"],
             )
@@ -326,8 +331,9 @@ def run_training(
         reporter.finish(summary)
     where = f"MLflow {tracker.shown_uri}" if tracker is not None else "not tracked"
     console.print(
-        f"done: {summary['episodes']} episodes, {summary['env_steps']} env steps in {time.perf_counter() - t0:.0f} s; "
-        f"final 100-episode score {summary['score_100']:.2f}, success rate {summary['success_rate_100']:.1%}; "
+        f"done: {_count(summary['episodes'], 'episode')}, {_count(summary['env_steps'], 'env step')} "
+        f"in {time.perf_counter() - t0:.0f} s; final 100-episode score "
+        f"{round(summary['score_100'], 2) + 0.0:.2f}, success rate {summary['success_rate_100']:.1%}; "
         f"{where}; run folder {run_dir}"
     )
     return summary

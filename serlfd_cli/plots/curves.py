@@ -1,4 +1,4 @@
-"""Learning curves (SPEC section 9; the paper's Fig. 3 and its min/max companion).
+"""Learning curves (the paper's Fig. 3 and its min/max companion).
 
 One panel per (domain, agent) in the paper's order, one curve per variant in the paper's colours:
 the mean over seeds of the 100-episode score at each episode, with a lighter band (mean +- std, or

@@ -1,4 +1,4 @@
-"""Self-explanation figures (SPEC section 9; the paper's Figs. 5-6 and its appendix figures).
+"""Self-explanation figures (the paper's Figs. 5-6 and its appendix figures).
 
 For one trajectory, at evenly chosen steps: the frame on top and, below it, a table of the
 predicates with a ``p`` column (red = the predicate holds, white = it does not) and a ``u`` column

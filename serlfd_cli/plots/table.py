@@ -10,7 +10,7 @@ Definitions (one group = the runs of one domain, agent and variant; one run per 
   bootstrap (``serlfd_cli.studies.stats.arm_stats``; Agarwal et al. 2021). The IQM trims
   ``floor(n/4)`` runs from each end, so with 3 seeds it is the mean, and a bootstrap interval of
   3 seeds lies within their range: the table prints n beside it.
-- **paper**: the approximate final score read off the paper's figure (SPEC section 8,
+- **paper**: the approximate final score read off the paper's figure (its Fig. 3,
   ``paper_final_scores()``); NaN where the paper gives none (Pacman).
 """
 
@@ -33,7 +33,7 @@ from serlfd_cli.plots.data import (
 )
 from serlfd_cli.studies.stats import BOOTSTRAP_REPS, BOOTSTRAP_SEED, arm_stats
 
-# SPEC section 8: approximate final scores read off the paper's Fig. 3 (each domain's
+# Approximate final scores read off the paper's Fig. 3 (each domain's
 # ``paper_panels``), in this order of variants.
 _PAPER_VARIANTS = ("rlfd", "se", "se-nu", "se-nrs", "gan-gcl")
 

@@ -127,11 +127,15 @@ def status_command(
     console.print(f"{name}: the ledger in {results / name / 'ledger'}", soft_wrap=True)
     console.print(table)
     counts = {s: sum(r["state"] == s for r in out["rows"]) for s in ("done", "running", "missing")}
-    left = duration(out["seconds_left"]) if out["seconds_left"] else "0s"
-    more = f" (+{out['unknown']} runs with no pace yet)" if out["unknown"] else ""
+    if out["unknown"] and not out["seconds_left"]:
+        eta = "time left unknown until a run of its panel has finished"
+    else:
+        left = duration(out["seconds_left"]) if out["seconds_left"] else "0s"
+        more = f" (+{out['unknown']} runs with no pace yet)" if out["unknown"] else ""
+        eta = f"about {left} left at {workers} at a time{more}"
     console.print(
         f"{name}: {counts['done']} done, {counts['running']} running, {counts['missing']} "
-        f"missing; about {left} left at {workers} at a time{more}"
+        f"missing; {eta}"
     )
     for line in out["machines"]:
         console.print(f"  ran on {line}")
@@ -172,8 +176,7 @@ def report_command(
     name: str = typer.Argument(..., help="The study, or all."),
     results: Path = typer.Option(Path("results"), help=RESULTS_HELP),
 ) -> None:
-    """Rebuild the study's tables, figures and verdicts from its ledger (no store needed), and
-    results/claims.csv from every study's ledger."""
+    """Rebuild the study's tables, figures and verdicts from its ledger (no store needed), and results/claims.csv from every study's ledger."""  # noqa: E501  (one line: the help keeps line breaks)
     from serlfd_cli.studies.report import report, write_claims
     from serlfd_cli.studies.schema import list_studies
 

@@ -115,8 +115,8 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
     if not len(claims):
         return [] if superseded else ["(every row is settled by a later study: see below)"]
     lines = [
-        "| claim | panel | a − b | paper (a / b) | ours (a / b) | n | difference [Welch 95% CI] | p | verdict | study |",
-        "|---|---|---|--:|--:|--:|--:|--:|---|---|",
+        "| claim | panel | a − b | paper (a / b) | ours (a / b) | n | difference [Welch 95% CI] | p | p (Holm) | p (rank) | verdict | study |",
+        "|---|---|---|--:|--:|--:|--:|--:|--:|--:|---|---|",
     ]
     for r in claims.itertuples(index=False):
         label_a, label_b = variant_label(r.arm_a, r.agent), variant_label(r.arm_b, r.agent)
@@ -129,7 +129,9 @@ def claims_markdown(claims: pd.DataFrame, superseded: bool = False) -> list[str]
         lines.append(
             f"| {r.claim}{what} | {domain_title(r.domain)} {r.agent.upper()}, {_budget(r)} | "
             f"{label_a} − {label_b} | {paper} | {ours} | {r.n_a} v {r.n_b} | {diff} | "
-            f"{_num(r.p, '{:.3f}')} | **{r.verdict}** | [`{r.study}`]({r.study}/README.md)"
+            f"{_num(r.p, '{:.3f}')} | {_num(getattr(r, 'p_holm', math.nan), '{:.3f}')} | "
+            f"{_num(getattr(r, 'p_rank', math.nan), '{:.3f}')} | **{r.verdict}** | "
+            f"[`{r.study}`]({r.study}/README.md)"
             + (f" (see {_links(r.superseded_by)})" if superseded else "")
             + " |"
         )
@@ -162,9 +164,13 @@ def write_readme(results: Path, profile: str, command: str, wall: float) -> Path
         "",
         "Each row compares two arms of a study (`studies/<name>.yaml`) at its final episode: the",
         "paper's numbers read off its Fig. 3, ours (mean over seeds), n seeds each, the difference",
-        "with Welch's 95% interval and p, and the verdict of the rule the study fixed before its",
-        "runs (**holds**: the interval lies above 0; **fails**: it lies below the smallest gain",
-        "that counts; **undecided** otherwise, or too few seeds). `claims.csv` has every column.",
+        "with Welch's 95% interval and p, and the verdict of the study's rule (**holds**: the",
+        "interval lies above 0; **fails**: it lies below the smallest gain that counts;",
+        "**undecided** otherwise, or too few seeds; **not run**: no run on either side). Beside",
+        "the rule's p, for robustness only: Holm's adjustment over the study's comparisons and the",
+        "exact Mann-Whitney rank p. Whether each study's plan predates its runs is computed from",
+        "git on its page. `claims.csv` has every column; [`fig3.png`](fig3.png) is the paper's",
+        "Fig. 3 from the same ledgers.",
         "",
         *(claims_markdown(claims) if len(claims) else ["(no study has finished runs yet)"]),
         "",

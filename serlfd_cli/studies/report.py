@@ -606,6 +606,8 @@ def write_claims(results: Path = Path("results")) -> Path:
         table = pd.DataFrame(columns=CLAIM_COLUMNS)
     else:
         table["claim"] = table.claim.map(_claim)
+        nothing = (table.n_a == 0) & (table.n_b == 0)
+        table.loc[nothing, "verdict"] = "not run"  # a planned comparison with no run on either side
         table["superseded_by"] = superseded_by(table, list_studies())
         # the paper's claims in order, then claims of ours (precision); a stable sort
         rank = table.claim.map(lambda c: (0, int(c), "") if c.isdigit() else (1, 0, c))

@@ -278,6 +278,7 @@ def run_study(
     )
     if not settled.missing:
         return settled
+    warn_if_short_of_disk(Path(results), settled.missing, say)
     workers = workers or os.cpu_count() or 1
     jobs, cell_of = [], {}
     for cell in settled.missing:  # seed by seed (Study.cells' order)
@@ -335,6 +336,35 @@ def run_study(
         if progress is not None:
             progress.end()
     return settle(name, results, tracking_uri, arms, panels, use_store=False, seeds=seeds)
+
+
+def run_folder_bytes(results: Path, panel: str) -> int:
+    """The most a run folder of ``panel`` holds in ``results/runs`` (0 when there is none)."""
+    domain, agent = panel.split("/")
+    most = 0
+    for folder in (Path(results) / "runs").glob(f"{domain}_{agent}_*"):
+        if folder.is_dir() and not folder.is_symlink():
+            most = max(most, sum(p.stat().st_size for p in folder.rglob("*") if p.is_file()))
+    return most
+
+
+def warn_if_short_of_disk(results: Path, cells: list[Cell], say=print) -> None:
+    """A warning before the runs when the free space is less than they are estimated to write:
+    each as much as the largest run folder of its panel here, plus a checkpoint's worth while it
+    writes the next one."""
+    import shutil
+
+    from serlfd_cli.studies.prune import size_text
+
+    per_panel = {c.panel: run_folder_bytes(results, c.panel) for c in cells}
+    need = sum(per_panel[c.panel] * 3 // 2 for c in cells)
+    free = shutil.disk_usage(results).free
+    if need and free < need:
+        say(
+            f"warning: {size_text(free)} free on {results}, and {len(cells)} runs are estimated "
+            f"to write about {size_text(need)} (as much as the largest run folder of each panel "
+            "here); `serlfd prune` frees the checkpoints of finished runs"
+        )
 
 
 def status(name: str, results: Path = Path("results"), workers: int = 2) -> dict[str, Any]:
