@@ -118,8 +118,6 @@ def check_entry(entry: Entry, path: Path, study=None) -> None:
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
         shown = repr(seed) if len(repr(seed)) < 40 else repr(seed)[:37] + "..."
         raise SerlfdError(f"not a seed (0 to 2**32-1): {shown}", path=path, field="seed")
-    if path.name != f"{stem(entry.cell)}.json":
-        raise SerlfdError(f"the file is not named after its cell ({stem(entry.cell)})", path=path)
     if study is not None:
         if entry.panel not in study.panels:
             raise SerlfdError(
@@ -128,6 +126,8 @@ def check_entry(entry: Entry, path: Path, study=None) -> None:
         labels = [a.label for a in study.arms]
         if entry.arm not in labels:
             raise SerlfdError(f"{study.name} has no arm {entry.arm!r}", path=path, field="arm")
+    if path.name != f"{stem(entry.cell)}.json":
+        raise SerlfdError(f"the file is not named after its cell ({stem(entry.cell)})", path=path)
 
 
 def check_history(data: bytes, path: Path) -> None:
