@@ -47,34 +47,32 @@ def test_sync_refuses_a_linked_spool_and_lock(tmp_path, precious):
     assert precious.read_text() == "a person's file\n"
 
 
-@pytest.fixture
-def run_folder(tmp_path, smoke_train):
-    """A finished, tracked smoke run (2 episodes) and its results folder."""
+def test_resume_refuses_a_link_where_its_files_are(tmp_path, precious, smoke_train):
+    """One killed run (a finished one has nothing to resume and touches nothing), and a link
+    planted at each of its files in turn: each resume is refused, naming the file."""
+    from mlflow import MlflowClient
+
     results = tmp_path / "results"
     args = [a for a in smoke_train if a != "--no-track"]
     out = serlfd(*args, "--domain", "robot-push-simple", "--results", results)
     assert out.returncode == 0, out.stderr
     (folder,) = (results / "runs").iterdir()
-    return folder, results
-
-
-@pytest.mark.parametrize("name", ["tracking.spool", "weights.pt", "checkpoint.pt", "run.json"])
-def test_resume_refuses_a_link_where_its_files_are(run_folder, precious, name, smoke_train):
-    from mlflow import MlflowClient
-
-    folder, results = run_folder
     run_id = json.loads((folder / "run.json").read_text())["run_id"]
-    # a run that was killed (a finished one has nothing to resume, and touches nothing)
     MlflowClient(f"sqlite:///{results}/mlflow.db").set_terminated(run_id, "KILLED")
-    target = folder / name
-    target.unlink(missing_ok=True)
-    target.symlink_to(precious)
-    out = serlfd(*smoke_train[:-1], "--resume", folder, "--results", results)
-    assert out.returncode == 2, out.stdout + out.stderr
-    errors = [line for line in out.stderr.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1 and name in errors[0] and "link" in errors[0], out.stderr
-    assert "Traceback" not in out.stderr
-    assert precious.read_text() == "a person's file\n"
+    for name in ("tracking.spool", "weights.pt", "checkpoint.pt", "run.json"):
+        target, aside = folder / name, folder / f"{name}.aside"
+        if target.exists():
+            target.rename(aside)
+        target.symlink_to(precious)
+        out = serlfd(*smoke_train[:-1], "--resume", folder, "--results", results)
+        assert out.returncode == 2, out.stdout + out.stderr
+        errors = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1 and name in errors[0] and "link" in errors[0], out.stderr
+        assert "Traceback" not in out.stderr
+        assert precious.read_text() == "a person's file\n"
+        target.unlink()
+        if aside.exists():
+            aside.rename(target)
 
 
 def test_a_planted_temporary_name_is_never_written_through(tmp_path, precious):

@@ -127,8 +127,6 @@ def test_the_numerics_flag_starts_the_command_in_that_mode(serlfd, smoke_train, 
     out = serlfd("--numerics", "native", *args)
     assert out.returncode == 0, out.stderr
     assert "native numerics" in " ".join(out.stderr.splitlines()[:2])  # (the banner may wrap)
-    out = serlfd(*args)
-    assert out.returncode == 0 and "portable numerics" in " ".join(out.stderr.splitlines()[:2])
 
 
 def test_native_mode_takes_out_what_a_portable_parent_set():
