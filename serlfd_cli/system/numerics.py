@@ -75,7 +75,8 @@ def apply(environ: os._Environ | dict[str, str] = os.environ) -> str:
     global _late
     wanted = mode(environ)
     if wanted == "portable":
-        if any(environ.get(k) != v for k, v in PORTABLE.items()):
+        late = any(environ.get(k) != v for k, v in PORTABLE.items())
+        if late and environ is os.environ:  # (another mapping is a child's environment)
             _late = [f"{name} loaded first" for name in READERS if name in sys.modules]
         mine = [k for k, v in PORTABLE.items() if environ.get(k) in (None, v)]
         environ.update(PORTABLE)
