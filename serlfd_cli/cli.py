@@ -302,7 +302,8 @@ def prune(
 ) -> None:
     """Free the disk that finished runs' checkpoints take, once each run is FINISHED in the
     store (and in its study's ledger); a run in progress, unfinished or unrecorded is kept."""
-    from serlfd_cli.studies.prune import plan, prune, size_text
+    from serlfd_cli.studies.prune import plan, prune
+    from serlfd_cli.system.files import size_text
 
     folders = plan(results, tracking_uri, keep_final)
     for folder in folders:

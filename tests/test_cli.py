@@ -8,6 +8,7 @@ through a terminal emulator), and none trains more than a smoke run.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -311,3 +312,25 @@ def test_below_80_by_24_the_collector_says_so(tmp_path):
         assert s.wait() == 0
     finally:
         s.kill()
+
+
+def test_eval_scores_a_trained_run_logs_it_and_records_what_view_opens(
+    serlfd, smoke_train, tmp_path
+):
+    from mlflow import MlflowClient
+
+    args = [a for a in smoke_train if a != "--no-track"]
+    out = serlfd(*args, "--domain", "robot-push-simple", "--results", tmp_path)
+    assert out.returncode == 0, out.stderr
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    out = serlfd("eval", run_dir, "--results", tmp_path, "--episodes", "2", "--record")
+    assert out.returncode == 0, out.stderr
+    assert "evaluated on seed 100777: 2 episodes, score " in out.stdout
+    assert "success rate" in out.stdout
+    run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+    logged = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db").get_run(run_id).data.metrics
+    assert logged["eval_episodes"] == 2.0 and "eval_score_mean" in logged
+    (recording,) = run_dir.glob("eval.seed100777.*.rrd")
+    assert recording.stat().st_size > 0
+    out = serlfd("view", recording)
+    assert out.returncode == 0 and str(recording) in out.stdout + out.stderr

@@ -108,6 +108,8 @@ def evaluate(
     _, info = read_run_info(run_dir)
     seed = int(info["seed"]) + EVAL_SEED_OFFSET if seed is None else seed
     trainer, info = load_trained(run_dir, seed)
+    from serlfd_cli.tracking.observers import log_steps
+
     recorder, path = None, None
     if record:
         from serlfd_cli.tracking.rerun import RerunRecorder
@@ -122,7 +124,7 @@ def evaluate(
             scores.append(float(ep.score))
             successes.append(bool(ep.success))
             if recorder is not None:
-                _record(recorder, trainer, ep, i)
+                log_steps(recorder, trainer, ep, i)
             if progress is not None:
                 progress(i, ep.score)
     finally:
@@ -133,24 +135,6 @@ def evaluate(
     return Evaluation(
         run_dir, panel, info["label"], int(info["seed"]), seed, episodes, scores, successes, path
     )
-
-
-def _record(recorder, trainer, ep, episode: int) -> None:
-    from serlfd_cli.tracking.observers import explained_utilities
-
-    p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
-    rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
-    utilities = explained_utilities(trainer, ep)
-    for t, frame in enumerate(ep.frames):
-        recorder.log_step(
-            episode,
-            t,
-            frame,
-            p_states[t],
-            None if utilities is None else utilities[t],
-            float(rewards[t]),
-            None,
-        )
 
 
 def log_evaluation(result: Evaluation, results: Path, tracking_uri: str | None) -> str | None:

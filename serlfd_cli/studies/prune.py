@@ -40,14 +40,6 @@ class Folder:
         return sum(p.stat().st_size for p in self.files)
 
 
-def size_text(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} GiB"
-
-
 def _in_progress(run_dir: Path) -> bool:
     lock = run_dir / LOCK
     if lock.is_symlink():

@@ -354,7 +354,7 @@ def warn_if_short_of_disk(results: Path, cells: list[Cell], say=print) -> None:
     writes the next one."""
     import shutil
 
-    from serlfd_cli.studies.prune import size_text
+    from serlfd_cli.system.files import size_text
 
     per_panel = {c.panel: run_folder_bytes(results, c.panel) for c in cells}
     need = sum(per_panel[c.panel] * 3 // 2 for c in cells)

@@ -28,7 +28,7 @@ from typing import Any
 import pandas as pd
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.studies.ledger import EXACT, Entry, Ledger, history_bytes
+from serlfd_cli.studies.ledger import EXACT, Entry, Ledger, history_bytes, stem
 from serlfd_cli.studies.schema import Cell, load_study, study_path
 from serlfd_cli.system import numerics
 
@@ -179,7 +179,7 @@ def verify_entry(study, ledger: Ledger, entry: Entry, episodes: int | None) -> V
     recipe = study.recipe(entry.cell)
     job = job_for(recipe, entry.variant, entry.seed, entry.arm, want, entry.machine)
     got = _rerun(job, (entry.machine or {}).get("numerics", "native"))
-    path = ledger.folder / f"{_stem(entry)}.csv.gz"
+    path = ledger.folder / f"{stem(entry.cell)}.csv.gz"
     difference = compare(path.read_bytes(), rerun_csv(got["rows"], entry.history_format), want)
     machines = numerics.differences(entry.machine, got["machine"]) if difference else []
     return Verdict(entry.cell, want, difference, machines)
@@ -214,12 +214,6 @@ def verify_run(
     machines = numerics.differences(machine, got["machine"]) if difference else []
     cell = Cell(f"{recipe.domain}/{recipe.agent}", info["label"], int(info["seed"]))
     return Verdict(cell, want, difference, machines)
-
-
-def _stem(entry: Entry) -> str:
-    from serlfd_cli.studies.ledger import stem
-
-    return stem(entry.cell)
 
 
 def verify_study(

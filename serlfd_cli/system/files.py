@@ -64,8 +64,8 @@ class DiskFull(SerlfdError):
             free = os.statvfs(folder).f_bavail * os.statvfs(folder).f_frsize
         except OSError:
             free = None
-        need = f"about {_size(needed)} needed, " if needed else ""
-        left = f"{_size(free)} free" if free is not None else "no space left"
+        need = f"about {size_text(needed)} needed, " if needed else ""
+        left = f"{size_text(free)} free" if free is not None else "no space left"
         super().__init__(
             f"no space left on the device to write it ({need}{left} on {folder}); what was "
             "written before is kept: free space and run the command again to resume",
@@ -73,7 +73,8 @@ class DiskFull(SerlfdError):
         )
 
 
-def _size(n: int | None) -> str:
+def size_text(n: float | None) -> str:
+    """``512 B``, ``8.5 MiB``, ``2.1 GiB``."""
     if n is None:
         return "?"
     for unit in ("B", "KiB", "MiB", "GiB"):

@@ -95,6 +95,25 @@ def new_segment(run_dir: Path, episode: int) -> Path:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def log_steps(recorder, trainer, ep, episode: int, shaped=None) -> None:
+    """Every step of a recorded episode to a Rerun recording: the frame, p, the SE-Net's u
+    (normalised over the trajectory), the reward and, where given, the shaped reward."""
+    p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
+    rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
+    shaped_at = None if shaped is None else np.concatenate([[0.0], shaped])
+    utilities = explained_utilities(trainer, ep)
+    for t, frame in enumerate(ep.frames):
+        recorder.log_step(
+            episode,
+            t,
+            frame,
+            p_states[t],
+            None if utilities is None else utilities[t],
+            float(rewards[t]),
+            None if shaped_at is None else float(shaped_at[t]),
+        )
+
+
 class RerunObserver(Observer):
     """The run's Rerun recording: the diagnostics every episode, every step of a recorded one.
     A resumed run writes a new segment, ``recording.from<episode>.rrd`` (``.2.rrd``, ``.3.rrd``
@@ -115,23 +134,8 @@ class RerunObserver(Observer):
 
     def episode(self, trainer, episode, metrics, ep, record) -> None:
         self.recorder.log_diagnostics(episode, diagnostic_metrics(metrics))
-        if not record:
-            return
-        p_states = np.concatenate([np.asarray(ep.p), np.asarray(ep.p2[-1:])])
-        rewards = np.concatenate([[0.0], np.asarray(ep.r, dtype=np.float64)])
-        shaped = trainer.shaped_rewards(ep)
-        shaped_at = None if shaped is None else np.concatenate([[0.0], shaped])
-        utilities = explained_utilities(trainer, ep)
-        for t, frame in enumerate(ep.frames):
-            self.recorder.log_step(
-                episode,
-                t,
-                frame,
-                p_states[t],
-                None if utilities is None else utilities[t],
-                float(rewards[t]),
-                None if shaped_at is None else float(shaped_at[t]),
-            )
+        if record:
+            log_steps(self.recorder, trainer, ep, episode, trainer.shaped_rewards(ep))
 
     def before_checkpoint(self) -> None:
         self.recorder.flush()  # the diagnostics up to the checkpoint are in the file
