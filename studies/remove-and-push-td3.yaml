@@ -20,6 +20,11 @@
 # correction and the exact rank test, reported beside the verdict, run over this study's
 # comparisons (the family); the verdict is the rule's.
 # All runs in portable numerics, one thread each (serlfd study verify can rerun any of them).
+# 2026-12-25, after the pilot (seed 777 of rlfd and se-rfree, in the ledger), before seeds 92 and
+# 450: both arms learn (final 30.5 and 38.0, 61% and 76% successes), so our Remove-and-Push is far
+# easier than the paper's (~3.5 and ~11); the page says so (results/remove-and-push-td3/notes.md).
+# The SE-Net ranks the goal predicates first but calls most held-out failures successes. Nothing
+# in the plan, the recipe or the rule changes; the other seeds run as planned.
 name: remove-and-push-td3
 claim: 1
 question: >-
