@@ -44,6 +44,10 @@ in words. The targets of 1, 2, 3 (late) and 5 are issue 26's, re-based on the me
 8. numerics: TD3fD+SE (r-free) in portable numerics against native, each mode in a child process
    of its own (the mode is fixed when numpy and torch load), handed a baton chunk by chunk.
    Informative: what the same bits on every x86-64 CPU cost on this one.
+9. frames: Pacman's buffers at the paper's capacities, filled with the same real random-policy
+   steps, each frame plane stored once against every row stored whole, a fresh child process
+   each: checkpoint bytes (target <= 0.25x) and the RAM the fill added; the samples of the two
+   are checked bit for bit.
 6. memory: peak resident memory (``ru_maxrss``) of a fresh process holding one paper-setting
    TD3fD+SE run whose replay, success and failure buffers are filled to 200,000 transitions each,
    after updates and a checkpoint. Target <= 2 GiB. It runs first: a child's ``ru_maxrss`` starts
@@ -74,6 +78,7 @@ from pathlib import Path
 from serlfd_cli.bench.checks import Check
 from serlfd_cli.bench.demos import find_or_make_demos
 from serlfd_cli.bench.env import run_env
+from serlfd_cli.bench.frames import run_frames
 from serlfd_cli.bench.machine import git_state, machine_info
 from serlfd_cli.bench.memory import memory_child, run_memory
 from serlfd_cli.bench.numerics import run_numerics
@@ -89,7 +94,7 @@ from serlfd_cli.bench.throughput import run_throughput
 from serlfd_cli.bench.tracking import run_tracking
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16", "numerics")
+SECTIONS = ("sb3", "floor", "se", "env", "tracking", "memory", "bf16", "numerics", "frames")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
         if "memory" in want:  # first: ru_maxrss of a child starts at the parent's RSS at fork
             log("[6] peak memory with full buffers (fresh subprocess)")
             checks.append(run_memory(s, log))
+        if "frames" in want:  # fresh children too; before the timed arms, like memory
+            log("[9] Pacman buffers: frame planes stored once against rows stored whole")
+            checks.append(run_frames(s.tiny, log))
         if want & {"sb3", "floor", "se"}:
             log("[1-3] training throughput (ours / SB3 / floor / +SE)")
             checks += run_throughput(s, tmp, want, log)

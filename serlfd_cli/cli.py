@@ -209,7 +209,14 @@ def train(
         load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
     with sigterm_as_interrupt():
         run_training(
-            loaded, get_variant(variant), seed, profile, results, label=label, demos=demos, **common
+            loaded,
+            get_variant(variant, "--variant"),
+            seed,
+            profile,
+            results,
+            label=label,
+            demos=demos,
+            **common,
         )
 
 
@@ -367,15 +374,20 @@ def eval_command(
         )
     where = log_evaluation(result, results, tracking_uri) if track else None
     n = result.episodes
-    typer.echo(
+    out = Console(highlight=False)
+
+    def say(text: str) -> None:  # word-wrapped on a terminal, one line each into a pipe
+        out.print(text, soft_wrap=not out.is_terminal, markup=False)
+
+    say(
         f"{result.panel} {result.label}, trained on seed {result.run_seed}, evaluated on seed "
         f"{result.seed}: {n} episode{'s' if n != 1 else ''}, score {result.mean:.2f} ± "
         f"{result.std:.2f}, success rate {result.success_rate:.0%}"
     )
     if where:
-        typer.echo(f"logged as eval_score_mean, eval_score_std, eval_success_rate to {where}")
+        say(f"logged as eval_score_mean, eval_score_std, eval_success_rate to {where}")
     if result.recording is not None:
-        typer.echo(f"recording: {result.recording} (serlfd view {result.recording})")
+        say(f"recording: {result.recording} (serlfd view {result.recording})")
 
 
 @app.command()

@@ -21,6 +21,11 @@ class SerlfdError(Exception):
         self.message = message
         super().__init__(self.line())
 
+    def __reduce__(self):
+        # a grid worker's error crosses a process boundary; a subclass's own constructor takes
+        # other arguments (DiskFull: a path and a size), so it is rebuilt from the line's parts
+        return (_restore, (type(self), self.message, self.path, self.field))
+
     def line(self) -> str:
         parts = []
         if self.path:
@@ -30,6 +35,12 @@ class SerlfdError(Exception):
             parts.append(f"{self.field}:" if bare else f"field '{self.field}':")
         parts.append(self.message)
         return one_line(" ".join(parts))
+
+
+def _restore(cls: type, message: str, path: str | None, field: str | None) -> SerlfdError:
+    err = cls.__new__(cls)
+    SerlfdError.__init__(err, message, path=path, field=field)
+    return err
 
 
 def unknown_choice(

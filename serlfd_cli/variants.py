@@ -47,7 +47,9 @@ Logit = Literal["paper", "r-free"]
 # The weight of r inside the discriminator's logit that each named logit stands for
 # (``senet.reward_weight``; the recipe field accepts the names too).
 LOGIT_REWARD_WEIGHT: dict[str, float] = {"paper": 1.0, "r-free": 0.0}
-Reward = Literal["env", "shaped", "discriminator", "airl"]
+# The reward kinds of the package (``explain/rewards.py``'s registry; a kind registered there
+# from outside, e.g. a test file, is a reward of its own).
+Reward = str
 
 
 @dataclass(frozen=True)
@@ -102,38 +104,37 @@ def _se(name: str, label: str, colour: str, in_state: bool, reward: Reward, logi
     return Variant(name, label, colour, True, in_state, reward, logit)
 
 
-VARIANTS: dict[str, Variant] = {
-    v.name: v
-    for v in (
-        Variant("rlfd", "{agent}fD", "#5488DD", False, False, "env"),
-        _se("se", "{agent}fD+SE (paper logit)", "#DA4D4D", True, "shaped", "paper"),
-        _se("se-nu", "{agent}fD+SE+nu (paper logit)", "#C566C7", False, "shaped", "paper"),
-        _se("se-nrs", "{agent}fD+SE+nrs (paper logit)", "#88CEBF", True, "env", "paper"),
-        Variant("gan-gcl", "SA-GAN-GCL+{agent}", "#EDB732", False, False, "airl"),
-        _se("se-rfree", "{agent}fD+SE (r-free logit)", "#8E1B1B", True, "shaped", "r-free"),
-        _se("se-nu-rfree", "{agent}fD+SE+nu (r-free logit)", "#7A2A7C", False, "shaped", "r-free"),
-        _se("se-nrs-rfree", "{agent}fD+SE+nrs (r-free logit)", "#3C8C7C", True, "env", "r-free"),
-        Variant(
-            "gan-gcl-potential",
-            "SA-GAN-GCL+{agent} (potential f)",
-            "#A67C12",
-            True,
-            False,
-            "discriminator",
-        ),
-    )
-}
+VARIANTS: dict[str, Variant] = {}  # the registry: the package's, then any registered later
+
+
+def register_variant(variant: Variant) -> Variant:
+    """Add a variant (from a module of the package or from outside it, e.g. a test file); its
+    name is then valid wherever a variant is: ``--variant``, ablate's grids, a study's arms."""
+    if variant.name in VARIANTS:
+        raise ValueError(f"variant {variant.name!r} is already registered")
+    check_label(variant.name, field="variant")
+    if variant.logit is not None and variant.logit not in LOGIT_REWARD_WEIGHT:
+        raise ValueError(f"variant {variant.name!r}: unknown logit {variant.logit!r}")
+    VARIANTS[variant.name] = variant
+    return variant
+
+
+def unregister_variant(name: str) -> None:
+    VARIANTS.pop(name, None)
+
+
 # The paper's own five, in its legend order (``--variants paper``).
 PAPER_VARIANTS: tuple[str, ...] = ("rlfd", "se", "se-nu", "se-nrs", "gan-gcl")
 
 
-def get_variant(name: str) -> Variant:
-    """The variant called ``name``; a ``SerlfdError`` naming the valid ones otherwise."""
+def get_variant(name: str, field: str = "variant") -> Variant:
+    """The variant called ``name``; a ``SerlfdError`` naming the valid ones otherwise, and
+    ``field`` (a flag such as ``--variant``, where the user typed it)."""
     try:
         return VARIANTS[name]
     except KeyError:
         valid = ", ".join(VARIANTS)
-        raise SerlfdError(f"unknown variant {name!r}; valid: {valid}", field="variant") from None
+        raise SerlfdError(f"unknown variant {name!r}; valid: {valid}", field=field) from None
 
 
 def for_variant(recipe, variant: Variant, label: str | None = None):
@@ -178,3 +179,25 @@ def check_label(label: str | None, *, template: bool = False, field: str = "--la
         raise SerlfdError(
             f"a label is {allowed}, not starting with '-'; got {label!r}", field=field
         )
+
+
+# The package's variants, in the paper's legend order first (the order of every figure).
+for _variant in (
+    Variant("rlfd", "{agent}fD", "#5488DD", False, False, "env"),
+    _se("se", "{agent}fD+SE (paper logit)", "#DA4D4D", True, "shaped", "paper"),
+    _se("se-nu", "{agent}fD+SE+nu (paper logit)", "#C566C7", False, "shaped", "paper"),
+    _se("se-nrs", "{agent}fD+SE+nrs (paper logit)", "#88CEBF", True, "env", "paper"),
+    Variant("gan-gcl", "SA-GAN-GCL+{agent}", "#EDB732", False, False, "airl"),
+    _se("se-rfree", "{agent}fD+SE (r-free logit)", "#5C0E0E", True, "shaped", "r-free"),
+    _se("se-nu-rfree", "{agent}fD+SE+nu (r-free logit)", "#7A2A7C", False, "shaped", "r-free"),
+    _se("se-nrs-rfree", "{agent}fD+SE+nrs (r-free logit)", "#3C8C7C", True, "env", "r-free"),
+    Variant(
+        "gan-gcl-potential",
+        "SA-GAN-GCL+{agent} (potential f)",
+        "#A67C12",
+        True,
+        False,
+        "discriminator",
+    ),
+):
+    register_variant(_variant)

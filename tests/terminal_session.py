@@ -122,6 +122,11 @@ class PtySession:
         time.sleep(delay)
 
     # -- ending -------------------------------------------------------------------------------------
+    def resize(self, columns: int, lines: int) -> None:
+        """The window changes size, as a person drags it: the kernel sends the child SIGWINCH."""
+        fcntl.ioctl(self.fd, termios.TIOCSWINSZ, struct.pack("HHHH", lines, columns, 0, 0))
+        self.screen.resize(lines, columns)
+
     def wait(self, timeout: float = 120.0) -> int:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

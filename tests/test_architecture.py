@@ -33,7 +33,7 @@ ALLOWED: dict[str, set[str] | str] = {
     "errors": set(),
     "system": {"errors"},
     "seeding": {"errors"},
-    "envs": {"errors"},
+    "envs": {"errors", "system"},
     "agents": {"envs", "errors"},
     "variants": {"agents", "errors"},
     "explain": {"variants", "errors"},
@@ -296,3 +296,61 @@ def test_the_package_and_the_recipes_cite_the_paper_never_the_spec():
         if cite.search(line) and "SPEC.fullmatch" not in line
     ]
     assert not found, found
+
+
+# The paper's building: Algorithm 1 and what it is made of (its envs, agents, explainers, variants,
+# recipe and seeding, on the errors and system floor), with the demonstration format it reads.
+# The lab around it runs, tracks, reports, plots and times it, and collects demonstrations.
+PAPER_WINGS = {
+    "serlfd_cli",
+    "errors",
+    "system",
+    "seeding",
+    "envs",
+    "agents",
+    "variants",
+    "explain",
+    "recipes",
+    "algorithm",
+}
+PAPER_DEMOS = {"serlfd_cli.demos", "serlfd_cli.demos.format", "serlfd_cli.demos.transitions"}
+LAB_WINGS = {"grid", "tracking", "studies", "plots", "bench", "cli", "completion", "demos.views"}
+
+
+def in_paper_building(module: str) -> bool:
+    return wing(module) in PAPER_WINGS or module in PAPER_DEMOS
+
+
+def test_the_papers_building_imports_nothing_of_the_lab():
+    """Everything the paper's modules import, at any depth, is the paper's: the lab can be
+    replaced (another tracker, another grid) without touching a line of Algorithm 1."""
+    assert PAPER_WINGS.isdisjoint(LAB_WINGS)
+    every = {wing(m) for m in modules()}
+    assert every <= PAPER_WINGS | LAB_WINGS | {"demos"}, every - PAPER_WINGS - LAB_WINGS
+    ties = [
+        _where(a, b)
+        for a, targets in graph().items()
+        if in_paper_building(a)
+        for b in targets
+        if not in_paper_building(b)
+    ]
+    assert not ties, "the paper's building imports the lab:\n  " + "\n  ".join(sorted(ties))
+
+
+def test_algorithm_1s_module_holds_the_episode_loop():
+    """``Trainer.run`` in ``algorithm/loop.py`` is step 4's loop; the lab's single-run training
+    calls it and holds no loop over episodes of its own."""
+    loop = ast.parse((PACKAGE / "algorithm" / "loop.py").read_text())
+    trainer = next(n for n in loop.body if isinstance(n, ast.ClassDef) and n.name == "Trainer")
+    run = next(n for n in trainer.body if isinstance(n, ast.FunctionDef) and n.name == "run")
+    assert any(isinstance(n, ast.While) for n in ast.walk(run))
+    assert "train_episode" in ast.unparse(run)
+    for path in PACKAGE.rglob("*.py"):
+        if path.parent.name == "algorithm" or path.parent.name == "bench":
+            continue
+        calls = [
+            n
+            for n in ast.walk(ast.parse(path.read_text()))
+            if isinstance(n, ast.While) and "train_episode" in ast.unparse(n)
+        ]
+        assert not calls, f"{path.relative_to(ROOT)}:{calls[0].lineno} loops over episodes itself"

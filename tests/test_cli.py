@@ -308,6 +308,9 @@ def test_below_80_by_24_the_collector_says_so(tmp_path):
         assert any("at least 80 x 24" in line for line in small)
         assert any("Q quits" in line for line in small)
         assert all(len(line) <= 60 for line in small)
+        s.resize(80, 24)  # made larger: the board comes back at once, no key pressed
+        board = s.wait_screen(lambda lines: not lines[0].startswith("terminal too small"), 30)
+        assert board[-1].startswith("w/s a/d move") or "Q quit" in board[-1], board
         s.send("Q")
         assert s.wait() == 0
     finally:
@@ -334,3 +337,16 @@ def test_eval_scores_a_trained_run_logs_it_and_records_what_view_opens(
     assert recording.stat().st_size > 0
     out = serlfd("view", recording)
     assert out.returncode == 0 and str(recording) in out.stdout + out.stderr
+    # the same on an 80 x 24 terminal: the progress bar and the score line read whole
+    s = PtySession(
+        [*CLI, "eval", str(run_dir), "--results", str(tmp_path), "--episodes", "2"], tmp_path
+    )
+    try:
+        assert s.wait() == 0, s.tail()
+    finally:
+        s.kill()
+    screen = s.display()
+    print("\n" + "\n".join(screen))
+    assert all(len(line) <= 80 for line in screen)
+    text = " ".join(line.strip() for line in screen)  # words wrap whole at 80 columns
+    assert "evaluated on seed 100777: 2 episodes, score " in text and "success rate" in text

@@ -54,3 +54,41 @@ def test_a_full_disk_stops_a_run_in_one_line_and_it_resumes_bit_identically(tmp_
     whole, _ = load_checkpoint(whole_dir)
     assert resumed["episode"] == whole["episode"] == 6
     assert resumed["scores"] == whole["scores"] and resumed["env_steps"] == whole["env_steps"]
+
+
+def test_a_full_disk_stops_study_run_in_one_line_and_the_ledger_entry_resumes_bit_identically(
+    tmp_path, small_disk
+):
+    from serlfd_cli.studies.run import warn_if_short_of_disk
+    from serlfd_cli.studies.schema import load_study, study_path
+
+    study = ["study", "run", "smoke", "--arms", "se-rfree", "--seeds", "777", "--workers", "1"]
+    results = small_disk / "results"
+    out = serlfd(*study, "--results", results)
+    assert out.returncode == 2, out.stderr
+    errors = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in out.stderr, out.stderr
+    line = errors[0]
+    assert line.startswith("error: 1 of 1 runs failed: se-rfree seed 777: "), line
+    assert "checkpoint.pt: no space left" in line and "MiB needed" in line, line
+    assert line.count("no space left") == 1, line  # the worker's error crossed whole
+    assert not (results / "smoke" / "ledger").exists() or not any(
+        (results / "smoke" / "ledger").iterdir()
+    )
+    (run_dir,) = (results / "runs").iterdir()
+    kept, _ = load_checkpoint(run_dir)
+    assert kept["episode"] >= 1
+
+    said: list[str] = []  # the next run is warned of before it starts
+    cells = [c for c in load_study(study_path("smoke")).cells if c.arm == "se-rfree"]
+    warn_if_short_of_disk(results, cells[:1], say=said.append)
+    assert said and said[0].startswith("warning: ") and "serlfd prune" in said[0]
+
+    subprocess.run(["mount", "-o", "remount,size=200M", str(small_disk)], check=True)
+    out = serlfd(*study, "--results", results)
+    assert out.returncode == 0, out.stderr
+    out = serlfd(*study, "--results", tmp_path / "big")
+    assert out.returncode == 0, out.stderr
+    name = "robot-push-simple__td3__se-rfree__seed777.csv.gz"
+    resumed = (results / "smoke" / "ledger" / name).read_bytes()
+    assert resumed == (tmp_path / "big" / "smoke" / "ledger" / name).read_bytes()

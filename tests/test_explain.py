@@ -369,7 +369,7 @@ def test_variants_table():
         "gan-gcl-potential": (
             "<s,p>", "discriminator", True, "imitation", "SA-GAN-GCL+TD3 (potential f)", "#A67C12"
         ),
-        "se-rfree": ("<s,p,u>", "shaped", True, "outcome", "TD3fD+SE (r-free logit)", "#8E1B1B"),
+        "se-rfree": ("<s,p,u>", "shaped", True, "outcome", "TD3fD+SE (r-free logit)", "#5C0E0E"),
         "se-nu-rfree": ("<s,p>", "shaped", True, "outcome", "TD3fD+SE+nu (r-free logit)", "#7A2A7C"),
         "se-nrs-rfree": ("<s,p,u>", "env", True, "outcome", "TD3fD+SE+nrs (r-free logit)", "#3C8C7C"),
     }  # fmt: skip

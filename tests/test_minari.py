@@ -250,6 +250,13 @@ def test_cli_export_and_its_errors(tmp_path, serlfd):
     assert ok.returncode == 0, ok.stderr
     assert "5 episodes, 86 steps" in ok.stdout and (root / "mine" / "pacman-v3" / "data").is_dir()
     assert not (tmp_path / "unused").exists()  # --out wins over MINARI_DATASETS_PATH
+    robot = serlfd(
+        *("export-demos", DEMOS_ROOT / "robot-push-simple", "--to", "minari", "--out", root),
+        *("--name", "mine/push-simple-v0"),
+        env=env,
+    )
+    assert robot.returncode == 0, robot.stderr
+    assert "pybullet build time" not in robot.stdout + robot.stderr  # not even at exit
     for args, words in (
         (("export-demos", "pacman", "--out", str(root), "--name", "mine/pacman-v3"), "already"),
         (("export-demos", "pacman", "--out", str(root), "--name", "no version"), "dataset id"),

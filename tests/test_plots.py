@@ -775,10 +775,17 @@ def test_the_table_warns_where_rows_end_before_the_papers_budget():
     row.update(n_seeds=1, final_episode=2, mean=0.0, iqm=0.0, iqm_low=0.0, iqm_high=0.0)
     row.update(paper=37.0)
     text = to_markdown(pd.DataFrame([row], columns=TABLE_COLUMNS))
-    assert "Caveat: 1 of these rows ends at episode 2, before the 3,000 episodes" in text
+    assert "Caveat: the row ends at episode 2, before the 3,000 episodes" in text
     assert "SPEC" not in text
     done = to_markdown(pd.DataFrame([{**row, "final_episode": 3000}], columns=TABLE_COLUMNS))
     assert "Caveat" not in done
+    # every row early, one of them without a paper value: all of them are counted
+    three = [row, {**row, "variant": "rlfd", "paper": float("nan")}, {**row, "variant": "se-nu"}]
+    text = to_markdown(pd.DataFrame(three, columns=TABLE_COLUMNS))
+    assert "Caveat: all 3 rows end at episode 2" in text
+    finished = {**row, "final_episode": 3000}
+    mixed = to_markdown(pd.DataFrame([*three[:2], finished], columns=TABLE_COLUMNS))
+    assert "Caveat: 2 of these 3 rows end at episode 2" in mixed
 
 
 def test_explain_on_a_run_without_an_se_net_blames_the_run_not_episode(store):

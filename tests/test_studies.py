@@ -355,7 +355,8 @@ def _serlfd(*args, env, cwd):
 @pytest.mark.slow
 def test_study_run_resumes_from_the_ledger_and_reports_without_a_store(tmp_path):
     studies, results = tmp_path / "studies", tmp_path / "results"
-    write_study(studies, STUDY.replace("seeds: [1, 2]", "seeds: [5]"))
+    asks_eval = "seeds: [5]\neval_episodes: 2"  # each run is evaluated as it lands
+    write_study(studies, STUDY.replace("seeds: [1, 2]", asks_eval))
     env = os.environ | {"SERLFD_STUDIES": str(studies), "MPLBACKEND": "Agg"}
     first = _serlfd(
         "study", "run", "tiny", "--results", results, "--workers", "1", env=env, cwd=tmp_path
@@ -366,6 +367,9 @@ def test_study_run_resumes_from_the_ledger_and_reports_without_a_store(tmp_path)
     assert len(files) == 4  # two runs, a history and an entry each
     entry = json.loads((ledger / "robot-push-simple__td3__se-rfree__seed5.json").read_text())
     assert entry["recipe"]["senet.reward_weight"] == 0.0 and entry["commit"] != "unknown"
+    evaluated = entry["extra"]["eval"]
+    assert evaluated["episodes"] == 2 and evaluated["seed"] == 100_005
+    assert set(evaluated) == {"episodes", "seed", "score_mean", "score_std", "success_rate"}
     again = _serlfd("study", "run", "tiny", "--results", results, env=env, cwd=tmp_path)
     assert (
         again.returncode == 0 and "2 in the ledger" in again.stderr and "0 to run" in again.stderr
@@ -384,10 +388,21 @@ def test_study_run_resumes_from_the_ledger_and_reports_without_a_store(tmp_path)
     ]  # fmt: skip
     assert claims.verdict.tolist() == ["undecided"]  # one seed: no interval
     assert (results / "tiny" / "curves.png").is_file()
+    evals = pd.read_csv(results / "tiny" / "eval_scores.csv")
+    assert evals.n.tolist() == [1, 1]
+    readme = (results / "tiny" / "README.md").read_text()
+    assert "## Evaluation: the greedy policy, 2 episodes on fresh seeds" in readme
+    # an eval record that is not numbers is refused in one line, naming the field
+    crafted = ledger / "robot-push-simple__td3__se-rfree__seed5.json"
+    crafted.write_text(json.dumps({**entry, "extra": {"eval": {**evaluated, "score_mean": "x"}}}))
+    refused = _serlfd("study", "report", "tiny", "--results", results, env=env, cwd=tmp_path)
+    assert refused.returncode == 2 and "extra.eval.score_mean" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
+    crafted.write_text(json.dumps(entry))
     # the study file changes a field: the ledger's runs are refused, naming the arm and field
     write_study(
         studies,
-        STUDY.replace("seeds: [1, 2]", "seeds: [5]").replace(
+        STUDY.replace("seeds: [1, 2]", asks_eval).replace(
             "about: TD3fD}", "about: TD3fD, set: [train.batch_size=8]}"
         ),
     )
@@ -595,3 +610,31 @@ def test_the_smoke_pipeline_runs_into_a_new_folder_and_reports(tmp_path):
         [*SERLFD, "study", "report", "smoke", "--results", results], capture_output=True, text=True
     )
     assert again.returncode == 0, again.stderr
+
+
+def test_a_study_page_says_which_of_its_rows_a_later_study_settles(tmp_path):
+    """claim1's Robot-Push-Simple comparison is settled by push-simple-td3 (which reuses its
+    runs, six seeds a side); its Robot-Push one by push-td3-3000 (which supersedes its plan)."""
+    import shutil
+
+    from serlfd_cli.studies.report import settled_elsewhere
+
+    for name in ("push-simple-td3", "push-td3-3000"):  # their committed ledgers only
+        shutil.copytree(
+            STUDIES_DIR.parent / "results" / name / "ledger", tmp_path / name / "ledger"
+        )
+    claim1 = next(s for s in list_studies(STUDIES_DIR) if s.name == "claim1")
+
+    def row(domain, a, n):
+        return dict(domain=domain, agent="td3", arm_a=a, arm_b="rlfd", n_a=n, n_b=n)
+
+    comps = pd.DataFrame(
+        [
+            row("robot-push-simple", "se-rfree", 3),
+            row("robot-push-simple", "se-frozen", 3),  # no later study has it
+            row("robot-push", "se-rfree", 0),
+        ]
+    )
+    by = settled_elsewhere(claim1, comps, tmp_path)
+    assert by[0].startswith("push-simple-td3 (") and by[1] == ""
+    assert by[2].startswith("push-td3-3000 (")

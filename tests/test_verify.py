@@ -164,3 +164,30 @@ def test_verify_reruns_one_tracked_run_folder(serlfd, smoke_train, tmp_path):
     out = serlfd("verify", run_dir, "--results", tmp_path, "--episodes", "all")
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "robot-push-simple/td3 se seed 777: identical through episode 2"
+
+
+def _screen(args: list, cwd) -> list[str]:
+    """``serlfd ARGS`` on an 80 x 24 pseudo-terminal, run to its end: its last screen."""
+    from terminal_session import CLI, PtySession
+
+    session = PtySession([*CLI, *map(str, args)], cwd, columns=80, lines=24)
+    try:
+        assert session.wait() == 0, session.tail()
+    finally:
+        session.kill()
+    print("\n" + "\n".join(session.display()))
+    return session.display()
+
+
+def test_study_list_and_status_read_whole_at_80_by_24(smoke_ledger, tmp_path):
+    listing = _screen(["study", "list", "--results", smoke_ledger], tmp_path)
+    assert all(len(line) <= 80 for line in listing)
+    flat = "".join(line.strip() for line in listing)  # a long folder wraps; it is never cut
+    assert str(smoke_ledger).replace(" ", "") in flat.replace(" ", "")
+    assert "…" not in "".join(listing)
+    status = _screen(["study", "status", "smoke", "--results", smoke_ledger], tmp_path)
+    assert all(len(line) <= 80 for line in status)
+    assert "…" not in "".join(status)
+    text = " ".join(status)
+    assert "se-rfree" in text and "ran on " in text
+    assert str(smoke_ledger).replace(" ", "") in "".join(x.strip() for x in status).replace(" ", "")

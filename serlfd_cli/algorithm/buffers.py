@@ -31,6 +31,8 @@ class Buffers:
         imitation: keep the demonstrations and the agent's samples apart (SA-GAN-GCL).
         airl: those two also keep each step's end and the agent's log q (the faithful form).
         n_demo_steps: the demonstrations' transitions.
+        share_frames: frame observations keep each distinct plane once (``frames.py``); False
+            keeps every row whole, as before (the bench's "before").
     """
 
     def __init__(
@@ -43,18 +45,18 @@ class Buffers:
         imitation: bool,
         airl: bool,
         n_demo_steps: int,
+        share_frames: bool = True,
     ):
         senet = recipe.senet
         self.airl = airl
-        self.replay = PrioritizedReplay(recipe.replay, *spec, rng=rng, keep_log_q=airl)
-        self.success = OutcomeBuffer(senet.success_capacity, *spec, rng=rng)
-        self.failure = OutcomeBuffer(senet.failure_capacity, *spec, rng=rng)
+        kw = {"rng": rng, "share_frames": share_frames}
+        self.replay = PrioritizedReplay(recipe.replay, *spec, keep_log_q=airl, **kw)
+        self.success = OutcomeBuffer(senet.success_capacity, *spec, **kw)
+        self.failure = OutcomeBuffer(senet.failure_capacity, *spec, **kw)
         self.holdout_every = senet.holdout_every if holdout else 0
         self.heldout = {"success": None, "failure": None}
         if self.holdout_every:
-            self.heldout = {
-                k: OutcomeBuffer(HELDOUT_CAPACITY, *spec, rng=rng) for k in self.heldout
-            }
+            self.heldout = {k: OutcomeBuffer(HELDOUT_CAPACITY, *spec, **kw) for k in self.heldout}
         self.filed = {"success": 0, "failure": 0}
         self.agent_samples = self.demo_samples = None
         self.classes = (self.success, self.failure)  # label 1, label 0 of the discriminator
@@ -62,11 +64,11 @@ class Buffers:
             self.agent_samples = OutcomeBuffer(
                 senet.failure_capacity,
                 *spec,
-                rng=rng,
                 extra=("terminated", "log_q") if airl else (),
+                **kw,
             )
             self.demo_samples = OutcomeBuffer(
-                n_demo_steps, *spec, rng=rng, extra=("terminated",) if airl else ()
+                n_demo_steps, *spec, extra=("terminated",) if airl else (), **kw
             )
             self.classes = (self.demo_samples, self.agent_samples)
 

@@ -3,24 +3,30 @@
 1. Initialise the agent, the SE-Net and the buffers D_success, D_failure (SE-Net) and D_RL (agent).
 2. Put the demonstrations into D_success and D_RL; pretrain the agent on D_RL (shaping off).
 3. Roll out random-policy episodes into D_RL and into D_success / D_failure by outcome.
-4. Every episode: update the SE-Net on success vs failure samples; roll out one episode with the
-   agent's state augmentation, updating the agent ``updates_per_step`` times per environment step
-   on its variant's reward, recomputed with the *current* SE-Net; file the episode into D_RL and
-   into D_success or D_failure by its outcome.
+4. For each episode: update the SE-Net on success vs failure samples; roll out one episode with
+   the agent's state augmentation, updating the agent ``updates_per_step`` times per environment
+   step on its variant's reward, recomputed with the *current* SE-Net; file the episode into
+   D_RL and into D_success or D_failure by its outcome.
+
+``Trainer.__init__`` is step 1, ``setup`` steps 2 and 3, ``train_episode`` one pass of step 4 and
+``run`` its loop, which shows every episode to the run's observers (as Stable-Baselines3's
+``learn(callback)`` does): what records, logs and checkpoints a run lives outside the algorithm.
 
 The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
 reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
 1 builds (``parts.py``), how it acts (``policies.py``), one episode in the env (``rollout.py``),
 the agent's batch (``batch.py``), the buffers (``buffers.py``). Running it to the end,
-checkpointed and tracked, is ``serlfd_cli.grid.train``: the algorithm never sees a run folder, and a
-NaN in an update surfaces as ``NonFinite``.
+checkpointed and tracked, is ``serlfd_cli.grid.train`` (an observer of ``run``): the algorithm
+never sees a run folder, and a NaN in an update surfaces as ``NonFinite``.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -48,6 +54,17 @@ class NonFinite(Exception):
     def __init__(self, key: str, value: float, when: str):
         super().__init__(f"{key} became {value} at {when}")
         self.key, self.value, self.when = key, value, when
+
+
+class EpisodeObserver(Protocol):
+    """What watches the episodes of step 4: asked before each whether its steps should be
+    recorded (u and the frames, for a recording), shown each once it is filed."""
+
+    def wants_recording(self, episode: int) -> bool: ...
+
+    def episode(
+        self, trainer: Trainer, episode: int, metrics: dict[str, float], ep: Episode, record: bool
+    ) -> None: ...
 
 
 class Trainer(TrainerState, Diagnostics):
@@ -250,3 +267,15 @@ class Trainer(TrainerState, Diagnostics):
             **se_metrics,
             **self.diagnostics(),
         }, ep
+
+    def run(self, episodes: int, observers: Sequence[EpisodeObserver] = ()) -> dict[str, float]:
+        """Step 4, episode after episode, until ``episodes`` are done (a resumed trainer goes on
+        from its own count); returns the last episode's metrics."""
+        metrics: dict[str, float] = {}
+        while self.episode < episodes:
+            episode = self.episode + 1
+            record = any(observer.wants_recording(episode) for observer in observers)
+            metrics, ep = self.train_episode(record=record)
+            for observer in observers:
+                observer.episode(self, episode, metrics, ep, record)
+        return metrics

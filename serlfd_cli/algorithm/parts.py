@@ -66,7 +66,8 @@ def learners(
             predicate_names=predicate_names,
             device=device,
         )
-    if variant.reward == "airl":  # SA-GAN-GCL's learned reward r^(s, a) (explain/airl.py)
+    reward = agent_reward(variant.reward, recipe.shaping)
+    if reward.needs_rhat:  # SA-GAN-GCL's learned reward r^(s, a) (explain/airl.py)
         discrete = isinstance(space, spaces.Discrete)
         n_actions = int(space.n) if discrete else int(np.prod(space.shape))
         discriminator = StateActionDiscriminator(
@@ -75,7 +76,7 @@ def learners(
     nets = [m for m in agent._nets.values() if has_conv(m)]  # the convolutions and the SE-Net
     nets += [m.net for m in (explainer, discriminator) if m is not None]
     apply_precision(recipe.train.precision, nets, torch.device(device))
-    return augment, agent, agent_reward(variant.reward, recipe.shaping), explainer, discriminator
+    return augment, agent, reward, explainer, discriminator
 
 
 def run_demos(

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from serlfd_cli.demos.transitions import STEP_FIELDS
 
 from . import kernels
+from .frames import FramePool, is_frame_shape
 
 __all__ = [
     "SumTree",
@@ -275,6 +276,60 @@ def _allocate(capacity: int, specs: dict[str, tuple]) -> dict[str, np.ndarray]:
     return {k: np.zeros((capacity, *shape), dtype=dt) for k, (shape, dt) in specs.items()}
 
 
+class _Rows:
+    """A buffer's per-row arrays by field; frame observations' ``x`` and ``x2`` share their
+    planes in a ``FramePool`` (``frames.py``) and read like arrays all the same."""
+
+    def __init__(self, capacity: int, specs: dict[str, tuple], share_frames: bool):
+        shared = share_frames and is_frame_shape(*specs["x"])
+        self.pool = FramePool(capacity, specs["x"][0]) if shared else None
+        whole = {k: v for k, v in specs.items() if not (shared and k in ("x", "x2"))}
+        self.arrays: dict[str, Any] = _allocate(capacity, whole)
+        if self.pool is not None:
+            self.arrays.update(x=self.pool.field("x"), x2=self.pool.field("x2"))
+
+    def write(self, slots: np.ndarray, rows: dict[str, np.ndarray], live: np.ndarray) -> None:
+        """``rows`` into ``slots``; ``live`` marks the slots that held a row before."""
+        for name, value in rows.items():
+            if self.pool is None or name not in self.pool.fields:
+                self.arrays[name][slots] = value
+        if self.pool is not None:
+            self.pool.write(slots, rows, live)
+
+    def nbytes(self) -> int:
+        """Bytes reserved by the whole arrays, plus what the frame planes hold now."""
+        whole = sum(a.nbytes for a in self.arrays.values() if isinstance(a, np.ndarray))
+        return whole + (0 if self.pool is None else self.pool.nbytes())
+
+    def state_dict(self, n: int) -> dict[str, Any]:
+        arrays = {k: _shared(v[:n]) for k, v in self.arrays.items() if isinstance(v, np.ndarray)}
+        if self.pool is not None:
+            arrays["frames"] = self.pool.state_dict(n)
+        return arrays
+
+    def load_state_dict(self, arrays: dict[str, Any], n: int, what: str) -> None:
+        """Rows ``0 .. n`` from a ``state_dict``'s arrays, in either layout of the frames."""
+        if self.pool is None and "frames" in arrays:
+            raise ValueError(f"{what} state_dict: frames in planes, this buffer keeps them whole")
+        for k, arr in self.arrays.items():
+            if not isinstance(arr, np.ndarray):
+                continue
+            src = np.asarray(arrays[k])
+            if src.shape != (n, *arr.shape[1:]):
+                raise ValueError(f"{what} state_dict: array '{k}' has shape {src.shape}")
+            arr[:n] = src  # rows >= n are never read (priority 0, windows stop at ptr)
+        if self.pool is None:
+            return
+        if "frames" in arrays:
+            self.pool.load_state_dict(arrays["frames"], n)
+            return
+        whole = {k: np.asarray(arrays[k]) for k in self.pool.fields}  # an older checkpoint
+        for k, src in whole.items():
+            if src.shape != (n, *self.pool.shape):
+                raise ValueError(f"{what} state_dict: array '{k}' has shape {src.shape}")
+        self.pool.load_rows(whole)
+
+
 def _as_rows(name: str, value: Any, shape: tuple, dtype: np.dtype, n: int | None) -> np.ndarray:
     """``value`` as an (n, *shape) array of ``dtype``; ``n=None`` infers n from the leading axis."""
     arr = np.asarray(value)
@@ -333,6 +388,8 @@ class PrioritizedReplay:
         action_dtype: Any,
         rng: np.random.Generator,
         keep_log_q: bool = False,
+        *,
+        share_frames: bool = True,
     ):
         if not isinstance(rng, np.random.Generator):
             raise TypeError("PrioritizedReplay needs an explicit np.random.Generator (RunRNG.np)")
@@ -347,7 +404,8 @@ class PrioritizedReplay:
         )
         if keep_log_q:  # the behaviour policy's log q of each agent row; NaN for a demonstration
             self._specs["log_q"] = EXTRA_SPECS["log_q"]
-        self._arrays = _allocate(self.capacity, self._specs)
+        self._rows_store = _Rows(self.capacity, self._specs, share_frames)
+        self._arrays = self._rows_store.arrays
         for k, v in self._arrays.items():
             setattr(self, k, v)
         self.tree = SumTree(self.capacity)
@@ -387,12 +445,9 @@ class PrioritizedReplay:
         return arr[idx]
 
     def memory_bytes(self) -> int:
-        """Bytes reserved by the arrays and the trees (committed lazily as slots fill)."""
-        return (
-            sum(a.nbytes for a in self._arrays.values())
-            + self.tree._sum.nbytes
-            + self.tree._min.nbytes
-        )
+        """Bytes reserved by the arrays and the trees (committed lazily as slots fill); frames
+        count the distinct planes they hold now (``frames.py``)."""
+        return self._rows_store.nbytes() + self.tree._sum.nbytes + self.tree._min.nbytes
 
     # -- writes -----------------------------------------------------------------------------------
     def _rows(self, x, p, a, r, x2, p2, terminated, truncated, log_q=None) -> dict[str, np.ndarray]:
@@ -421,8 +476,8 @@ class PrioritizedReplay:
         return rows
 
     def _write(self, slots: np.ndarray, rows: dict[str, np.ndarray], demo: bool) -> None:
-        for name, value in rows.items():
-            self._arrays[name][slots] = value
+        live = slots < self.n_demos + (0 if demo else self._agent_size)
+        self._rows_store.write(slots, rows, live)
         self._arrays["is_demo"][slots] = demo
         self.tree.update(slots, self.max_priority**self.config.alpha)
 
@@ -590,7 +645,7 @@ class PrioritizedReplay:
             "max_priority": self.max_priority,
             "beta_step": self.beta_step,
             "priorities": _shared(leaves),
-            "arrays": {k: _shared(v[:n]) for k, v in self._arrays.items()},
+            "arrays": self._rows_store.state_dict(n),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -606,11 +661,7 @@ class PrioritizedReplay:
         n = int(state["n_demos"]) + int(state["agent_size"])
         if n > self.capacity:
             raise ValueError(f"replay state_dict holds {n} rows, capacity is {self.capacity}")
-        for k, arr in self._arrays.items():
-            src = np.asarray(state["arrays"][k])
-            if src.shape != (n, *arr.shape[1:]):
-                raise ValueError(f"replay state_dict: array '{k}' has shape {src.shape}")
-            arr[:n] = src  # rows >= n are never read (priority 0, windows stop at ptr)
+        self._rows_store.load_state_dict(state["arrays"], n, "replay")
         leaves = np.zeros(self.capacity, dtype=np.float64)
         leaves[:n] = np.asarray(state["priorities"], dtype=np.float64)
         self.tree.rebuild(leaves)
@@ -679,6 +730,8 @@ class OutcomeBuffer:
         action_dtype: Any,
         rng: np.random.Generator,
         extra: Sequence[str] = (),
+        *,
+        share_frames: bool = True,
     ):
         if capacity < 1:
             raise ValueError(f"OutcomeBuffer capacity must be >= 1, got {capacity}")
@@ -690,7 +743,8 @@ class OutcomeBuffer:
         self.extra = tuple(extra)
         self._specs.update({k: EXTRA_SPECS[k] for k in self.extra})
         self.FIELDS = STEP_FIELDS + self.extra
-        self._arrays = _allocate(self.capacity, self._specs)
+        self._rows_store = _Rows(self.capacity, self._specs, share_frames)
+        self._arrays = self._rows_store.arrays
         for k, v in self._arrays.items():
             setattr(self, k, v)
         self._size = 0
@@ -700,7 +754,8 @@ class OutcomeBuffer:
         return self._size
 
     def memory_bytes(self) -> int:
-        return sum(a.nbytes for a in self._arrays.values())
+        """As ``PrioritizedReplay.memory_bytes``."""
+        return self._rows_store.nbytes()
 
     def add_episode(self, x, p, a, r, x2, p2, **extra) -> None:
         """Add the transitions of one episode (leading time axis); keeps the newest on overflow."""
@@ -721,8 +776,7 @@ class OutcomeBuffer:
             self._ptr = (self._ptr + skip) % self.capacity
             n = self.capacity
         slots = (self._ptr + np.arange(n)) % self.capacity
-        for k, v in rows.items():
-            self._arrays[k][slots] = v
+        self._rows_store.write(slots, rows, slots < self._size)
         self._ptr = (self._ptr + n) % self.capacity
         self._size = min(self.capacity, self._size + n)
 
@@ -763,7 +817,7 @@ class OutcomeBuffer:
             "specs": _spec_list(self._specs),
             "size": self._size,
             "ptr": self._ptr,
-            "arrays": {k: _shared(v[: self._size]) for k, v in self._arrays.items()},
+            "arrays": self._rows_store.state_dict(self._size),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -771,10 +825,6 @@ class OutcomeBuffer:
         _check_state(state, "capacity", self.capacity)
         _check_state(state, "specs", _spec_list(self._specs))
         n = int(state["size"])
-        for k, arr in self._arrays.items():
-            src = np.asarray(state["arrays"][k])
-            if src.shape != (n, *arr.shape[1:]):
-                raise ValueError(f"outcome state_dict: array '{k}' has shape {src.shape}")
-            arr[:n] = src
+        self._rows_store.load_state_dict(state["arrays"], n, "outcome")
         self._size = n
         self._ptr = int(state["ptr"])

@@ -20,6 +20,7 @@ SE_LATE_TARGET = 1.05  # +SE late over without + the SE-Net's own math, time per
 ENV_TARGET = 1.3  # env.step over its raw IK + physics, time per step, at most
 TRACKING_TARGET = 1.03  # tracking on over off at the recipe's rerun_every, time per step, at most
 MEMORY_TARGET_GIB = 2.0  # peak resident memory with full buffers, at most
+FRAMES_TARGET = 0.25  # Pacman's buffers with shared frame planes over whole rows, bytes, at most
 LATE_REPLAY_ROWS = 50_000  # the replay of the "later in a run" +SE arms
 
 

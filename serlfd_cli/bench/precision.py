@@ -37,6 +37,7 @@ class Case:
     variant: str
     rows: int  # replay rows when timed
     target: float | None = None  # the bf16 / fp32 steps-per-second ratio aimed at
+    max_episode_steps: int | None = None  # long episodes are cut to this while timing
 
 
 CASES = (
@@ -44,9 +45,8 @@ CASES = (
     Case("TD3fD+SE (early)", "robot-push-simple", "td3", "se-rfree", 5_000),
     Case("TD3fD+SE (51,200 rows)", "robot-push-simple", "td3", "se-rfree", 51_200, 1.25),
     Case("SACfD+SE", "robot-push-simple", "sac", "se-rfree", 5_000),
-    Case("SQLfD+SE on Pacman", "pacman", "sql", "se", 5_000, 2.0),
+    Case("SQLfD+SE on Pacman", "pacman", "sql", "se", 5_000, 2.0, max_episode_steps=60),
 )
-EPISODE_STEPS = 60  # Pacman's long episodes are cut to this while timing
 
 
 def trainer_for(case: Case, precision: str, tmp: str, tiny: bool = False) -> Trainer:
@@ -58,8 +58,8 @@ def trainer_for(case: Case, precision: str, tmp: str, tiny: bool = False) -> Tra
     ]
     if tiny:  # a check that the section runs: seconds, numbers meaningless
         overrides += ["train.max_episode_steps=8", "train.initial_random_steps=40"]
-    elif case.domain == "pacman":
-        overrides.append(f"train.max_episode_steps={EPISODE_STEPS}")
+    elif case.max_episode_steps is not None:
+        overrides.append(f"train.max_episode_steps={case.max_episode_steps}")
     recipe = load_recipe(recipe_path(case.domain, case.agent), "quick", overrides)
     trainer = Trainer(recipe, get_variant(case.variant), seed=0)
     trainer.setup()

@@ -58,6 +58,7 @@ Session keys:
 """
 
 SAVE, DISCARD, UNDO, QUIT = "n", "x", "z", "Q"
+RESIZE = "\x00resize"  # not a key: the terminal changed size, the views redraw
 HELP_KEYS = ("h", "?")
 ARROWS = {"up": "w", "down": "s", "left": "a", "right": "d"}
 
@@ -114,6 +115,7 @@ class TerminalKeys:
         self._saved: list | None = None
         self._old_handlers: dict[int, Any] = {}
         self._buf = bytearray()
+        self._resized = False  # set by SIGWINCH
 
     def __enter__(self) -> TerminalKeys:
         if not os.isatty(self.fd):
@@ -129,6 +131,11 @@ class TerminalKeys:
                 raise KeyboardInterrupt
 
             self._old_handlers[sig] = signal.signal(sig, _raise)
+
+        def _resized(signum, frame):
+            self._resized = True
+
+        self._old_handlers[signal.SIGWINCH] = signal.signal(signal.SIGWINCH, _resized)
         try:
             tty.setcbreak(self.fd, termios.TCSADRAIN)  # keep keys typed ahead
         except BaseException:
@@ -163,8 +170,11 @@ class TerminalKeys:
     def read_key(self, collector: Collector | None = None) -> str:
         while True:
             try:
-                if not self._buf:
-                    self._fill(None)
+                while not self._buf:  # a resize redraws at once, not at the next key
+                    if self._resized:
+                        self._resized = False
+                        return RESIZE
+                    self._fill(0.2)
                 if self._buf[0] == 0x1B:
                     while len(self._buf) < 3 and self._fill(0.05):
                         pass
@@ -566,6 +576,9 @@ class Collector:
         key = ARROWS.get(key, key)
         if key == QUIT:
             return False
+        if key == RESIZE:
+            self._update("resize")
+            return True
         if key in HELP_KEYS:
             self.say(KEYMAP_HELP.replace("\b\n", ""), "help")
             self._update("help")

@@ -33,9 +33,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 import pybullet_data
 
+from serlfd_cli.envs.bullet import pb
 from serlfd_cli.envs.sim import PyBulletSim
 from serlfd_cli.envs.user_cache import cache_folder, read_own, write_atomic
 

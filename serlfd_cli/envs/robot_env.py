@@ -26,8 +26,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 
+from serlfd_cli.envs.bullet import pb
 from serlfd_cli.envs.panda import PandaRobot
 from serlfd_cli.envs.predicates import LAYOUTS
 from serlfd_cli.envs.robot_tasks import TASKS, RobotTask

@@ -63,9 +63,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-import pybullet as pb
 
 from serlfd_cli.envs import predicates as P
+from serlfd_cli.envs.bullet import pb
 from serlfd_cli.envs.panda import EE_LINK, PandaRobot
 from serlfd_cli.envs.predicates import LAYOUTS, ROBOT_MAX_EPISODE_STEPS
 from serlfd_cli.envs.sim import PyBulletSim

@@ -21,8 +21,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 import pybullet_data
+
+from serlfd_cli.envs.bullet import pb
 
 
 class PyBulletSim:

@@ -17,8 +17,11 @@ the kind's ``before_shaping`` reward.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
+from serlfd_cli.errors import SerlfdError, unknown_choice
 from serlfd_cli.explain.discriminator import airl_reward
 from serlfd_cli.explain.shaping import ShapingConfig, shaping_term
 
@@ -72,9 +75,29 @@ class LearnedReward(EnvReward):
         return rhat - log_q, None
 
 
+# A variant's ``reward`` names one of these: the kind's class, built with the recipe's shaping
+# settings. ``register_reward`` adds a kind from outside the package (tests/test_new_variant.py).
+REWARDS: dict[str, Callable[[ShapingConfig], EnvReward]] = {}
+
+
+def register_reward(kind: str, build: Callable[[ShapingConfig], EnvReward]) -> None:
+    if kind in REWARDS:
+        raise ValueError(f"reward kind {kind!r} is already registered")
+    REWARDS[kind] = build
+
+
+def unregister_reward(kind: str) -> None:
+    REWARDS.pop(kind, None)
+
+
 def agent_reward(kind: str, shaping: ShapingConfig) -> EnvReward:
-    """The reward object of a variant's ``reward`` (``"env"``, ``"shaped"``, ``"discriminator"``,
-    ``"airl"``)."""
-    if kind == "shaped":
-        return ShapedReward(shaping)
-    return {"env": EnvReward, "discriminator": DiscriminatorReward, "airl": LearnedReward}[kind]()
+    """The reward object of a variant's ``reward`` (a kind of ``REWARDS``)."""
+    if kind not in REWARDS:
+        raise SerlfdError(unknown_choice("reward kind", kind, REWARDS), field="variant.reward")
+    return REWARDS[kind](shaping)
+
+
+register_reward("env", lambda shaping: EnvReward())
+register_reward("shaped", ShapedReward)
+register_reward("discriminator", lambda shaping: DiscriminatorReward())
+register_reward("airl", lambda shaping: LearnedReward())

@@ -20,7 +20,7 @@ same net.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import torch
@@ -198,6 +198,25 @@ def init_from_generator_(module: nn.Module, generator: torch.Generator) -> nn.Mo
     return module
 
 
+def vector_encoder(x_shape: tuple[int, ...]) -> tuple[nn.Module, int, bool]:
+    """A vector state goes to the MLP head as it is."""
+    return nn.Identity(), x_shape[0], False
+
+
+def frames_encoder(x_shape: tuple[int, ...]) -> tuple[nn.Module, int, bool]:
+    """uint8 frames ``(C, H, W)`` go through the 32/64/64 CNN first."""
+    height, width = conv_output_hw(*x_shape[1:])
+    return frame_encoder(x_shape[0]), CONV_LAYERS[-1][0] * height * width, True
+
+
+# What the SE-Net puts before its MLP head, by the rank of the raw state: (encoder, its output
+# features, whether x is frames). A new kind of observation registers its own here.
+ENCODERS: dict[int, Callable[[tuple[int, ...]], tuple[nn.Module, int, bool]]] = {
+    1: vector_encoder,
+    3: frames_encoder,
+}
+
+
 class SENet(nn.Module):
     """``u = SE-Net(x)``: raw state ``x`` (batch first) to ``n_predicates`` linear utilities.
 
@@ -220,17 +239,10 @@ class SENet(nn.Module):
         self.n_predicates = int(n_predicates)
         if self.n_predicates < 1:
             raise ValueError("the SE-Net needs at least one predicate")
-        if len(self.x_shape) == 1:
-            self.is_frames = False
-            self.encoder: nn.Module = nn.Identity()
-            features = self.x_shape[0]
-        elif len(self.x_shape) == 3:
-            self.is_frames = True
-            self.encoder = frame_encoder(self.x_shape[0])
-            height, width = conv_output_hw(*self.x_shape[1:])
-            features = CONV_LAYERS[-1][0] * height * width
-        else:
+        build = ENCODERS.get(len(self.x_shape))
+        if build is None:
             raise ValueError(f"x_shape must be (d,) or (C, H, W), got {self.x_shape}")
+        self.encoder, features, self.is_frames = build(self.x_shape)
         self.head = mlp(features, config.hidden, self.n_predicates)
         init_from_generator_(self, generator)
         # the head's layers as a plain tuple: ``forward`` calls them without nn.Module.__call__

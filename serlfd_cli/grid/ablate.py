@@ -89,7 +89,7 @@ def parse_variants(text: str) -> list[str]:
         text.strip(), [v.strip() for v in text.split(",") if v.strip()]
     )
     for name in names:
-        get_variant(name)
+        get_variant(name, "--variants")
     if not names:
         raise SerlfdError("no variants given", field="--variants")
     return names
@@ -398,9 +398,7 @@ def execute(
     else:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
     if failures:
-        raise SerlfdError(
-            f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures), field="ablate"
-        )
+        raise SerlfdError(f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures))
     return summaries
 
 

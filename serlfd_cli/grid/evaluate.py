@@ -96,14 +96,12 @@ def evaluate(
     """Run the greedy policy for ``episodes`` episodes; ``progress(i, score)`` after each."""
     import torch
 
-    from serlfd_cli.grid.progress import import_quietly
     from serlfd_cli.grid.runner import read_run_info
 
     run_dir = Path(run_dir)
     if episodes < 1:
         raise SerlfdError(f"must be at least 1, got {episodes}", field="--episodes")
     torch.set_flush_denormal(True)
-    import_quietly("pybullet")  # its build-time banner would split the progress bar
 
     _, info = read_run_info(run_dir)
     seed = int(info["seed"]) + EVAL_SEED_OFFSET if seed is None else seed

@@ -212,34 +212,6 @@ def output_to(log: str | Path) -> Iterator[None]:
             os.close(saved_fd)
 
 
-def import_quietly(module: str) -> None:
-    """Import ``module`` with file descriptors 1 and 2 sent to /dev/null: pybullet's C code
-    prints its "pybullet build time" banner on import, which would split ``train``'s live bar
-    in two. An import that fails is left to the module's first real use to report."""
-    import importlib
-
-    if module in sys.modules:
-        return
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    try:
-        saved = [os.dup(1), os.dup(2)]
-        null = os.open(os.devnull, os.O_WRONLY)
-    except OSError:
-        return
-    try:
-        os.dup2(null, 1)
-        os.dup2(null, 2)
-        with contextlib.suppress(ImportError):
-            importlib.import_module(module)
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, null):
-            os.close(fd)
-
-
 def clock(seconds: float | None) -> str:
     """``H:MM:SS`` (hours past 24 stay hours: ``31:02:00``); ``-:--:--`` when unknown."""
     if seconds is None or not math.isfinite(seconds) or seconds < 0:
@@ -265,6 +237,9 @@ def train_bar_columns(width: int, total: int) -> tuple:
         def render(self, task) -> Text:
             if self.remaining:
                 seconds = 0.0 if task.finished else task.time_remaining
+                if seconds is None and task.completed and task.elapsed and task.total:
+                    # rich's speed needs two updates; after the first, the mean so far
+                    seconds = task.elapsed / task.completed * (task.total - task.completed)
                 style = "progress.remaining"
             else:
                 seconds = task.finished_time if task.finished else task.elapsed
@@ -690,7 +665,7 @@ class GridProgress:
             ("steps/s", True),
             ("ETA", True),
         ):
-            table.add_column(header, justify="right" if right else "left", no_wrap=True)
+            _column(table, header, right)
         with self._lock:
             for r in self.rows:
                 if r.state in ("queued", "skipped"):
@@ -736,7 +711,7 @@ class GridProgress:
             ("time", True),
             ("status", False),
         ):
-            table.add_column(header, justify="right" if right else "left", no_wrap=True)
+            _column(table, header, right)
         colours = {"done": "green", "failed": "red", "stopped": "yellow", "skipped": "dim"}
         with self._lock:
             rows = sorted(self.rows, key=_grid_order)
@@ -752,6 +727,17 @@ class GridProgress:
                     f"[{colours.get(r.state, 'white')}]{_escape(status)}[/]",
                 )
         return Group(Text(title, style="bold"), table)
+
+
+def _column(table, header: str, right: bool) -> None:
+    """A column that is never cut: the first (the run's label) wraps onto a second line where
+    the terminal is narrow, the others keep at least their header's width."""
+    if not table.columns:
+        table.add_column(header, overflow="fold", ratio=1)
+    else:
+        table.add_column(
+            header, justify="right" if right else "left", no_wrap=True, min_width=len(header)
+        )
 
 
 def _grid_order(row: Row) -> tuple:

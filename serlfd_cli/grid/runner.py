@@ -19,6 +19,7 @@ from rich.progress import Progress
 
 from serlfd_cli.algorithm.precision import check_bf16
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.rewards import agent_reward
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import check_seed
 from serlfd_cli.system import numerics
@@ -182,6 +183,14 @@ def removed_if_refused(results: Path) -> Iterator[None]:
         raise
 
 
+def _banner(recipe: Recipe, variant: Variant, seed: int, profile: str, resumed: bool) -> str:
+    return (
+        f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/], seed {seed}, "
+        f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resumed else ''}, "
+        f"{numerics.mode()} numerics"
+    )
+
+
 def run_training(
     recipe: Recipe | None,
     variant: Variant | None,
@@ -211,11 +220,15 @@ def run_training(
     check_label(label)
     if resume is None:
         check_seed(seed)
+        agent_reward(variant.reward, recipe.shaping)  # a variant's unknown reward kind: one line
         recipe = for_variant(recipe, variant, label)
         check_bf16(recipe.train.precision, device)
         if torch.device(device).type == "cpu":  # bf16 on the CPU needs native numerics
             numerics.check(recipe.train.precision)
     numerics.check()
+    console = Console(stderr=True, quiet=quiet)
+    if resume is None:  # at once: the store and the trainer take seconds to load
+        console.print(_banner(recipe, variant, seed, profile, resumed=False), highlight=False)
     # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
     torch.set_flush_denormal(True)
     if threads:
@@ -264,22 +277,14 @@ def run_training(
     from serlfd_cli.grid.progress import (
         ProgressFile,
         failure_reported,
-        import_quietly,
         train_bar_columns,
         write_interval,
     )
 
-    console = Console(stderr=True, quiet=quiet)
-    console.print(
-        f"[bold]{recipe.domain}[/] [bold]{variant.label_for(recipe.agent)}[/], seed {seed}, "
-        f"profile {profile}: {recipe.train.episodes} episodes{' (resumed)' if resume else ''}, "
-        f"{numerics.mode()} numerics",
-        highlight=False,
-    )
+    if resume is not None:
+        console.print(_banner(recipe, variant, seed, profile, resumed=True), highlight=False)
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
     console.print(demos_line(recipe.domain, run_demos_folder), highlight=False, soft_wrap=True)
-    if progress_path is None:  # (a grid worker's banner goes to its log, with its other output)
-        import_quietly("pybullet")  # its banner would split the live bar
     columns = train_bar_columns(console.width, recipe.train.episodes)
     t0 = time.perf_counter()
 

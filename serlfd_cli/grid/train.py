@@ -69,31 +69,16 @@ def train(
             recipe, variant, seed, run_dir, device, tracker, profile, parent_run_id, demos, label
         )
     observers = run_observers(trainer, tracker, run_dir)
-    tracking = recipe.tracking
+    watch = RunFolderWatch(run_dir, recipe, observers, logged_upto, progress)
 
     t0 = time.perf_counter()
     metrics: dict[str, float] = {}
     status = "FAILED"
     try:
-        while trainer.episode < recipe.train.episodes:
-            episode = trainer.episode + 1
-            fresh = episode > logged_upto
-            record = bool(tracking.rerun_every and fresh and episode % tracking.rerun_every == 0)
-            try:
-                metrics, ep = trainer.train_episode(record=record)
-            except NonFinite as bad:  # the algorithm stops; the message says what was kept
-                raise stopped_error(bad.key, bad.value, bad.when, run_dir) from None
-            check_finite(metrics, episode, run_dir)
-            alarm = trainer.explosion_watch.check(episode, metrics)
-            if alarm is not None:
-                print(f"{run_dir.name}: {alarm}", file=sys.stderr, flush=True)
-            if fresh:
-                for observer in observers:
-                    observer.episode(trainer, episode, metrics, ep, record)
-            if tracking.checkpoint_every and episode % tracking.checkpoint_every == 0:
-                _checkpoint(trainer, run_dir, observers)
-            if progress is not None:
-                progress(episode, metrics)
+        try:
+            metrics = trainer.run(recipe.train.episodes, [watch])
+        except NonFinite as bad:  # the algorithm stops; the message says what was kept
+            raise stopped_error(bad.key, bad.value, bad.when, run_dir) from None
         _checkpoint(trainer, run_dir, observers)
         for observer in observers:
             observer.finished(trainer)
@@ -119,6 +104,35 @@ def train(
         "wall_seconds": time.perf_counter() - t0,
         "run_dir": str(run_dir),
     }
+
+
+class RunFolderWatch:
+    """What each episode of ``Trainer.run`` means to a run folder, in this order: a NaN metric
+    stops it, a diverging SE-Net is reported, the tracking observers see the episodes its store
+    lacks (after ``logged_upto``: a resumed run logs none twice), every ``checkpoint_every``-th
+    is checkpointed, and ``progress(episode, metrics)`` hears of it."""
+
+    def __init__(self, run_dir: Path, recipe: Recipe, observers, logged_upto: int, progress):
+        self.run_dir, self.tracking = run_dir, recipe.tracking
+        self.observers, self.logged_upto, self.progress = observers, logged_upto, progress
+
+    def wants_recording(self, episode: int) -> bool:
+        every = self.tracking.rerun_every
+        return bool(every and episode > self.logged_upto and episode % every == 0)
+
+    def episode(self, trainer: Trainer, episode: int, metrics, ep, record: bool) -> None:
+        check_finite(metrics, episode, self.run_dir)
+        alarm = trainer.explosion_watch.check(episode, metrics)
+        if alarm is not None:
+            print(f"{self.run_dir.name}: {alarm}", file=sys.stderr, flush=True)
+        if episode > self.logged_upto:
+            for observer in self.observers:
+                observer.episode(trainer, episode, metrics, ep, record)
+        every = self.tracking.checkpoint_every
+        if every and episode % every == 0:
+            _checkpoint(trainer, self.run_dir, self.observers)
+        if self.progress is not None:
+            self.progress(episode, metrics)
 
 
 def machine_tag() -> str:

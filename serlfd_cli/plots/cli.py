@@ -404,7 +404,8 @@ def explain_command(
         Path | None,
         typer.Option(
             "--out",
-            help="Output stem (default: <results>/figures/explain_<domain>_<agent>_<variant>_seed<seed>_ep<K>).",
+            help="Output stem (default: in <results>/figures/, named after the run's domain, "
+            "agent, variant and seed and the episode, e.g. explain_robot-push_td3_se_seed777_ep40).",
         ),
     ] = None,
     log_to_mlflow: LogToMlflowOption = True,

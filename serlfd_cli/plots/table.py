@@ -160,9 +160,7 @@ def to_markdown(table: pd.DataFrame) -> str:
     early = [
         (r.label, r.final_episode, budget)
         for r in table.itertuples(index=False)
-        if not math.isnan(r.paper)
-        and (budget := _paper_budget(r.domain, r.agent)) is not None
-        and r.final_episode < budget
+        if (budget := _paper_budget(r.domain, r.agent)) is not None and r.final_episode < budget
     ]
     if early:
         ends = sorted({episode for _, episode, _ in early})
@@ -170,14 +168,22 @@ def to_markdown(table: pd.DataFrame) -> str:
         span = f"{ends[0]:,}" if len(ends) == 1 else f"{ends[0]:,} to {ends[-1]:,}"
         notes += [
             "",
-            f"Caveat: {len(early)} of these rows {'ends' if len(early) == 1 else 'end'} at "
-            f"episode {span}, before the "
+            f"Caveat: {_which_rows(len(early), len(table))} at episode {span}, before the "
             f"{' or '.join(f'{b:,}' for b in budgets)} episodes the paper trained for (a smoke "
             "or quick profile, or runs still going). Their scores are early-training numbers: "
             "they cannot be set against the paper's column, whose scores are read at the end "
             "of its budget.",
         ]
     return "\n".join(lines + notes) + "\n"
+
+
+def _which_rows(early: int, rows: int) -> str:
+    """``the row ends``, ``all 3 rows end``, ``2 of these 3 rows end``."""
+    if rows == 1:
+        return "the row ends"
+    if early == rows:
+        return f"all {rows} rows end"
+    return f"{early} of these {rows} rows {'ends' if early == 1 else 'end'}"
 
 
 def _paper_budget(domain: str, agent: str) -> int | None:

@@ -63,11 +63,12 @@ PAPER_VALUES = {
 
 
 def paper_budget(domain: str, agent: str) -> int | None:
-    """The paper's episodes for a panel: its recipe's paper profile (None for Pacman's)."""
+    """The paper's episodes for a panel: its recipe's paper profile; None for a panel whose
+    curves the paper's figure does not give (Pacman's: no values in ``PAPER_VALUES``)."""
     from serlfd_cli.errors import SerlfdError
     from serlfd_cli.recipes import load_recipe, recipe_path
 
-    if domain == "pacman":
+    if (domain, agent) not in PAPER_VALUES:
         return None
     try:
         return load_recipe(recipe_path(domain, agent), profile="paper").train.episodes

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from serlfd_cli.errors import SerlfdError
 from serlfd_cli.studies import stats
 from serlfd_cli.studies.run import ledger_for
 from serlfd_cli.studies.schema import Cell, Study, list_studies
@@ -119,6 +120,64 @@ def arm_table(study: Study, df: pd.DataFrame) -> pd.DataFrame:
                         f"{k}:{scores[k]:.2f}" for k in study.arm_seeds(arm, panel) if k in scores
                     ),
                     "about": arm.about,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+EVAL_FIELDS = ("episodes", "seed", "score_mean", "score_std", "success_rate")
+
+
+def eval_of(entry) -> dict[str, float] | None:
+    """The entry's ``serlfd eval`` record (``extra.eval``, written by ``study run`` for a study
+    with ``eval_episodes``), checked as data from someone else; None where it has none."""
+    record = entry.extra.get("eval") if isinstance(entry.extra, dict) else None
+    if record is None:
+        return None
+    where = f"ledger entry {entry.panel} {entry.arm} seed {entry.seed}"
+    if not isinstance(record, dict) or set(record) != set(EVAL_FIELDS):
+        raise SerlfdError(f"{where}: not an eval record", field="extra.eval")
+    for key in EVAL_FIELDS:
+        value = record[key]
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
+            raise SerlfdError(
+                f"{where}: {value!r} is not a finite number", field=f"extra.eval.{key}"
+            )
+    return record
+
+
+def eval_table(study: Study, entries: dict) -> pd.DataFrame:
+    """Per panel and arm: the greedy policy's scores on fresh seeds (``serlfd eval``), the mean
+    and std over seeds of each seed's mean, its success rate, and how many seeds have one."""
+    rows = []
+    for panel in study.panels:
+        for arm in study.arms:
+            if panel not in study.arm_panels(arm):
+                continue
+            records = [
+                r
+                for cell, entry in entries.items()
+                if cell.panel == panel and cell.arm == arm.label
+                for r in [eval_of(entry)]
+                if r is not None
+            ]
+            means = np.array([r["score_mean"] for r in records])
+            rows.append(
+                {
+                    "panel": panel,
+                    "arm": arm.label,
+                    "n": len(records),
+                    "mean": float(means.mean()) if len(means) else math.nan,
+                    "std": float(means.std(ddof=1)) if len(means) > 1 else math.nan,
+                    "success_rate": (
+                        float(np.mean([r["success_rate"] for r in records]))
+                        if records
+                        else math.nan
+                    ),
                 }
             )
     return pd.DataFrame(rows)
@@ -320,6 +379,8 @@ def markdown(
     screen,
     machines: list[str] = (),
     prereg: str | None = None,
+    evals: pd.DataFrame | None = None,
+    elsewhere: list[str] | None = None,
 ) -> str:
     from serlfd_cli.plots.data import domain_title
 
@@ -378,6 +439,8 @@ def markdown(
             f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
             f"{_percent(r.success_rate)} | {_percent(r.one_object_rate)} | {paper} |"
         )
+    if evals is not None and len(evals):
+        lines += _eval_lines(study, evals)
     if len(comps):
         lines += [
             "",
@@ -400,6 +463,19 @@ def markdown(
                 f"{r.metric.replace('_', ' ')} | {r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_holm)} | {_p(r.p_rank)} | {_p(r.p_permutation)} | "
                 f"{pi} | **{r.verdict}** |"
             )
+    moved = [
+        f"`{r.arm_a}` − `{r.arm_b}` on {domain_title(r.domain)} {r.agent.upper()} by {by}"
+        for r, by in zip(comps.itertuples(index=False), elsewhere or [], strict=False)
+        if by and r.seed_set == "planned" and r.metric == study.rule.statistic
+    ]
+    if moved:
+        lines += [
+            "",
+            "**Settled elsewhere.** A later study settles "
+            + ("this comparison" if len(moved) == 1 else "these comparisons")
+            + " with at least as many seeds, and `results/claims.csv` takes its verdict from "
+            "there, not from this table: " + "; ".join(sorted(set(moved))) + ".",
+        ]
     if screen is not None and len(screen):
         metrics = study.screen.metrics
         lines += [
@@ -417,6 +493,35 @@ def markdown(
                 + f" | {_fmt(r.get('screen'), 3)} | {_fmt(r.get('score_100'), 1)} | {'**yes**' if r.get('picked') else ''} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _eval_lines(study: Study, evals: pd.DataFrame) -> list[str]:
+    from serlfd_cli.plots.data import domain_title
+
+    lines = [
+        "",
+        f"## Evaluation: the greedy policy, {study.eval_episodes} episodes on fresh seeds",
+        "",
+        "Each finished run's final weights, its policy acting greedily (and, for +SE, its "
+        "SE-Net's u in the state, as in training) from seeds it never trained on (`serlfd eval`; "
+        "its seed + 100,000); nothing learns. Mean ± std over seeds of each seed's mean score.",
+        "",
+        "| panel | arm | n | eval score | success |",
+        "|---|---|--:|--:|--:|",
+    ]
+    for r in evals.itertuples(index=False):
+        domain, _, agent = r.panel.partition("/")
+        d = score_digits(domain)
+        score = (
+            "–"
+            if r.n == 0
+            else f"{r.mean:.{d}f}" + ("" if math.isnan(r.std) else f" ± {r.std:.{d}f}")
+        )
+        lines.append(
+            f"| {domain_title(domain)} {agent.upper()} | `{r.arm}` | {r.n} | {score} | "
+            f"{_percent(r.success_rate)} |"
+        )
+    return lines
 
 
 def explanation_figures(study: Study, results: Path) -> list[str]:
@@ -530,8 +635,18 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
     from serlfd_cli.studies.run import machines
 
     entries = ledger_for(study, results).entries()
+    evals = eval_table(study, entries) if study.eval_episodes else None
+    if evals is not None:
+        evals.to_csv(out / "eval_scores.csv", index=False, float_format="%.4f")
     text = markdown(
-        study, arms, comps, screen, machines(entries), preregistration(study.name, entries)
+        study,
+        arms,
+        comps,
+        screen,
+        machines(entries),
+        preregistration(study.name, entries),
+        evals,
+        elsewhere := settled_elsewhere(study, comps, results),
     )
     if figures:
         text += "\n## Figures\n\n" + "".join(f"![{f}]({f}.png)\n\n" for f in figures)
@@ -547,14 +662,45 @@ def report(name: str, results: Path = Path("results")) -> list[str]:
     lines = [
         f"{study.name}: {len(df.groupby(['domain', 'agent', 'variant', 'seed'])) if len(df) else 0} runs -> {out}"
     ]
-    for r in comps.itertuples(index=False):
+    for r, by in zip(comps.itertuples(index=False), elsewhere, strict=True):
         d = metric_digits(r.domain, r.metric)
         lines.append(
             f"  {r.domain}/{r.agent} {r.arm_a} - {r.arm_b} ({r.seeds}, n {r.n_a} v {r.n_b}): "
             f"{_signed(r.diff, d)} [{_signed(r.ci_low, d)}, {_signed(r.ci_high, d)}] p {_p(r.p)}: "
-            f"{r.verdict}"
+            f"{r.verdict}" + (f" (settled by {by})" if by else "")
         )
     return lines
+
+
+def settled_elsewhere(study: Study, comps: pd.DataFrame, results: Path) -> list[str]:
+    """For each comparison row of ``study``, the later studies that settle it in its place (as
+    ``superseded_by`` decides for the claims table: one that supersedes ``study``, or one that
+    reuses its runs with at least as many seeds in both arms), each with its ledger's seed
+    counts: ``"push-simple-td3 (6 v 6)"``; "" where none does."""
+    later = [t for t in list_studies() if study.name in (*t.supersedes, *t.reuse)]
+    counts = {}
+    for t in later:
+        entries = ledger_for(t, results).entries()
+        counts[t.name] = {}
+        for cell in entries:
+            key = (cell.panel, cell.arm)
+            counts[t.name][key] = counts[t.name].get(key, 0) + 1
+    out = []
+    for r in comps.itertuples(index=False):
+        panel = f"{r.domain}/{r.agent}"
+        by = []
+        for t in later:
+            if panel not in t.panels or not any(
+                (c.a, c.b) == (r.arm_a, r.arm_b) for c in t.comparisons
+            ):
+                continue
+            n_a = counts[t.name].get((panel, r.arm_a), 0)
+            n_b = counts[t.name].get((panel, r.arm_b), 0)
+            more = min(n_a, n_b) > 0 and n_a >= r.n_a and n_b >= r.n_b
+            if study.name in t.supersedes or more:
+                by.append(f"{t.name} ({n_a} v {n_b})")
+        out.append(", ".join(by))
+    return out
 
 
 def superseded_by(table: pd.DataFrame, studies: list[Study]) -> list[str]:

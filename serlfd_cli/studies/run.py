@@ -134,10 +134,18 @@ def finished_in_store(client, cell: Cell, profile: str, digest: str):
 
 
 def bring_in(
-    ledger: Ledger, study: Study, cell: Cell, recipe, client, run, wall: float | None = None
+    ledger: Ledger,
+    study: Study,
+    cell: Cell,
+    recipe,
+    client,
+    run,
+    wall: float | None = None,
+    run_dir: Path | None = None,
 ) -> bool:
     """Write a finished store run of ``cell`` into the ledger; ``wall``: its training loop's
-    seconds (else the run's start to end in the store)."""
+    seconds (else the run's start to end in the store). For a study with ``eval_episodes``, the
+    run in ``run_dir`` is evaluated first (``serlfd eval``) and the entry holds the result."""
     from serlfd_cli.plots.data import ALL_METRICS, run_history
     from serlfd_cli.tracking import GIT_COMMIT_TAG, GIT_DIRTY_TAG
 
@@ -166,7 +174,30 @@ def bring_in(
         machine=machine_of(run),
         history_format=EXACT,
     )
+    if study.eval_episodes and run_dir is not None:
+        entry.extra["eval"] = eval_record(Path(run_dir), study.eval_episodes)
     return ledger.add(entry, history)
+
+
+def eval_record(run_dir: Path, episodes: int) -> dict[str, float]:
+    """``serlfd eval`` of a finished run, on one torch thread (as its training ran)."""
+    import torch
+
+    from serlfd_cli.grid.evaluate import evaluate
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = evaluate(run_dir, episodes)
+    finally:
+        torch.set_num_threads(threads)
+    return {
+        "episodes": episodes,
+        "seed": result.seed,
+        "score_mean": result.mean,
+        "score_std": result.std,
+        "success_rate": result.success_rate,
+    }
 
 
 def machine_of(run) -> dict[str, Any] | None:
@@ -307,9 +338,8 @@ def run_study(
         cell = cell_of[job_key(job)]
         info = json.loads((Path(result["run_dir"]) / RUN_INFO).read_text())
         run = client.get_run(info["run_id"])
-        bring_in(
-            ledger, study, cell, settled.recipes[cell], client, run, result.get("wall_seconds")
-        )
+        wall, run_dir = result.get("wall_seconds"), Path(result["run_dir"])
+        bring_in(ledger, study, cell, settled.recipes[cell], client, run, wall, run_dir)
         say(f"ledger: {cell} written (score100 {result.get('score_100', float('nan')):.2f})")
 
     if progress is not None:

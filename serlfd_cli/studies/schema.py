@@ -191,6 +191,13 @@ class Study(BaseModel):
         "this one settles instead, with more seeds or a longer budget; a study that reuses "
         "another's runs supersedes it too. Their rows move below the claims table.",
     )
+    eval_episodes: int | None = Field(
+        None,
+        ge=1,
+        le=1000,
+        description="Episodes of `serlfd eval` (the greedy policy on fresh seeds) each run gets "
+        "as it lands in the ledger; the report shows their score beside the training score.",
+    )
     arms: list[Arm]
     comparisons: list[Comparison] = Field(default_factory=list)
     rule: Rule = Field(default_factory=Rule)

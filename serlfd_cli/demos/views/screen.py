@@ -244,7 +244,7 @@ class ScreenView(View):
             del self.messages[:-MESSAGE_ROWS]
 
     def update(self, collector: Any, event: str) -> None:
-        if event != "help":
+        if event not in ("help", "resize"):
             self.show_help = False
         if event == "step":  # "ready" and its predicates are out of date once the episode moves
             self.messages = [m for m in self.messages if m[1] != "ready"]
