@@ -204,6 +204,43 @@ def label_for(label: str | None, variant: str) -> str:
     return variant if not label else label.replace("{variant}", variant)
 
 
+class _Tally:
+    """What a grid's jobs came to so far: the summaries and failures of those that ended, and
+    which finished or were stopped (what ``GridInterrupted`` reports)."""
+
+    def __init__(self, jobs: list[Job], on_done, command: str | None):
+        self.jobs, self.on_done, self.command = jobs, on_done, command
+        self.summaries: list[dict[str, Any]] = []
+        self.failures: list[str] = []
+        self.finished: list[Job] = []
+        self.stopped: list[Job] = []
+
+    def done(self, job: Job, result: dict[str, Any] | None, error: BaseException | None) -> None:
+        if result is not None and result.get("interrupted"):
+            if result.get("started"):
+                self.stopped.append(job)
+            return
+        if error is not None:
+            self.failures.append(f"{job.variant} seed {job.seed}: {error}")
+        else:
+            self.summaries.append(result)
+            self.finished.append(job)
+        if self.on_done is not None:
+            self.on_done(job, result, error)
+
+    def interrupted(self, signame: str, started_unknown: list[Job] = ()) -> GridInterrupted:
+        seen = {id(j) for j in (*self.finished, *self.stopped)} | {id(j) for j in started_unknown}
+        not_started = [j for j in self.jobs if id(j) not in seen]
+        return GridInterrupted(
+            signame,
+            self.stopped + list(started_unknown),
+            self.finished,
+            not_started,
+            self.failures,
+            self.command,
+        )
+
+
 def execute(
     jobs: list[Job],
     workers: int,
@@ -218,188 +255,185 @@ def execute(
     is stopped at its last checkpoint (pool workers get SIGTERM, Ray tasks ``ray.cancel``),
     and :class:`GridInterrupted` says what ran, what finished and ``command`` to resume. A
     second signal kills the workers and exits at once (130)."""
-    summaries: list[dict[str, Any]] = []
-    failures: list[str] = []
-    finished: list[Job] = []
-    stopped: list[Job] = []
     if not jobs:
-        return summaries
-
-    def done(job: Job, result: dict[str, Any] | None, error: BaseException | None) -> None:
-        if result is not None and result.get("interrupted"):
-            if result.get("started"):
-                stopped.append(job)
-            return
-        if error is not None:
-            failures.append(f"{job.variant} seed {job.seed}: {error}")
-        else:
-            summaries.append(result)
-            finished.append(job)
-        if on_done is not None:
-            on_done(job, result, error)
-
-    def interrupted(signame: str, started_unknown: list[Job] = ()) -> GridInterrupted:
-        seen = {id(j) for j in (*finished, *stopped)} | {id(j) for j in started_unknown}
-        not_started = [j for j in jobs if id(j) not in seen]
-        return GridInterrupted(
-            signame, stopped + list(started_unknown), finished, not_started, failures, command
-        )
-
+        return []
+    tally = _Tally(jobs, on_done, command)
     if executor == "process":
-        import multiprocessing
-        import signal
-        from concurrent.futures import CancelledError, wait
-
-        with grid_signals.Signals() as signals:
-            pool = None
-            futures: dict = {}
-            handled: set = set()
-            try:
-                # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
-                with signals.blocked():
-                    pool = ProcessPoolExecutor(
-                        max_workers=workers,
-                        mp_context=multiprocessing.get_context("spawn"),
-                        initializer=grid_signals.worker_init,
-                        initargs=(os.getpid(),),
-                    )
-                    futures = {pool.submit(run_job, job): job for job in jobs}
-                for future in as_completed(futures):
-                    error = future.exception()
-                    handled.add(future)
-                    done(futures[future], None if error else future.result(), error)
-                pool.shutdown(wait=True)
-            except grid_signals.Stop as stop:
-                signame = stop.signame
-                grid_signals.say(
-                    f"stopping the grid ({signame}): every running run ends at its last "
-                    "checkpoint (Ctrl-C again to exit at once)"
-                )
-                processes = dict(pool._processes or {}) if pool is not None else {}
-
-                def kill_now() -> None:
-                    for pid in processes:
-                        with contextlib.suppress(OSError):
-                            os.kill(pid, signal.SIGKILL)
-                    running = [futures[f] for f in futures if not f.done()]
-                    grid_signals.say(
-                        "interrupted again: workers killed; " + interrupted(signame, running).line()
-                    )
-                    grid_signals.exit_now(130)
-
-                signals.on_second = kill_now
-                if pool is not None:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                for pid in processes:
-                    with contextlib.suppress(OSError):
-                        os.kill(pid, signal.SIGTERM)
-                left = [f for f in futures if not f.done()]
-                wait(left, timeout=grid_signals.STOP_GRACE_S)
-                for future, job in futures.items():
-                    if not future.done() or future.cancelled() or future in handled:
-                        continue  # (a run that ended before the stop was counted then)
-                    with contextlib.suppress(CancelledError):
-                        error = future.exception()
-                        done(job, None if error else future.result(), error)
-                unknown = [futures[f] for f in futures if not f.done()]
-                for proc in processes.values():
-                    proc.join(timeout=2.0)
-                    if proc.is_alive():
-                        proc.kill()
-                        proc.join(timeout=2.0)
-                raise interrupted(signame, unknown) from None
+        _in_pool(jobs, workers, tally)
     elif executor == "ray":
-        import ray
-
-        started_here = False
-        refs: dict = {}
-        pending: list = []
-        stop_path = None
-        with grid_signals.Signals(deferred=True) as signals:
-            try:
-                if not ray.is_initialized():
-                    started_here = True
-                    if ray_address:
-                        ray.init(address=ray_address, log_to_driver=False)
-                    else:
-                        ray.init(
-                            num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False
-                        )
-                    signals.install()  # ray.init puts its own SIGTERM handler (it aborts) in place
-                signals.check()
-                stop_path = grid_signals.stop_file(jobs[0].progress_path)
-                if stop_path is not None:
-                    stop_path.unlink(missing_ok=True)  # left by an earlier stop of this grid
-                # a cluster's workers did not inherit this process's environment: the mode goes
-                # with each task, and the package's import applies it before numpy and torch load
-                numerics_env = {"env_vars": {numerics.MODE_ENV: numerics.mode()}}
-                task = ray.remote(
-                    num_cpus=jobs[0].threads, max_retries=0, runtime_env=numerics_env
-                )(grid_signals.ray_task)
-                refs = {task.remote(run_job, job, stop_path): job for job in jobs}
-                pending = list(refs)
-                while pending:
-                    ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
-                    signals.check()
-                    for ref in ready:
-                        try:
-                            done(refs[ref], ray.get(ref), None)
-                        except Exception as exc:  # noqa: BLE001 - reported per job below
-                            done(refs[ref], None, exc)
-            except grid_signals.Stop as stop:
-                signame = stop.signame
-                stopped_at = int(time.time() * 1000) - 1000
-                grid_signals.say(
-                    f"stopping the grid ({signame}): every running run ends at its last "
-                    "checkpoint (Ctrl-C again to exit at once)"
-                )
-                pending = [r for r in refs if r in set(pending)]
-
-                def kill_now() -> None:
-                    for ref in pending:
-                        with contextlib.suppress(Exception):
-                            ray.cancel(ref, force=True)
-                    grid_signals.say(
-                        "interrupted again: tasks killed; "
-                        + interrupted(signame, [refs[r] for r in pending]).line()
-                    )
-                    grid_signals.exit_now(130)
-
-                signals.on_second = kill_now
-                # Each task stops at its last checkpoint (grid_signals.ray_task): on the stop
-                # file where it sees the driver's folder, else on Ray's cancel.
-                if stop_path is not None:
-                    stop_path.touch()
-                for ref in pending:
-                    with contextlib.suppress(Exception):
-                        ray.cancel(ref)
-                ready, unknown = (
-                    ray.wait(pending, num_returns=len(pending), timeout=grid_signals.STOP_GRACE_S)
-                    if pending
-                    else ([], [])
-                )
-                cancelled = []
-                for ref in ready:
-                    try:
-                        done(refs[ref], ray.get(ref), None)
-                    except Exception:  # noqa: BLE001 - cancelled: running or queued
-                        cancelled.append(refs[ref])
-                for ref in unknown:
-                    with contextlib.suppress(Exception):
-                        ray.cancel(ref, force=True)
-                # A cancelled task that had started ends KILLED in the store: look it up there.
-                raise interrupted(
-                    signame, _started(cancelled, stopped_at) + [refs[r] for r in unknown]
-                ) from None
-            finally:
-                if started_here and ray.is_initialized():
-                    with contextlib.suppress(Exception):
-                        ray.shutdown()
+        _on_ray(jobs, ray_address, tally)
     else:
         raise SerlfdError(f"unknown executor {executor!r}; use process or ray", field="--executor")
-    if failures:
-        raise SerlfdError(f"{len(failures)} of {len(jobs)} runs failed: " + " | ".join(failures))
-    return summaries
+    if tally.failures:
+        failed = " | ".join(tally.failures)
+        raise SerlfdError(f"{len(tally.failures)} of {len(jobs)} runs failed: {failed}")
+    return tally.summaries
+
+
+def _say_stopping(signame: str) -> None:
+    grid_signals.say(
+        f"stopping the grid ({signame}): every running run ends at its last "
+        "checkpoint (Ctrl-C again to exit at once)"
+    )
+
+
+def _in_pool(jobs: list[Job], workers: int, tally: _Tally) -> None:
+    """The jobs in a local pool of spawned processes, until they end or a signal stops them."""
+    import multiprocessing
+
+    with grid_signals.Signals() as signals:
+        pool = None
+        futures: dict = {}
+        handled: set = set()
+        try:
+            # spawn: a clean interpreter per worker (pybullet and torch do not like fork).
+            with signals.blocked():
+                pool = ProcessPoolExecutor(
+                    max_workers=workers,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=grid_signals.worker_init,
+                    initargs=(os.getpid(),),
+                )
+                futures = {pool.submit(run_job, job): job for job in jobs}
+            for future in as_completed(futures):
+                error = future.exception()
+                handled.add(future)
+                tally.done(futures[future], None if error else future.result(), error)
+            pool.shutdown(wait=True)
+        except grid_signals.Stop as stop:
+            _stop_pool(stop.signame, pool, futures, handled, signals, tally)
+
+
+def _stop_pool(signame: str, pool, futures: dict, handled: set, signals, tally: _Tally) -> None:
+    """A pool's stop: SIGTERM to every worker (each run ends at its checkpoint), a grace period,
+    then ``GridInterrupted``; a second signal kills the workers."""
+    import signal
+    from concurrent.futures import CancelledError, wait
+
+    _say_stopping(signame)
+    processes = dict(pool._processes or {}) if pool is not None else {}
+
+    def kill_now() -> None:
+        for pid in processes:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        running = [futures[f] for f in futures if not f.done()]
+        grid_signals.say(
+            "interrupted again: workers killed; " + tally.interrupted(signame, running).line()
+        )
+        grid_signals.exit_now(130)
+
+    signals.on_second = kill_now
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+    for pid in processes:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
+    left = [f for f in futures if not f.done()]
+    wait(left, timeout=grid_signals.STOP_GRACE_S)
+    for future, job in futures.items():
+        if not future.done() or future.cancelled() or future in handled:
+            continue  # (a run that ended before the stop was counted then)
+        with contextlib.suppress(CancelledError):
+            error = future.exception()
+            tally.done(job, None if error else future.result(), error)
+    unknown = [futures[f] for f in futures if not f.done()]
+    for proc in processes.values():
+        proc.join(timeout=2.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=2.0)
+    raise tally.interrupted(signame, unknown) from None
+
+
+def _on_ray(jobs: list[Job], ray_address: str | None, tally: _Tally) -> None:
+    """The jobs as Ray tasks (a local Ray, or the cluster at ``ray_address``)."""
+    import ray
+
+    started_here = False
+    refs: dict = {}
+    pending: list = []
+    stop_path = None
+    with grid_signals.Signals(deferred=True) as signals:
+        try:
+            if not ray.is_initialized():
+                started_here = True
+                if ray_address:
+                    ray.init(address=ray_address, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+                signals.install()  # ray.init puts its own SIGTERM handler (it aborts) in place
+            signals.check()
+            stop_path = grid_signals.stop_file(jobs[0].progress_path)
+            if stop_path is not None:
+                stop_path.unlink(missing_ok=True)  # left by an earlier stop of this grid
+            # a cluster's workers did not inherit this process's environment: the mode goes
+            # with each task, and the package's import applies it before numpy and torch load
+            numerics_env = {"env_vars": {numerics.MODE_ENV: numerics.mode()}}
+            task = ray.remote(num_cpus=jobs[0].threads, max_retries=0, runtime_env=numerics_env)(
+                grid_signals.ray_task
+            )
+            refs = {task.remote(run_job, job, stop_path): job for job in jobs}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+                signals.check()
+                for ref in ready:
+                    try:
+                        tally.done(refs[ref], ray.get(ref), None)
+                    except Exception as exc:  # noqa: BLE001 - reported per job below
+                        tally.done(refs[ref], None, exc)
+        except grid_signals.Stop as stop:
+            pending = [r for r in refs if r in set(pending)]
+            _stop_ray(stop.signame, refs, pending, stop_path, signals, tally)
+        finally:
+            if started_here and ray.is_initialized():
+                with contextlib.suppress(Exception):
+                    ray.shutdown()
+
+
+def _stop_ray(signame: str, refs: dict, pending: list, stop_path, signals, tally: _Tally) -> None:
+    """Ray's stop: each task ends at its last checkpoint (on the stop file where it sees the
+    driver's folder, else on Ray's cancel); a second signal force-cancels them."""
+    import ray
+
+    stopped_at = int(time.time() * 1000) - 1000
+    _say_stopping(signame)
+
+    def kill_now() -> None:
+        for ref in pending:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref, force=True)
+        grid_signals.say(
+            "interrupted again: tasks killed; "
+            + tally.interrupted(signame, [refs[r] for r in pending]).line()
+        )
+        grid_signals.exit_now(130)
+
+    signals.on_second = kill_now
+    if stop_path is not None:
+        stop_path.touch()
+    for ref in pending:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref)
+    ready, unknown = (
+        ray.wait(pending, num_returns=len(pending), timeout=grid_signals.STOP_GRACE_S)
+        if pending
+        else ([], [])
+    )
+    cancelled = []
+    for ref in ready:
+        try:
+            tally.done(refs[ref], ray.get(ref), None)
+        except Exception:  # noqa: BLE001 - cancelled: running or queued
+            cancelled.append(refs[ref])
+    for ref in unknown:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=True)
+    # A cancelled task that had started ends KILLED in the store: look it up there.
+    raise tally.interrupted(
+        signame, _started(cancelled, stopped_at) + [refs[r] for r in unknown]
+    ) from None
 
 
 def _started(jobs: list[Job], since_ms: int) -> list[Job]:

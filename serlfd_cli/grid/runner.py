@@ -227,52 +227,66 @@ def run_training(
             numerics.check(recipe.train.precision)
     numerics.check()
     console = Console(stderr=True, quiet=quiet)
-    if resume is None:  # at once: the store and the trainer take seconds to load
-        console.print(_banner(recipe, variant, seed, profile, resumed=False), highlight=False)
-    # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
-    torch.set_flush_denormal(True)
-    if threads:
-        torch.set_num_threads(threads)
-    if track:  # a server that does not answer is one line now, before anything is written
-        from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
-
-        probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
-    # (after the probe: importing the trainer takes seconds)
-    from serlfd_cli.grid.checkpoints import (
-        CHECKPOINT,
-        PREVIOUS_CHECKPOINT,
-        check_writable,
-        load_checkpoint,
-        refuse_unsafe_checkpoint,
+    # On a terminal a transient line says what the first seconds go to; it is erased before
+    # anything else prints, so that an error stays one line.
+    starting = (
+        console.status("starting: the tracking store, torch and the simulation load")
+        if console.is_terminal and not quiet
+        else contextlib.nullcontext()
     )
-    from serlfd_cli.grid.train import train
+    with starting:
+        # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
+        torch.set_flush_denormal(True)
+        if threads:
+            torch.set_num_threads(threads)
+        if track:  # a server that does not answer is one line now, before anything is written
+            from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
 
-    with removed_if_refused(Path(results)):
-        check_writable(Path(results))
+            probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
+        # (after the probe: importing the trainer takes seconds)
+        from serlfd_cli.grid.checkpoints import (
+            CHECKPOINT,
+            PREVIOUS_CHECKPOINT,
+            check_writable,
+            load_checkpoint,
+            refuse_unsafe_checkpoint,
+        )
+        from serlfd_cli.grid.train import train
+
+        with removed_if_refused(Path(results)):
+            check_writable(Path(results))
+            if resume is not None:
+                check_resume_target(resume, results, tracking_uri, track)
+            tracker = make_tracker(results, tracking_uri, track)
         if resume is not None:
-            check_resume_target(resume, results, tracking_uri, track)
-        tracker = make_tracker(results, tracking_uri, track)
-    if resume is not None:
-        run_dir = resolve_resume(resume, results, tracker)
-        recipe, info = read_run_info(run_dir)
-        variant, seed, profile = get_variant(info["variant"]), int(info["seed"]), info["profile"]
-        if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
-            load_checkpoint(
-                run_dir
-            )  # killed before its first checkpoint: the one-line refusal, now
-        refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
-        run_demos_folder = info.get("demos")
-        if _finished(tracker, info):
-            Console(stderr=True, quiet=quiet).print(
-                f"{run_dir}: the run is finished ({recipe.train.episodes} episodes): nothing to "
-                "resume",
-                highlight=False,
-                soft_wrap=True,
+            run_dir = resolve_resume(resume, results, tracker)
+            recipe, info = read_run_info(run_dir)
+            variant, seed, profile = (
+                get_variant(info["variant"]),
+                int(info["seed"]),
+                info["profile"],
             )
-            return {"run_dir": str(run_dir), "episodes": recipe.train.episodes, "finished": True}
-    else:
-        run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
-        run_demos_folder = demos
+            if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+                load_checkpoint(
+                    run_dir
+                )  # killed before its first checkpoint: the one-line refusal, now
+            refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
+            run_demos_folder = info.get("demos")
+            if _finished(tracker, info):
+                Console(stderr=True, quiet=quiet).print(
+                    f"{run_dir}: the run is finished ({recipe.train.episodes} episodes): nothing to "
+                    "resume",
+                    highlight=False,
+                    soft_wrap=True,
+                )
+                return {
+                    "run_dir": str(run_dir),
+                    "episodes": recipe.train.episodes,
+                    "finished": True,
+                }
+        else:
+            run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
+            run_demos_folder = demos
 
     from serlfd_cli.grid.progress import (
         ProgressFile,
@@ -281,8 +295,9 @@ def run_training(
         write_interval,
     )
 
-    if resume is not None:
-        console.print(_banner(recipe, variant, seed, profile, resumed=True), highlight=False)
+    console.print(
+        _banner(recipe, variant, seed, profile, resumed=resume is not None), highlight=False
+    )
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
     console.print(demos_line(recipe.domain, run_demos_folder), highlight=False, soft_wrap=True)
     columns = train_bar_columns(console.width, recipe.train.episodes)

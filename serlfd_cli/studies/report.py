@@ -415,30 +415,7 @@ def markdown(
             "it bit for bit): " + "; ".join(machines) + ".",
             "",
         ]
-    lines += [
-        "## Final scores",
-        "",
-        "| panel | arm | what | n | mean ± std | IQM [95% CI] | seeds | success | one object | paper |",
-        "|---|---|---|--:|--:|--:|---|--:|--:|--:|",
-    ]
-    for r in arms.itertuples(index=False):
-        panel = f"{domain_title(r.domain)} {r.agent.upper()}"
-        n = f"{r.n}" + ("" if r.n == r.planned else f" of {r.planned}")
-        d = score_digits(r.domain)
-
-        def score(value: float, d: int = d) -> str:  # as final_scores.csv holds it: claims agree
-            return f"{round(value, 4):.{d}f}"
-
-        ms = (
-            "–" if r.n == 0 else score(r.mean) + ("" if math.isnan(r.std) else f" ± {score(r.std)}")
-        )
-        iqm = "–" if r.n == 0 else f"{score(r.iqm)} [{score(r.iqm_low)}, {score(r.iqm_high)}]"
-        seeds = " / ".join(score(float(x.split(":")[1])) for x in r.seeds.split()) or "–"
-        paper = "" if math.isnan(r.paper) else f"~{r.paper:g}"
-        lines.append(
-            f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
-            f"{_percent(r.success_rate)} | {_percent(r.one_object_rate)} | {paper} |"
-        )
+    lines += _score_lines(arms)
     if evals is not None and len(evals):
         lines += _eval_lines(study, evals)
     if len(comps):
@@ -463,19 +440,7 @@ def markdown(
                 f"{r.metric.replace('_', ' ')} | {r.seeds} | {r.n_a} v {r.n_b} | {diff} | {_p(r.p_welch)} | {_p(r.p_holm)} | {_p(r.p_rank)} | {_p(r.p_permutation)} | "
                 f"{pi} | **{r.verdict}** |"
             )
-    moved = [
-        f"`{r.arm_a}` − `{r.arm_b}` on {domain_title(r.domain)} {r.agent.upper()} by {by}"
-        for r, by in zip(comps.itertuples(index=False), elsewhere or [], strict=False)
-        if by and r.seed_set == "planned" and r.metric == study.rule.statistic
-    ]
-    if moved:
-        lines += [
-            "",
-            "**Settled elsewhere.** A later study settles "
-            + ("this comparison" if len(moved) == 1 else "these comparisons")
-            + " with at least as many seeds, and `results/claims.csv` takes its verdict from "
-            "there, not from this table: " + "; ".join(sorted(set(moved))) + ".",
-        ]
+    lines += _settled_lines(study, comps, elsewhere or [])
     if screen is not None and len(screen):
         metrics = study.screen.metrics
         lines += [
@@ -493,6 +458,57 @@ def markdown(
                 + f" | {_fmt(r.get('screen'), 3)} | {_fmt(r.get('score_100'), 1)} | {'**yes**' if r.get('picked') else ''} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def _score_lines(arms: pd.DataFrame) -> list[str]:
+    """The final scores table, an arm a row."""
+    from serlfd_cli.plots.data import domain_title
+
+    lines = [
+        "## Final scores",
+        "",
+        "| panel | arm | what | n | mean ± std | IQM [95% CI] | seeds | success | one object | paper |",
+        "|---|---|---|--:|--:|--:|---|--:|--:|--:|",
+    ]
+    for r in arms.itertuples(index=False):
+        panel = f"{domain_title(r.domain)} {r.agent.upper()}"
+        n = f"{r.n}" + ("" if r.n == r.planned else f" of {r.planned}")
+        d = score_digits(r.domain)
+
+        def score(value: float, d: int = d) -> str:  # as final_scores.csv holds it: claims agree
+            return f"{round(value, 4):.{d}f}"
+
+        ms = (
+            "–" if r.n == 0 else score(r.mean) + ("" if math.isnan(r.std) else f" ± {score(r.std)}")
+        )
+        iqm = "–" if r.n == 0 else f"{score(r.iqm)} [{score(r.iqm_low)}, {score(r.iqm_high)}]"
+        seeds = " / ".join(score(float(x.split(":")[1])) for x in r.seeds.split()) or "–"
+        paper = "" if math.isnan(r.paper) else f"~{r.paper:g}"
+        lines.append(
+            f"| {panel} | `{r.arm}` ({r.label}) | {r.about} | {n} | {ms} | {iqm} | {seeds} | "
+            f"{_percent(r.success_rate)} | {_percent(r.one_object_rate)} | {paper} |"
+        )
+    return lines
+
+
+def _settled_lines(study: Study, comps: pd.DataFrame, elsewhere: list[str]) -> list[str]:
+    """Under the comparisons: the rows a later study settles (``settled_elsewhere``)."""
+    from serlfd_cli.plots.data import domain_title
+
+    moved = [
+        f"`{r.arm_a}` − `{r.arm_b}` on {domain_title(r.domain)} {r.agent.upper()} by {by}"
+        for r, by in zip(comps.itertuples(index=False), elsewhere, strict=False)
+        if by and r.seed_set == "planned" and r.metric == study.rule.statistic
+    ]
+    if not moved:
+        return []
+    return [
+        "",
+        "**Settled elsewhere.** A later study settles "
+        + ("this comparison" if len(moved) == 1 else "these comparisons")
+        + " with at least as many seeds, and `results/claims.csv` takes its verdict from "
+        "there, not from this table: " + "; ".join(sorted(set(moved))) + ".",
+    ]
 
 
 def _eval_lines(study: Study, evals: pd.DataFrame) -> list[str]:
