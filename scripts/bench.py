@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
 
     bf16_rows = []
     if "bf16" in want:  # train.precision: fp32 against bf16, interleaved episodes, in this process
-        from serlfd_cli.bench.precision import CASES, line, measure
+        from serlfd_cli.bench.bf16 import CASES, line, measure
 
         log("[7] bf16 against fp32 (train.precision), interleaved training episodes")
         for case in CASES if not args.tiny else CASES[:1] + CASES[-1:]:

@@ -18,7 +18,7 @@ import torch
 
 from serlfd_cli.algorithm import Trainer
 from serlfd_cli.algorithm.precision import has_conv
-from serlfd_cli.bench.precision import time_episode
+from serlfd_cli.bench.bf16 import time_episode
 from serlfd_cli.grid.estimate import grow_replay
 from serlfd_cli.recipes import load_recipe, recipe_path
 from serlfd_cli.variants import get_variant

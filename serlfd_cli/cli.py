@@ -20,7 +20,7 @@ from serlfd_cli.completion import (
 )
 from serlfd_cli.envs.registry import DOMAINS, domain_names_help, one_of
 from serlfd_cli.errors import SerlfdError, one_line
-from serlfd_cli.studies.cli import EPISODES_HELP
+from serlfd_cli.studies.commands import EPISODES_HELP
 from serlfd_cli.variants import PAPER_VARIANTS, VARIANTS
 
 DEFAULT_PROFILE = "quick"  # train's and ablate's: a 2-core CPU budget (paper: the paper's)
@@ -257,7 +257,7 @@ _register_demo_io()
 
 
 def _register_plots() -> None:
-    from serlfd_cli.plots.cli import (
+    from serlfd_cli.plots.commands import (
         curves_command,
         diagnostics_command,
         explain_command,
@@ -290,7 +290,7 @@ _register_plots()
 
 
 def _register_studies() -> None:
-    from serlfd_cli.studies.cli import register
+    from serlfd_cli.studies.commands import register
 
     register(app)
 

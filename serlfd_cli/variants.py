@@ -66,7 +66,7 @@ class Variant:
         logit: the outcome discriminator's logit this variant trains with (``"paper"`` or
             ``"r-free"``, see the module docstring); None where there is no outcome SE-Net.
         utilities_in_state: the agent sees ``<s,p,u>`` rather than ``<s,p>``
-            (``serlfd_cli.explain.state``).
+            (``serlfd_cli.explain.agent_state``).
         reward: what the agent maximises: ``"env"`` (r), ``"shaped"`` (r plus the bounded shaping
             term), ``"discriminator"`` (f - log q with the SE-Net's f, no environment reward) or
             ``"airl"`` (the learned r^(s,a) - log q of Eq. 2, no environment reward).

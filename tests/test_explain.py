@@ -217,7 +217,7 @@ def test_log_q_fn_sees_the_stored_action_and_the_agents_z():
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))
 def test_each_variant_state_is_one_augmentation_chosen_once(name):
-    from serlfd_cli.explain.state import PredicateState, UtilityState, agent_state
+    from serlfd_cli.explain.agent_state import PredicateState, UtilityState, agent_state
 
     variant = get_variant(name)
     aug = agent_state(variant.state, SMALL)

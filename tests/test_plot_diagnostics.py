@@ -24,7 +24,7 @@ from matplotlib.colors import to_rgba
 from typer.testing import CliRunner
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.plots.cli import _filter_runs, diagnostics_command
+from serlfd_cli.plots.commands import _filter_runs, diagnostics_command
 from serlfd_cli.plots.curves import save_figure
 from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
 from serlfd_cli.plots.diagnostics import (

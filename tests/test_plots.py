@@ -27,7 +27,7 @@ from matplotlib.figure import Figure
 from typer.testing import CliRunner
 
 from serlfd_cli.errors import SerlfdError
-from serlfd_cli.plots.cli import curves_command, explain_command, table_command
+from serlfd_cli.plots.commands import curves_command, explain_command, table_command
 from serlfd_cli.plots.curves import plot_curves, save_figure
 from serlfd_cli.plots.data import HISTORY_COLUMNS, load_histories
 from serlfd_cli.plots.explain import (

@@ -5,7 +5,7 @@ builds (the env, the agent and its learners, the demonstrations); ``rollout.py``
 episode in the env, ``batch.py`` what an agent update trains on, ``buffers.py`` D_RL, D_success,
 D_failure and how an episode is filed, ``replay.py`` the prioritized replay and the outcome
 buffers under them, ``precision.py`` the bf16 autocast of ``train.precision``,
-``diagnostics.py`` and ``state.py`` what a run shows and keeps of itself. The agents
+``se_diagnostics.py`` and ``checkpoint_state.py`` what a run shows and keeps of itself. The agents
 (``serlfd_cli.agents``), the SE-Net and its kin (``serlfd_cli.explain``), the envs and the
 demonstrations (``serlfd_cli.demos``: their format and the fields of a transition) come in as
 parts; it imports nothing from ``tracking``, ``plots``, ``grid`` or the collector's views, and

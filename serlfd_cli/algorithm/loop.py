@@ -12,7 +12,7 @@
 ``run`` its loop, which shows every episode to the run's observers (as Stable-Baselines3's
 ``learn(callback)`` does): what records, logs and checkpoints a run lives outside the algorithm.
 
-The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/state.py``) and which
+The variant (``serlfd_cli.variants``) decides what the agent sees (``explain/agent_state.py``) and which
 reward it gets (``explain/rewards.py``), each chosen once as a small object. The parts: what step
 1 builds (``parts.py``), how it acts (``policies.py``), one episode in the env (``rollout.py``),
 the agent's batch (``batch.py``), the buffers (``buffers.py``). Running it to the end,
@@ -35,11 +35,11 @@ from gymnasium import spaces
 from serlfd_cli.agents import AgentBatch
 from serlfd_cli.algorithm.batch import BatchBuilder
 from serlfd_cli.algorithm.buffers import Buffers
-from serlfd_cli.algorithm.diagnostics import Diagnostics
+from serlfd_cli.algorithm.checkpoint_state import TrainerState
 from serlfd_cli.algorithm.parts import explanation_probes, learners, run_demos, run_env
 from serlfd_cli.algorithm.policies import Policies
 from serlfd_cli.algorithm.rollout import Episode, roll_out
-from serlfd_cli.algorithm.state import TrainerState
+from serlfd_cli.algorithm.se_diagnostics import Diagnostics
 from serlfd_cli.demos.transitions import STEP_FIELDS, TRANSITION_FIELDS
 from serlfd_cli.envs import split_observation
 from serlfd_cli.explain.discriminator import ExplosionWatch

@@ -18,10 +18,10 @@ from serlfd_cli.demos.format import Trajectory, load_demos, replay_in
 from serlfd_cli.envs import DOMAINS, make_env
 from serlfd_cli.envs.fidelity import authors_task_options
 from serlfd_cli.errors import SerlfdError
+from serlfd_cli.explain.agent_state import agent_state
 from serlfd_cli.explain.airl import StateActionDiscriminator
 from serlfd_cli.explain.discriminator import SelfExplainer
 from serlfd_cli.explain.rewards import agent_reward
-from serlfd_cli.explain.state import agent_state
 from serlfd_cli.recipes import Recipe
 from serlfd_cli.seeding import RunRNG
 from serlfd_cli.variants import Variant

@@ -48,6 +48,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from serlfd_cli.explain.agent_state import agent_state, state_utilities
 from serlfd_cli.explain.senet import SENet, SENetConfig
 from serlfd_cli.explain.shaping import (
     ShapingConfig,
@@ -57,7 +58,6 @@ from serlfd_cli.explain.shaping import (
     potential,
     shaping_term,
 )
-from serlfd_cli.explain.state import agent_state, state_utilities
 
 Mode = Literal["outcome", "imitation"]
 MODES: tuple[str, ...] = ("outcome", "imitation")

@@ -117,7 +117,7 @@ class LogitConfig(BaseModel):
 
 
 class UtilityStateConfig(BaseModel):
-    """How u enters the agent's state <s,p,u> (``explain.state.UtilityState``)."""
+    """How u enters the agent's state <s,p,u> (``explain.agent_state.UtilityState``)."""
 
     model_config = ConfigDict(extra="forbid")
 

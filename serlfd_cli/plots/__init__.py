@@ -13,7 +13,7 @@ importing the package (and the CLI) does not pull in matplotlib or MLflow.
   (``load_explanation(path)`` and ``save_explanation(path, ...)`` are its file format's, in
   ``serlfd_cli.tracking.explanations``).
 - ``curves_command``, ``diagnostics_command``, ``table_command``, ``explain_command``
-  (``plots.cli``): the typer command functions of ``serlfd plot curves|diagnostics|table|explain``
+  (``plots.commands``): the typer command functions of ``serlfd plot curves|diagnostics|table|explain``
   (files, then MLflow artifacts).
 """
 

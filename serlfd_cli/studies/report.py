@@ -545,7 +545,7 @@ def explanation_figures(study: Study, results: Path) -> list[str]:
     run's closing greedy episode in the colour layout the demonstrations never show (see
     ``run_to_explain``). Without a store (a fresh checkout) the committed figures stay as they
     are."""
-    from serlfd_cli.plots.cli import explain_command, recorded_episodes
+    from serlfd_cli.plots.commands import explain_command, recorded_episodes
     from serlfd_cli.tracking.lookup import store_missing
     from serlfd_cli.tracking.mlflow import open_client, resolve_tracking_uri
 

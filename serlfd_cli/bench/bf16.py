@@ -7,8 +7,8 @@ fp32 trainer, one of the bf16 trainer, each timed per env step (its agent update
 updates included). The line gives each one's best and median seconds per step and the ratio of
 env steps per second, bf16 over fp32 (medians). One torch thread, as a worker of the grid runs.
 
-    python -m serlfd_cli.bench.precision            # every case, 5 rounds
-    python -m serlfd_cli.bench.precision --quick    # 2 rounds, for a check
+    python -m serlfd_cli.bench.bf16            # every case, 5 rounds
+    python -m serlfd_cli.bench.bf16 --quick    # 2 rounds, for a check
 """
 
 from __future__ import annotations
