@@ -66,6 +66,33 @@ def cli():
     return invoke
 
 
+def resumed_beside(domain: str, agent: str, variant_name: str, seed: int, stop_at: int):
+    """(a trainer run uninterrupted to episode ``stop_at``, one resumed from its checkpoint
+    there): the smoke profile of the domain's recipe, as the variant runs it; step both on and
+    compare."""
+    import io
+
+    from serlfd_cli.algorithm.loop import Trainer
+    from serlfd_cli.grid.checkpoints import plain_state
+    from serlfd_cli.recipes import load_recipe, recipe_path
+    from serlfd_cli.variants import for_variant, get_variant
+
+    variant = get_variant(variant_name)
+    overrides = [f"train.episodes={stop_at + 10}", "tracking.rerun_every=0"]
+    recipe = load_recipe(recipe_path(domain, agent), profile="smoke", overrides=overrides)
+    recipe = for_variant(recipe, variant, None)
+    uninterrupted = Trainer(recipe, variant, seed)
+    uninterrupted.setup()
+    while uninterrupted.episode < stop_at:
+        uninterrupted.train_episode()
+    checkpoint = io.BytesIO()
+    torch.save(plain_state(uninterrupted.state_dict()), checkpoint)
+    checkpoint.seek(0)
+    resumed = Trainer(recipe, variant, seed)
+    resumed.load_state_dict(torch.load(checkpoint, weights_only=True))
+    return uninterrupted, resumed
+
+
 @pytest.fixture
 def smoke_recipe():
     """``smoke_recipe(domain, agent, *overrides)``: the smoke profile, without Rerun recording."""

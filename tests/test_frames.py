@@ -170,33 +170,10 @@ def test_a_crafted_frame_state_is_refused():
 
 
 def test_a_pacman_run_resumed_from_a_checkpoint_of_shared_planes_steps_on_exactly():
-    import io
+    from conftest import resumed_beside
 
-    from serlfd_cli.algorithm.loop import Trainer
-    from serlfd_cli.grid.checkpoints import plain_state
-    from serlfd_cli.recipes import load_recipe, recipe_path
-    from serlfd_cli.variants import for_variant, get_variant
-
-    variant = get_variant("se")
-    recipe = for_variant(
-        load_recipe(
-            recipe_path("pacman", "sql"),
-            profile="smoke",
-            overrides=["train.episodes=8", "tracking.rerun_every=0"],
-        ),
-        variant,
-        None,
-    )
-    uninterrupted = Trainer(recipe, variant, 3)
-    uninterrupted.setup()
-    while uninterrupted.episode < 4:
-        uninterrupted.train_episode()
+    uninterrupted, resumed = resumed_beside("pacman", "sql", "se", 3, stop_at=4)
     assert uninterrupted.replay._rows_store.pool is not None
-    checkpoint = io.BytesIO()
-    torch.save(plain_state(uninterrupted.state_dict()), checkpoint)
-    checkpoint.seek(0)
-    resumed = Trainer(recipe, variant, 3)
-    resumed.load_state_dict(torch.load(checkpoint, weights_only=True))
     for _ in range(3):
         a, b = uninterrupted.train_episode()[0], resumed.train_episode()[0]
         assert {k: a[k] for k in ("score", "critic_loss", "se_loss")} == {

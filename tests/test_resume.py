@@ -172,35 +172,12 @@ def test_a_resumed_robot_run_equals_an_uninterrupted_one_past_pybullet_history()
     left the uninterrupted run at episode 11 and seed 21 at 249, by 1e-7 in the score. The
     checkpoint now carries the world as a ``saveBullet`` file (manifolds included), and the
     resumed run steps on exactly."""
-    import io
-
     import torch
-
-    from serlfd_cli.algorithm.loop import Trainer
-    from serlfd_cli.grid.checkpoints import plain_state
-    from serlfd_cli.variants import for_variant
+    from conftest import resumed_beside
 
     torch.set_flush_denormal(True)  # as the CLI runs (grid/runner.py)
-    variant = get_variant("se")
-    recipe = for_variant(
-        load_recipe(
-            recipe_path("robot-push-simple", "td3"),
-            profile="smoke",
-            overrides=["train.episodes=15", "tracking.rerun_every=0"],
-        ),
-        variant,
-        None,
-    )
     try:
-        uninterrupted = Trainer(recipe, variant, 24)
-        uninterrupted.setup()
-        while uninterrupted.episode < 10:
-            uninterrupted.train_episode()
-        checkpoint = io.BytesIO()
-        torch.save(plain_state(uninterrupted.state_dict()), checkpoint)
-        checkpoint.seek(0)
-        resumed = Trainer(recipe, variant, 24)
-        resumed.load_state_dict(torch.load(checkpoint, weights_only=True))
+        uninterrupted, resumed = resumed_beside("robot-push-simple", "td3", "se", 24, stop_at=10)
         scores = [
             (uninterrupted.train_episode()[0]["score"], resumed.train_episode()[0]["score"])
             for _ in range(5)
