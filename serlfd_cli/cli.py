@@ -181,14 +181,14 @@ def train(
 
     Recipe: recipes/<domain>_<agent>.yaml (or --recipe), then its profile, then every --set."""
     from serlfd_cli.envs import domain_name
-    from serlfd_cli.grid.runner import run_training, sigterm_as_interrupt
+    from serlfd_cli.grid.runner import RunOptions, run_training, sigterm_as_interrupt
     from serlfd_cli.recipes import load_recipe, recipe_path
     from serlfd_cli.variants import get_variant
 
     common = dict(device=device, threads=threads, tracking_uri=tracking_uri, track=track)
     if resume is not None:
         with sigterm_as_interrupt():
-            run_training(None, None, seed, profile, results, resume=resume, **common)
+            run_training(None, None, seed, profile, results, RunOptions(resume=resume, **common))
         return
     if domain is None and recipe is None:
         raise SerlfdError("give --domain (or --recipe FILE, or --resume RUN)", field="--domain")
@@ -208,16 +208,8 @@ def train(
 
         load_demos(demos, expected_domain=loaded.domain)  # a bad folder: one line, nothing written
     with sigterm_as_interrupt():
-        run_training(
-            loaded,
-            get_variant(variant, "--variant"),
-            seed,
-            profile,
-            results,
-            label=label,
-            demos=demos,
-            **common,
-        )
+        options = RunOptions(label=label, demos=demos, **common)
+        run_training(loaded, get_variant(variant, "--variant"), seed, profile, results, options)
 
 
 def _register_tracking() -> None:

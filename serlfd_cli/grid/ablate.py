@@ -54,7 +54,7 @@ def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
     checkpoint (MLflow status KILLED) and returns ``{"interrupted": True}``; a worker told to
     stop (or started after the grid's stop, ``stopped_before``) starts no further job."""
     from serlfd_cli.grid.progress import worker_output
-    from serlfd_cli.grid.runner import run_training
+    from serlfd_cli.grid.runner import RunOptions, run_training
 
     if stopped_before or grid_signals.worker.stopping:
         return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": False}
@@ -62,12 +62,7 @@ def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
     grid_signals.worker.active = True
     try:
         with worker_output(job.progress_path):  # pybullet's and MLflow's chatter: the run's log
-            summary = run_training(
-                None if job.resume else recipe,
-                None if job.resume else get_variant(job.variant),
-                job.seed,
-                job.profile,
-                Path(job.results),
+            options = RunOptions(
                 device=job.device,
                 threads=job.threads,
                 tracking_uri=job.tracking_uri,
@@ -76,6 +71,14 @@ def run_job(job: Job, stopped_before: bool = False) -> dict[str, Any]:
                 quiet=True,
                 label=job.label,
                 progress_path=job.progress_path,
+            )
+            summary = run_training(
+                None if job.resume else recipe,
+                None if job.resume else get_variant(job.variant),
+                job.seed,
+                job.profile,
+                Path(job.results),
+                options,
             )
     except KeyboardInterrupt:
         return {"variant": job.variant, "seed": job.seed, "interrupted": True, "started": True}

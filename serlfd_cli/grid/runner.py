@@ -11,7 +11,9 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from rich.console import Console
@@ -191,128 +193,158 @@ def _banner(recipe: Recipe, variant: Variant, seed: int, profile: str, resumed: 
     )
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """How one run is trained, tracked and shown: ``serlfd train``'s options, a grid job's."""
+
+    device: str = "cpu"  # torch device: cpu, cuda or cuda:N
+    threads: int | None = None  # torch CPU threads (None: torch's choice)
+    tracking_uri: str | None = None  # MLflow (None: $MLFLOW_TRACKING_URI, else the results')
+    track: bool = True  # log to MLflow (False: only checkpoints and recordings)
+    resume: str | None = None  # continue this run (its id, prefix, name or folder)
+    parent_run_id: str | None = None  # the grid's parent run
+    quiet: bool = False  # no bar and no lines (a grid worker's)
+    label: str | None = None  # the group the run is compared in (default: the variant's name)
+    demos: str | Path | None = (
+        None  # demonstrations (default demos/<domain>; a resume keeps its own)
+    )
+    progress_path: str | Path | None = None  # where a grid's parent reads this run's progress
+
+
+@dataclass
+class _OpenRun:
+    """A run ready to train: what it is, its folder and its tracker."""
+
+    recipe: Recipe
+    variant: Variant
+    seed: int
+    profile: str
+    run_dir: Path
+    demos: str | Path | None
+    tracker: Any
+
+
 def run_training(
     recipe: Recipe | None,
     variant: Variant | None,
     seed: int,
     profile: str,
     results: Path,
-    *,
-    device: str = "cpu",
-    threads: int | None = None,
-    tracking_uri: str | None = None,
-    track: bool = True,
-    resume: str | None = None,
-    parent_run_id: str | None = None,
-    quiet: bool = False,
-    label: str | None = None,
-    demos: str | Path | None = None,
-    progress_path: str | Path | None = None,
+    options: RunOptions = RunOptions(),
 ) -> dict[str, float]:
-    """Train one seed (or ``resume`` one); prints a live progress bar and a final summary.
-
-    ``demos``: a folder of demonstrations (default ``demos/<domain>``; a resumed run keeps its own).
-    ``progress_path``: where a grid's parent reads this run's progress (``serlfd_cli.grid.progress``)."""
-    device = resolve_device(device)
-    # Every argument is checked before anything is written (no results folder, store or run folder).
-    if threads is not None and threads < 1:
-        raise SerlfdError(f"must be at least 1, got {threads}", field="--threads")
-    check_label(label)
-    if resume is None:
-        check_seed(seed)
-        agent_reward(variant.reward, recipe.shaping)  # a variant's unknown reward kind: one line
-        recipe = for_variant(recipe, variant, label)
-        check_bf16(recipe.train.precision, device)
-        if torch.device(device).type == "cpu":  # bf16 on the CPU needs native numerics
-            numerics.check(recipe.train.precision)
+    """Train one seed (or ``options.resume`` one); prints a live progress bar and a summary.
+    Every argument is checked before anything is written (no results folder, store or run
+    folder)."""
+    device = resolve_device(options.device)
+    if options.threads is not None and options.threads < 1:
+        raise SerlfdError(f"must be at least 1, got {options.threads}", field="--threads")
+    check_label(options.label)
+    if options.resume is None:
+        recipe = _checked_new_run(recipe, variant, seed, device, options.label)
     numerics.check()
-    console = Console(stderr=True, quiet=quiet)
+    console = Console(stderr=True, quiet=options.quiet)
     # On a terminal a transient line says what the first seconds go to; it is erased before
     # anything else prints, so that an error stays one line.
     starting = (
         console.status("starting: the tracking store, torch and the simulation load")
-        if console.is_terminal and not quiet
+        if console.is_terminal and not options.quiet
         else contextlib.nullcontext()
     )
     with starting:
-        # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
-        torch.set_flush_denormal(True)
-        if threads:
-            torch.set_num_threads(threads)
-        if track:  # a server that does not answer is one line now, before anything is written
-            from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
+        run = _open_run(recipe, variant, seed, profile, Path(results), options)
+    if isinstance(run, dict):  # a finished run: nothing to resume
+        return run
+    return _train_with_bar(run, device, options, console)
 
-            probe_store(resolve_tracking_uri(results, tracking_uri), TRAIN_HINT)
-        # (after the probe: importing the trainer takes seconds)
-        from serlfd_cli.grid.checkpoints import (
-            CHECKPOINT,
-            PREVIOUS_CHECKPOINT,
-            check_writable,
-            load_checkpoint,
-            refuse_unsafe_checkpoint,
+
+def _checked_new_run(recipe: Recipe, variant: Variant, seed: int, device: str, label) -> Recipe:
+    """A new run's seed, variant and precision checked; its recipe as the variant runs it."""
+    check_seed(seed)
+    agent_reward(variant.reward, recipe.shaping)  # a variant's unknown reward kind: one line
+    recipe = for_variant(recipe, variant, label)
+    check_bf16(recipe.train.precision, device)
+    if torch.device(device).type == "cpu":  # bf16 on the CPU needs native numerics
+        numerics.check(recipe.train.precision)
+    return recipe
+
+
+def _open_run(recipe, variant, seed: int, profile: str, results: Path, options: RunOptions):
+    """The store probed, the tracker made and the run's folder: a new one, or the resumed
+    run's (a dict instead when that run is finished)."""
+    from serlfd_cli.grid.checkpoints import check_writable
+
+    # Subnormal Adam moments slow CPU arithmetic badly after a few thousand updates (results/BENCH.md).
+    torch.set_flush_denormal(True)
+    if options.threads:
+        torch.set_num_threads(options.threads)
+    uri, track = options.tracking_uri, options.track
+    if track:  # a server that does not answer is one line now, before anything is written
+        from serlfd_cli.tracking.mlflow import TRAIN_HINT, probe_store, resolve_tracking_uri
+
+        probe_store(resolve_tracking_uri(results, uri), TRAIN_HINT)
+    with removed_if_refused(results):
+        check_writable(results)
+        if options.resume is not None:
+            check_resume_target(options.resume, results, uri, track)
+        tracker = make_tracker(results, uri, track)
+    if options.resume is None:
+        run_dir = new_run_dir(results, recipe, variant, seed, profile, options.label)
+        return _OpenRun(recipe, variant, seed, profile, run_dir, options.demos, tracker)
+    return _resumed_run(options.resume, results, tracker, options.quiet)
+
+
+def _resumed_run(resume: str, results: Path, tracker, quiet: bool):
+    """The run ``resume`` names, as its folder holds it; a dict when it is finished."""
+    from serlfd_cli.grid.checkpoints import (
+        CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
+        load_checkpoint,
+        refuse_unsafe_checkpoint,
+    )
+
+    run_dir = resolve_resume(resume, results, tracker)
+    recipe, info = read_run_info(run_dir)
+    if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+        load_checkpoint(run_dir)  # killed before its first checkpoint: the one-line refusal, now
+    refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
+    if _finished(tracker, info):
+        Console(stderr=True, quiet=quiet).print(
+            f"{run_dir}: the run is finished ({recipe.train.episodes} episodes): nothing to resume",
+            highlight=False,
+            soft_wrap=True,
         )
-        from serlfd_cli.grid.train import train
+        return {"run_dir": str(run_dir), "episodes": recipe.train.episodes, "finished": True}
+    variant, seed = get_variant(info["variant"]), int(info["seed"])
+    return _OpenRun(recipe, variant, seed, info["profile"], run_dir, info.get("demos"), tracker)
 
-        with removed_if_refused(Path(results)):
-            check_writable(Path(results))
-            if resume is not None:
-                check_resume_target(resume, results, tracking_uri, track)
-            tracker = make_tracker(results, tracking_uri, track)
-        if resume is not None:
-            run_dir = resolve_resume(resume, results, tracker)
-            recipe, info = read_run_info(run_dir)
-            variant, seed, profile = (
-                get_variant(info["variant"]),
-                int(info["seed"]),
-                info["profile"],
-            )
-            if not any((run_dir / name).exists() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
-                load_checkpoint(
-                    run_dir
-                )  # killed before its first checkpoint: the one-line refusal, now
-            refuse_unsafe_checkpoint(run_dir)  # a crafted file: one line, before anything is shown
-            run_demos_folder = info.get("demos")
-            if _finished(tracker, info):
-                Console(stderr=True, quiet=quiet).print(
-                    f"{run_dir}: the run is finished ({recipe.train.episodes} episodes): nothing to "
-                    "resume",
-                    highlight=False,
-                    soft_wrap=True,
-                )
-                return {
-                    "run_dir": str(run_dir),
-                    "episodes": recipe.train.episodes,
-                    "finished": True,
-                }
-        else:
-            run_dir = new_run_dir(results, recipe, variant, seed, profile, label)
-            run_demos_folder = demos
 
+def _train_with_bar(run: _OpenRun, device: str, options: RunOptions, console) -> dict:
+    """Algorithm 1 for the run, under its live bar (or a grid's progress file)."""
+    from serlfd_cli.grid.checkpoints import CHECKPOINT, PREVIOUS_CHECKPOINT
     from serlfd_cli.grid.progress import (
         ProgressFile,
         failure_reported,
         train_bar_columns,
         write_interval,
     )
+    from serlfd_cli.grid.train import train
 
-    console.print(
-        _banner(recipe, variant, seed, profile, resumed=resume is not None), highlight=False
-    )
+    recipe, run_dir, resumed = run.recipe, run.run_dir, options.resume is not None
+    console.print(_banner(recipe, run.variant, run.seed, run.profile, resumed), highlight=False)
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
-    console.print(demos_line(recipe.domain, run_demos_folder), highlight=False, soft_wrap=True)
+    console.print(demos_line(recipe.domain, run.demos), highlight=False, soft_wrap=True)
     columns = train_bar_columns(console.width, recipe.train.episodes)
     t0 = time.perf_counter()
-
-    reporter = (
-        None
-        if progress_path is None
-        else ProgressFile(progress_path, recipe.train.episodes, interval=write_interval())
-    )
+    episodes = recipe.train.episodes
+    path = options.progress_path
+    reporter = None if path is None else ProgressFile(path, episodes, interval=write_interval())
     with (
-        Progress(*columns, console=console, transient=False, disable=quiet, expand=True) as bar,
+        Progress(
+            *columns, console=console, transient=False, disable=options.quiet, expand=True
+        ) as bar,
         failure_reported(reporter),
     ):
-        task = bar.add_task("train", total=recipe.train.episodes, score=0.0, success=0.0, sps=0.0)
+        task = bar.add_task("train", total=episodes, score=0.0, success=0.0, sps=0.0)
 
         def progress(episode: int, metrics: dict[str, float]) -> None:
             bar.update(
@@ -328,17 +360,17 @@ def run_training(
         try:
             summary = train(
                 recipe,
-                variant,
-                seed,
+                run.variant,
+                run.seed,
                 run_dir,
-                profile=profile,
+                profile=run.profile,
                 device=device,
-                tracker=tracker,
-                parent_run_id=parent_run_id,
-                resume=resume is not None,
+                tracker=run.tracker,
+                parent_run_id=options.parent_run_id,
+                resume=resumed,
                 progress=progress,
-                label=label,
-                demos=demos,
+                label=options.label,
+                demos=options.demos,
             )
         except KeyboardInterrupt:
             if (run_dir / CHECKPOINT).exists() or (run_dir / PREVIOUS_CHECKPOINT).exists():
@@ -349,7 +381,7 @@ def run_training(
             raise
     if reporter is not None:
         reporter.finish(summary)
-    where = f"MLflow {tracker.shown_uri}" if tracker is not None else "not tracked"
+    where = f"MLflow {run.tracker.shown_uri}" if run.tracker is not None else "not tracked"
     console.print(
         f"done: {_count(summary['episodes'], 'episode')}, {_count(summary['env_steps'], 'env step')} "
         f"in {time.perf_counter() - t0:.0f} s; final 100-episode score "
