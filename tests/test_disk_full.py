@@ -92,3 +92,28 @@ def test_a_full_disk_stops_study_run_in_one_line_and_the_ledger_entry_resumes_bi
     name = "robot-push-simple__td3__se-rfree__seed777.csv.gz"
     resumed = (results / "smoke" / "ledger" / name).read_bytes()
     assert resumed == (tmp_path / "big" / "smoke" / "ledger" / name).read_bytes()
+
+
+def test_a_spool_that_cannot_be_written_ends_its_writer_and_nothing_waits_for_it(tmp_path):
+    """The store took a record, but the spool could not mark it sent (its disk is full): the
+    writer's thread ends saying so, and ``close`` returns at once (it hung before: a grid's
+    run that failed on a full disk never ended)."""
+    import errno
+    import time
+
+    from serlfd_cli.tracking.spool import Spool, Writer
+
+    said: list[str] = []
+    spool = Spool(tmp_path, uri="sqlite:///x.db", run_id="r1")
+    writer = Writer(spool, lambda record: None, uri="sqlite:///x.db", say=said.append)
+
+    def full(seq):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    spool.ack = full
+    writer.submit([{"op": "metrics", "run": "r1", "metrics": []}])
+    t0 = time.monotonic()
+    left = writer.close(timeout=None)
+    assert time.monotonic() - t0 < 10
+    assert len(left) == 1 and writer.broken is not None
+    assert any("could not be written" in line and "serlfd sync" in line for line in said)

@@ -385,7 +385,8 @@ class Writer:
         self._give_up = False
         self._busy = False
         self._wake = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="serlfd-tracking", daemon=True)
+        self.broken: BaseException | None = None  # what stopped the thread (a full disk)
+        self._thread = threading.Thread(target=self._guarded, name="serlfd-tracking", daemon=True)
         self._thread.start()
 
     # -- the training side ---------------------------------------------------------------
@@ -416,6 +417,8 @@ class Writer:
             while self._queue or self._busy:
                 if give_up_when_down and self._fails > fails_at_start:
                     return False
+                if self.broken is not None:  # nothing will send them: they stay in the spool
+                    return False
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
                     return False
@@ -437,6 +440,21 @@ class Writer:
         return left
 
     # -- the thread ----------------------------------------------------------------------
+
+    def _guarded(self) -> None:
+        """The thread: ``_run``, and if the spool itself cannot be written (its disk is full),
+        the thread ends, saying so, and ``wait`` returns at once instead of waiting for it."""
+        try:
+            self._run()
+        except BaseException as exc:  # noqa: BLE001 - reported; the records stay in the spool
+            with self._cond:
+                self.broken, self._busy = exc, False
+                self._fails += 1
+                self._cond.notify_all()
+            self._say(
+                f"tracking: {self.spool.path} could not be written ({self._first_line(exc)}); "
+                "what it holds is sent by `serlfd sync` once there is room"
+            )
 
     def _run(self) -> None:
         delay = RETRY_FIRST_S
