@@ -95,14 +95,10 @@ class FramePool:
     def field(self, name: str) -> FrameField:
         return FrameField(self, name)
 
-    def nbytes(self, rows: int | None = None) -> int:
-        """Bytes the written planes and the row indices take (of ``rows`` rows, else all)."""
-        n = self.index[self.fields[0]].shape[0] if rows is None else rows
-        index = sum(a[:n].nbytes for a in self.index.values())
+    def nbytes(self) -> int:
+        """Bytes the written planes and the row indices take."""
+        index = sum(a.nbytes for a in self.index.values())
         return self.high * self.planes[0].nbytes + self.uses[: self.high].nbytes + index
-
-    def reserved_bytes(self) -> int:
-        return self.planes.nbytes + self.uses.nbytes + sum(a.nbytes for a in self.index.values())
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self, rows: int) -> dict[str, Any]:
@@ -160,11 +156,6 @@ class FrameField:
     @property
     def shape(self) -> tuple[int, ...]:
         return (self.pool.index[self.name].shape[0], *self.pool.shape)
-
-    @property
-    def nbytes(self) -> int:
-        """What the rows would take stored whole (what ``memory_bytes`` compares against)."""
-        return int(np.prod(self.shape))
 
     def __len__(self) -> int:
         return self.shape[0]
